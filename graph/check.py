@@ -1,0 +1,171 @@
+"""check: dataflow and placement of every module call, one problem per mistake.
+
+Walks each emitter in execution order (particle_spawn, particle_update, simulation
+stages) and reports: a module in a stage it does not allow, an attribute read before
+any module writes it, kinds that disagree, a grid that is not declared or not yet
+populated, an emitter-script input that is not a literal or user parameter.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from takifx.modules import ATTRIBUTES, ENGINE, INT
+from takifx.modules._inputs import Lit, UserRef, references
+
+from .errors import Problem, did_you_mean, format_path
+from .load import Locator
+from .model import SystemGraph
+
+STAGE_ORDER = ("particle_spawn", "particle_update", "simulation_stage")
+
+
+def user_kinds(graph: SystemGraph) -> dict[str, str]:
+    def kind(v):
+        if isinstance(v, bool):
+            return "bool"
+        if isinstance(v, float):
+            return "float"
+        return "vec3" if len(v) == 3 else "vec4"
+    return {"User." + k: kind(v) for k, v in graph.user.items()}
+
+
+def all_calls(calls: dict[str, Any]) -> list:
+    """Particle calls in execution order."""
+    out = list(calls["particle_spawn"]) + list(calls["particle_update"])
+    for stage in calls["simulation_stages"]:
+        out += stage
+    return out
+
+
+def check(graph: SystemGraph, emitter_calls: list[dict[str, Any]], where: Locator) -> list[Problem]:
+    problems: list[Problem] = []
+    users = user_kinds(graph)
+    for e, (em, calls) in enumerate(zip(graph.emitters, emitter_calls)):
+        problems += _check_emitter(e, em, calls, users, where)
+    names = [em.name for em in graph.emitters]
+    for e, n in enumerate(names):
+        if names.index(n) != e:
+            problems.append(where.problem(("emitters", e, "name"), f"emitter name {n!r} is used twice"))
+    return problems
+
+
+def _check_emitter(e: int, em, calls, users, where: Locator) -> list[Problem]:
+    out: list[Problem] = []
+
+    def report(loc, msg):
+        out.append(where.problem(loc, msg))
+
+    # Placement.
+    for key in ("emitter_update", "particle_spawn", "particle_update"):
+        for call in calls[key]:
+            if call.stage not in call.module.stages:
+                allowed = ", ".join(sorted(call.module.stages))
+                report(call.loc + ("module",), f"{call.module.name} cannot run in {key} "
+                       f"(it runs in: {allowed})")
+    for stage in calls["simulation_stages"]:
+        for call in stage:
+            if "simulation_stage" not in call.module.stages:
+                allowed = ", ".join(sorted(call.module.stages))
+                report(call.loc + ("module",), f"{call.module.name} cannot run in a simulation "
+                       f"stage (it runs in: {allowed})")
+
+    # Emitter scripts run on the host: literals and user parameters only.
+    for call in calls["emitter_update"]:
+        for sub, kind, dyn in call.module.input_refs():
+            if isinstance(dyn, UserRef):
+                uk = users.get("User." + dyn.name)
+                if uk is None:
+                    report(call.loc + sub, f"unknown user parameter {dyn.name!r}"
+                           + did_you_mean(dyn.name, [u[5:] for u in users]))
+                elif uk != kind and not (kind == INT and uk == "float"):
+                    report(call.loc + sub, f"user parameter {dyn.name} is a {uk}, "
+                           f"this input needs a {kind}")
+            elif not isinstance(dyn, Lit):
+                report(call.loc + sub, "an emitter_update input takes a literal or "
+                       "{\"user\": name}")
+
+    # Grids: declared, of the right type, populated in an earlier simulation stage.
+    populated: set[str] = set()
+    for stage in calls["simulation_stages"]:
+        filled_here = set()
+        for call in stage:
+            for inp, grid in call.module.grids().items():
+                if grid not in em.data_interfaces:
+                    report(call.loc + (inp,), f"no data interface {grid!r} in this emitter"
+                           + (did_you_mean(grid, em.data_interfaces)
+                              or " (declare it in data_interfaces)"))
+                elif call.module.name == "populate_neighbor_grid":
+                    filled_here.add(grid)
+                elif grid not in populated:
+                    report(call.loc + (inp,), f"grid {grid!r} is read before it is populated: "
+                           "put populate_neighbor_grid in an earlier simulation stage")
+        populated |= filled_here
+
+    # Dataflow in execution order.
+    written: dict[str, tuple[str, tuple]] = {"Particles.UniqueID": (INT, ())}
+    later: dict[str, tuple] = {}
+    seq = all_calls(calls)
+    for call in seq:
+        for attr in call.module.write_set():
+            later.setdefault(attr, call.loc)
+    derived_age = False
+
+    def kind_of(name: str) -> str | None:
+        if name in ENGINE:
+            return ENGINE[name]
+        if name.startswith("User."):
+            return users.get(name)
+        if name in written:
+            return written[name][0]
+        return None
+
+    def explain_missing(loc, name):
+        if name.startswith("User."):
+            report(loc, f"unknown user parameter {name[5:]!r}" + did_you_mean(name[5:], [u[5:] for u in users]))
+        elif name in later:
+            report(loc, f"reads {name} before any module writes it (first written at "
+                   f"{format_path(later[name])})")
+        elif name in ATTRIBUTES:
+            report(loc, f"reads {name}, which no module of this emitter writes")
+        else:
+            known = list(ATTRIBUTES) + list(written) + list(ENGINE) + list(users)
+            report(loc, f"unknown attribute {name!r}" + did_you_mean(name, known))
+
+    for call in seq:
+        m = call.module
+        if call.stage == "particle_update" and not derived_age and \
+                "Particles.Age" in written and "Particles.Lifetime" in written:
+            written["Particles.NormalizedAge"] = ("float", ())
+            derived_age = True
+        for attr, kind in m.read_set().items():
+            if kind_of(attr) is None:
+                explain_missing(call.loc + ("module",), attr)
+            elif kind_of(attr) != kind:
+                report(call.loc + ("module",), f"{m.name} reads {attr} as {kind}, "
+                       f"but it is a {kind_of(attr)}")
+        for sub, kind, dyn in m.input_refs():
+            reads, errs = references(dyn, kind, kind_of)
+            missing = [r for r in reads if kind_of(r) is None]
+            for r in sorted(missing):
+                explain_missing(call.loc + sub, r)
+            if not missing:
+                for msg in errs:
+                    report(call.loc + sub, msg)
+        for attr, kind in m.write_set().items():
+            have = written.get(attr)
+            if have and have[0] != kind:
+                report(call.loc + ("module",), f"writes {attr} as {kind}, but it is a {have[0]}")
+            written.setdefault(attr, (kind, call.loc))
+    for r, ren in enumerate(em.renderers):
+        for key, want in (("radius", "float"), ("color", "vec4")):
+            v = getattr(ren, key)
+            loc = ("emitters", e, "renderers", r, key)
+            if not isinstance(v, str) or (key == "color" and v == "Particles.Color"
+                                          and v not in written):
+                continue  # a literal radius, or the default colour (white when absent)
+            if kind_of(v) is None:
+                explain_missing(loc, v)
+            elif kind_of(v) != want:
+                report(loc, f"{v} is a {kind_of(v)}, a renderer {key} needs a {want}")
+    return out

@@ -1,0 +1,142 @@
+"""load: JSON text -> SystemGraph, every problem reported at once with line:column."""
+
+from __future__ import annotations
+
+import json
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from json_source_map import calculate
+from pydantic import BaseModel, ValidationError
+
+from .errors import GraphError, Problem, did_you_mean, format_path
+from .model import SystemGraph
+
+
+@dataclass
+class Locator:
+    """Maps a location (("emitters", 0, "capacity")) to a Problem with line and column."""
+
+    file: str | None
+    entries: dict
+
+    def problem(self, loc: tuple, message: str, at_key: bool = False) -> Problem:
+        parts = list(loc)
+        while True:
+            e = self.entries.get("".join(f"/{p}" for p in parts))
+            if e is not None:
+                spot = e.key_start if (at_key and e.key_start is not None) else e.value_start
+                return Problem(format_path(loc), message, spot.line + 1, spot.column + 1, self.file)
+            if not parts:
+                return Problem(format_path(loc), message, None, None, self.file)
+            parts.pop()
+            at_key = False
+
+
+def read_json(text: str, file: str | None = None) -> tuple[Any, Locator]:
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise GraphError([Problem("", f"malformed JSON: {e.msg}", e.lineno, e.colno, file)]) from None
+    try:
+        entries = calculate(text)
+    except Exception:  # the source map is a convenience; never let it hide the real problems
+        entries = {}
+    return data, Locator(file, entries)
+
+
+def read_file(path: str | Path) -> tuple[Any, Locator]:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise GraphError([Problem("", f"cannot read {p}: {e.strerror}", None, None, str(p))]) from None
+    return read_json(text, str(p))
+
+
+# ---- pydantic errors -> plain messages ------------------------------------------------
+
+_PLAIN = {
+    "float_type": "expected a number", "float_parsing": "expected a number",
+    "int_type": "expected a whole number", "int_parsing": "expected a whole number",
+    "int_from_float": "expected a whole number", "bool_type": "expected true or false",
+    "bool_parsing": "expected true or false", "string_type": "expected a string",
+    "list_type": "expected a list", "dict_type": "expected an object",
+    "model_type": "expected an object", "tuple_type": "expected a list",
+    "finite_number": "must be finite",
+}
+
+
+def _model_at(root: type, loc: tuple) -> type | None:
+    """The pydantic model class whose field the last element of `loc` names."""
+    t: Any = root
+    for part in loc[:-1]:
+        t = _strip(t)
+        if isinstance(part, int):
+            args = typing.get_args(t)
+            t = args[0] if args else None
+        elif isinstance(t, type) and issubclass(t, BaseModel):
+            f = t.model_fields.get(part) or next(
+                (f for f in t.model_fields.values() if f.alias == part), None)
+            t = f.annotation if f else None
+        elif typing.get_origin(t) is dict:
+            t = typing.get_args(t)[1]
+        else:
+            return None
+    t = _strip(t)
+    return t if isinstance(t, type) and issubclass(t, BaseModel) else None
+
+
+def _strip(t: Any) -> Any:
+    while typing.get_origin(t) is typing.Annotated:
+        t = typing.get_args(t)[0]
+    if typing.get_origin(t) in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        models = [a for a in typing.get_args(t) if isinstance(a, type) and issubclass(a, BaseModel)]
+        if len(models) == 1:
+            return models[0]
+    return t
+
+
+def _keys(model: type) -> list[str]:
+    return [f.alias or n for n, f in model.model_fields.items()]
+
+
+def plain_message(root: type, loc: tuple, msg: str, kind: str, ctx: dict | None = None) -> tuple[str, bool]:
+    """(message, whether it is about the key itself) for one pydantic error."""
+    if kind == "extra_forbidden":
+        model = _model_at(root, loc)
+        hint = did_you_mean(loc[-1], _keys(model)) if model else ""
+        known = f" (known: {', '.join(_keys(model))})" if model and not hint else ""
+        return f"unknown key {loc[-1]!r}{hint}{known}", True
+    if kind == "missing":
+        return f"missing required key {loc[-1]!r}", False
+    if kind == "literal_error" and ctx and "expected" in ctx:
+        return f"expected {ctx['expected']}", False
+    if kind == "takifx":
+        return msg, False
+    return _PLAIN.get(kind, msg[0].lower() + msg[1:] if msg else msg), False
+
+
+def pydantic_problems(e: ValidationError, root: type, where: Locator, prefix: tuple = ()) -> list[Problem]:
+    out = []
+    for err in e.errors():
+        loc = tuple(err["loc"])
+        msg, at_key = plain_message(root, loc, err["msg"], err["type"], err.get("ctx"))
+        out.append(where.problem(prefix + loc, msg, at_key))
+    seen, unique = set(), []
+    for p in out:
+        if (p.path, p.message) not in seen:
+            seen.add((p.path, p.message))
+            unique.append(p)
+    return unique
+
+
+def validate(data: Any, where: Locator) -> SystemGraph:
+    if not isinstance(data, dict):
+        raise GraphError([where.problem((), "a system graph is a JSON object")])
+    try:
+        return SystemGraph.model_validate(data)
+    except ValidationError as e:
+        raise GraphError(pydantic_problems(e, SystemGraph, where)) from None

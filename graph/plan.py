@@ -1,0 +1,128 @@
+"""layout and fuse: the compiled plan, plain frozen data that `bind` turns into kernels.
+
+layout: an emitter's attribute set (every attribute some module writes, plus the
+runtime's own) -> one SoA field each, sized to capacity.
+fuse: one kernel per stage, its modules in stack order inside one particle loop;
+emitter_update calls stay on the host as spawn scripts.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Any
+
+from takifx.modules import INT
+
+from .check import all_calls
+from .model import Emitter, SystemGraph
+from .resolve import Call
+
+
+@dataclass(frozen=True)
+class KernelPlan:
+    name: str            # <emitter>.<stage>, what a profiler shows
+    stage: str           # particle_spawn | particle_update | simulation_stage
+    label: str           # the stage's name in the graph
+    iterations: int
+    calls: tuple[Call, ...]
+
+
+@dataclass(frozen=True)
+class EmitterPlan:
+    index: int
+    spec: Emitter
+    attributes: dict[str, str]     # name -> kind, in first-write order
+    spawn_scripts: tuple[Call, ...]
+    kernels: tuple[KernelPlan, ...]
+    has_age: bool                  # Age and Lifetime exist: the runtime ages and kills
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+
+@dataclass(frozen=True)
+class Plan:
+    graph: SystemGraph
+    emitters: tuple[EmitterPlan, ...]
+    source: str | None = None
+
+
+def layout(calls: dict[str, Any]) -> dict[str, str]:
+    attrs = {"Particles.UniqueID": INT}
+    for call in all_calls(calls):
+        for name, kind in call.module.write_set().items():
+            attrs.setdefault(name, kind)
+    if "Particles.Age" in attrs and "Particles.Lifetime" in attrs:
+        attrs.setdefault("Particles.NormalizedAge", "float")
+    return attrs
+
+
+def _ident(s: str) -> str:
+    return re.sub(r"\W+", "_", s).strip("_") or "stage"
+
+
+def fuse(e: int, em: Emitter, calls: dict[str, Any], attrs: dict[str, str]) -> EmitterPlan:
+    kernels = []
+    for stage in ("particle_spawn", "particle_update"):
+        kernels.append(KernelPlan(f"{em.name}.{stage}", stage, stage, 1, tuple(calls[stage])))
+    for spec, stage_calls in zip(em.simulation_stages, calls["simulation_stages"]):
+        kernels.append(KernelPlan(f"{em.name}.{_ident(spec.name)}", "simulation_stage", spec.name,
+                                  spec.iterations, tuple(stage_calls)))
+    has_age = "Particles.Age" in attrs and "Particles.Lifetime" in attrs
+    return EmitterPlan(e, em, attrs, tuple(calls["emitter_update"]), tuple(kernels), has_age)
+
+
+def plan(graph: SystemGraph, emitter_calls: list[dict[str, Any]], source: str | None) -> Plan:
+    emitters = tuple(fuse(e, em, calls, layout(calls))
+                     for e, (em, calls) in enumerate(zip(graph.emitters, emitter_calls)))
+    return Plan(graph, emitters, source)
+
+
+def describe(p: Plan) -> str:
+    """`takifx explain`: stages, kernels, attributes, who reads and writes what."""
+    g = p.graph
+    lines = [f"system {g.name!r}  seed={g.seed}  fixed_dt={g.fixed_dt:g} s"]
+    if g.user:
+        lines.append("user parameters: " + ", ".join(f"{k}={v}" for k, v in g.user.items()))
+    for em in p.emitters:
+        lines.append("")
+        lines.append(f"emitter {em.name!r}  capacity={em.spec.capacity}")
+        lines.append("  attributes (one SoA field each):")
+        for name, kind in em.attributes.items():
+            lines.append(f"    {name:<32} {kind}")
+        if em.spawn_scripts:
+            lines.append("  emitter_update (host script, once a frame):")
+            for c in em.spawn_scripts:
+                lines.append(f"    {c.module.name}")
+        for k in em.kernels:
+            if not k.calls and k.stage == "particle_spawn":
+                continue
+            it = f" x{k.iterations}" if k.iterations > 1 else ""
+            lines.append(f"  kernel {k.name}{it}  ({k.stage}"
+                         + (f" '{k.label}'" if k.stage == "simulation_stage" else "") + ")")
+            if k.stage == "particle_update" and em.has_age:
+                lines.append("    [runtime] particle state: Age += dt, NormalizedAge")
+            for c in k.calls:
+                m = c.module
+                reads = sorted(set(m.read_set()) | _input_reads(m))
+                lines.append(f"    {m.name}")
+                if reads:
+                    lines.append(f"      reads  {', '.join(reads)}")
+                if m.write_set():
+                    lines.append(f"      writes {', '.join(m.write_set())}")
+                if m.grids():
+                    lines.append(f"      grids  {', '.join(m.grids().values())}")
+        lines.append("  end of frame: kill Age >= Lifetime and non-finite particles, "
+                     "stable compaction")
+    return "\n".join(lines)
+
+
+def _input_reads(m) -> set[str]:
+    from takifx.modules._inputs import references
+
+    names: set[str] = set()
+    for _, kind, dyn in m.input_refs():
+        names |= references(dyn, kind, lambda n: kind)[0]
+    return {n for n in names if n.startswith("Particles.")}

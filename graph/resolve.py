@@ -1,0 +1,87 @@
+"""resolve: each module call of the raw graph -> its registered Module, inputs validated.
+
+Works on the raw JSON so that module problems are reported together with problems
+elsewhere in the file, even when the rest of the graph did not validate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from takifx.modules import REGISTRY, Module
+
+from .errors import Problem, did_you_mean, format_path
+from .load import Locator, plain_message
+
+STAGE_KIND = {"emitter_update": "emitter_update", "particle_spawn": "particle_spawn",
+              "particle_update": "particle_update"}
+
+
+@dataclass(frozen=True)
+class Call:
+    module: Module
+    loc: tuple
+    stage: str  # emitter_update | particle_spawn | particle_update | simulation_stage
+
+    @property
+    def path(self) -> str:
+        return self.module.path
+
+
+def resolve_call(raw: Any, loc: tuple, stage: str, where: Locator) -> tuple[Call | None, list[Problem]]:
+    if not isinstance(raw, dict):
+        return None, [where.problem(loc, "a module call is an object {\"module\": name, ...}")]
+    name = raw.get("module")
+    if not isinstance(name, str):
+        return None, [where.problem(loc, "missing key 'module' (the module's name)")]
+    cls = REGISTRY.get(name)
+    if cls is None:
+        hint = did_you_mean(name, REGISTRY) or " (`takifx modules` lists them)"
+        return None, [where.problem(loc + ("module",), f"unknown module {name!r}{hint}")]
+    inputs, errors = cls.parse({k: v for k, v in raw.items() if k != "module"})
+    problems = []
+    for eloc, msg, kind in errors:
+        if kind == "extra_forbidden" and len(eloc) == 1:
+            names = list(cls.Inputs.model_fields)
+            hint = did_you_mean(eloc[0], names)
+            msg = f"{name} has no input {eloc[0]!r}{hint or ' (inputs: ' + ', '.join(names) + ')'}"
+            at_key = True
+        else:
+            msg, at_key = plain_message(cls.Inputs, eloc, msg, kind)
+        problems.append(where.problem(loc + eloc, msg, at_key))
+    if problems:
+        return None, problems
+    return Call(cls(inputs, format_path(loc)), loc, stage), []
+
+
+def resolve(data: Any, where: Locator) -> tuple[list[dict[str, Any]], list[Problem]]:
+    """Per emitter: {"emitter_update": [Call], ..., "simulation_stages": [[Call]]}."""
+    out, problems = [], []
+    emitters = data.get("emitters") if isinstance(data, dict) else None
+    for e, em in enumerate(emitters if isinstance(emitters, list) else []):
+        calls: dict[str, Any] = {k: [] for k in STAGE_KIND}
+        calls["simulation_stages"] = []
+        if not isinstance(em, dict):
+            out.append(calls)
+            continue
+        for key, stage in STAGE_KIND.items():
+            stack = em.get(key)
+            for c, raw in enumerate(stack if isinstance(stack, list) else []):
+                call, p = resolve_call(raw, ("emitters", e, key, c), stage, where)
+                problems += p
+                if call:
+                    calls[key].append(call)
+        stages = em.get("simulation_stages")
+        for s, st in enumerate(stages if isinstance(stages, list) else []):
+            bound = []
+            mods = st.get("modules") if isinstance(st, dict) else None
+            for c, raw in enumerate(mods if isinstance(mods, list) else []):
+                call, p = resolve_call(raw, ("emitters", e, "simulation_stages", s, "modules", c),
+                                       "simulation_stage", where)
+                problems += p
+                if call:
+                    bound.append(call)
+            calls["simulation_stages"].append(bound)
+        out.append(calls)
+    return out, problems

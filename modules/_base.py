@@ -1,0 +1,153 @@
+"""The module contract: value kinds, Niagara's attribute table, the Module base class.
+
+A module is one file holding one `Module` subclass. Defining the class registers it
+under its public tag (`name`); nothing else needs editing to add one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, ClassVar
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+# Value kinds shared by attributes, inputs and expressions.
+FLOAT, VEC3, VEC4, BOOL, INT = "float", "vec3", "vec4", "bool", "int"
+KINDS = (FLOAT, VEC3, VEC4, BOOL, INT)
+WIDTH = {FLOAT: 1, VEC3: 3, VEC4: 4, BOOL: 1, INT: 1}
+
+# Niagara stage names as they appear in the JSON.
+EMITTER_UPDATE = "emitter_update"
+PARTICLE_SPAWN = "particle_spawn"
+PARTICLE_UPDATE = "particle_update"
+SIMULATION_STAGE = "simulation_stage"
+PARTICLE_STAGES = frozenset({PARTICLE_SPAWN, PARTICLE_UPDATE, SIMULATION_STAGE})
+
+
+@dataclass(frozen=True)
+class Attribute:
+    name: str
+    kind: str
+    default: Any
+    doc: str = ""
+
+
+def _a(name: str, kind: str, default: Any, doc: str = "") -> tuple[str, Attribute]:
+    return name, Attribute(name, kind, default, doc)
+
+
+# Niagara's particle attributes (cm, s, kg). Custom ones may be added by set_parameters.
+ATTRIBUTES: dict[str, Attribute] = dict([
+    _a("Particles.Position", VEC3, (0.0, 0.0, 0.0), "world position, cm"),
+    _a("Particles.Velocity", VEC3, (0.0, 0.0, 0.0), "cm/s"),
+    _a("Particles.Mass", FLOAT, 1.0, "kg"),
+    _a("Particles.Scale", VEC3, (1.0, 1.0, 1.0), "mesh scale per axis"),
+    _a("Particles.CollisionRadius", FLOAT, 0.0, "cm (0: a point)"),
+    _a("Particles.Unyielding", BOOL, False, "immovable in PBD collisions"),
+    _a("Particles.Previous.Position", VEC3, (0.0, 0.0, 0.0), "position before this frame's integration"),
+    _a("Particles.Age", FLOAT, 0.0, "seconds since spawn"),
+    _a("Particles.Lifetime", FLOAT, 5.0, "seconds; the particle dies when Age >= Lifetime"),
+    _a("Particles.NormalizedAge", FLOAT, 0.0, "Age / Lifetime"),
+    _a("Particles.Color", VEC4, (1.0, 1.0, 1.0, 1.0), "linear RGBA"),
+    _a("Particles.UniqueID", INT, 0, "monotonic per emitter, never reused"),
+    _a("Particles.RotationalInertia", FLOAT, 0.0, "kg cm^2 (solid sphere)"),
+    _a("Particles.PhysicsForce", VEC3, (0.0, 0.0, 0.0), "force accumulator, cleared each frame"),
+    _a("Particles.PhysicsDrag", FLOAT, 0.0, "drag accumulator (1/s), cleared each frame"),
+    _a("Particles.RibbonID", INT, 0, "ribbon a particle belongs to"),
+])
+
+# Written by the runtime itself, readable by every module.
+INTRINSIC = {"Particles.UniqueID"}
+ENGINE = {"Engine.DeltaTime": FLOAT, "Engine.Time": FLOAT}
+
+
+class ModuleInputs(BaseModel):
+    """Base of every module's input model. Unknown keys are errors."""
+
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
+
+
+@dataclass
+class Block:
+    """A top-level loop of a stage kernel, outside the fused per-particle loop.
+
+    `extent` is "particles" (the stage's particle range) or a fixed count; a block of
+    extent 1 runs its inner loops on one thread (prefix sums).
+    """
+
+    func: Callable
+    extent: Any = "particles"
+
+
+@dataclass
+class Piece:
+    """What a module contributes to its stage's kernel."""
+
+    body: Callable | None = None          # ti.func(i), inlined in the fused particle loop
+    pre: list[Block] = field(default_factory=list)
+    post: list[Block] = field(default_factory=list)
+
+
+REGISTRY: dict[str, type["Module"]] = {}
+
+
+class Module:
+    """Base class. Subclasses set the class attributes and implement `build`."""
+
+    name: ClassVar[str]
+    stages: ClassVar[frozenset[str]]
+    Inputs: ClassVar[type[ModuleInputs]]
+    reads: ClassVar[dict[str, str]] = {}
+    # Read when present; a default stands in when nothing writes them.
+    optional_reads: ClassVar[dict[str, str]] = {}
+    writes: ClassVar[dict[str, str]] = {}
+    summary: ClassVar[str] = ""
+
+    def __init_subclass__(cls, **kw: Any) -> None:
+        super().__init_subclass__(**kw)
+        if "name" in cls.__dict__:
+            if cls.name in REGISTRY:
+                raise RuntimeError(f"module {cls.name!r} registered twice")
+            REGISTRY[cls.name] = cls
+
+    @classmethod
+    def parse(cls, raw: dict) -> tuple[ModuleInputs | None, list[tuple[tuple, str, str]]]:
+        """Validate a call's inputs: (inputs, []) or (None, [(loc, message, error type)])."""
+        try:
+            return cls.Inputs.model_validate(raw), []
+        except ValidationError as e:
+            return None, [(tuple(err["loc"]), err["msg"], err["type"]) for err in e.errors()]
+
+    def __init__(self, inputs: ModuleInputs, path: str):
+        self.inputs = inputs
+        self.path = path
+
+    # Dataflow seen by the check pass: static declarations plus what inputs reference.
+    def read_set(self) -> dict[str, str]:
+        return dict(self.reads)
+
+    def write_set(self) -> dict[str, str]:
+        return dict(self.writes)
+
+    def input_refs(self) -> list[tuple[tuple, str, Any]]:
+        """(location under the call, kind, parsed value) of every set input."""
+        from ._inputs import field_kind
+
+        model = type(self.inputs)
+        out = []
+        for name in model.model_fields:
+            kind, value = field_kind(model, name), getattr(self.inputs, name)
+            if kind is not None and value is not None:
+                out.append(((name,), kind, value))
+        return out
+
+    def grids(self) -> dict[str, str]:
+        """input name -> data interface name, for inputs that name a grid."""
+        return {}
+
+    def build(self, ctx: Any) -> Piece:
+        raise NotImplementedError
+
+    # Emitter scripts (emitter_update) run on the host once a frame.
+    def spawn_count(self, ctx: Any) -> float:
+        raise NotImplementedError

@@ -1,0 +1,58 @@
+"""Helper input `calculate_particle_radius`: a collision radius from Scale and the mesh.
+
+    {"calculate_particle_radius": {"method": "minimum_axis", "mesh_dimensions": [2, 2, 2]}}
+
+radius = 0.5 * reduce(Scale * mesh_dimensions), reduce = min, max or mean over the axes
+(Niagara's "Calculate Particle Radius" dynamic input).
+"""
+
+from typing import Literal
+
+import taichi as ti
+from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic_core import PydanticCustomError
+
+from ._base import FLOAT, VEC3
+from ._inputs import Helper, vec_from
+
+
+class _Args(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    method: Literal["minimum_axis", "maximum_axis", "average_axis"] = "minimum_axis"
+    mesh_dimensions: tuple[float, float, float] = (2.0, 2.0, 2.0)
+
+
+class CalculateParticleRadius(Helper):
+    name = "calculate_particle_radius"
+    kind = FLOAT
+
+    def parse(self, raw) -> dict:
+        try:
+            a = _Args.model_validate(raw)
+        except ValidationError as e:
+            err = e.errors()[0]
+            where = ".".join(str(x) for x in err["loc"])
+            raise PydanticCustomError("takifx", f"calculate_particle_radius.{where}: {err['msg']}")
+        return {"method": a.method, "mesh_dimensions": tuple(a.mesh_dimensions)}
+
+    def reads(self, args) -> dict[str, str]:
+        return {"Particles.Scale": VEC3}
+
+    def compile(self, args, ctx, path):
+        base = ctx.param(list(args["mesh_dimensions"]), path + ".mesh_dimensions")
+        dims = vec_from(ctx.params, base, 3)
+        S = ctx.attr("Particles.Scale")
+        method = args["method"]
+
+        @ti.func
+        def radius(i):
+            e = S[i] * dims()
+            r = 0.0
+            if ti.static(method == "minimum_axis"):
+                r = ti.min(e[0], e[1], e[2])
+            elif ti.static(method == "maximum_axis"):
+                r = ti.max(e[0], e[1], e[2])
+            else:
+                r = (e[0] + e[1] + e[2]) / 3.0
+            return 0.5 * r
+        return radius

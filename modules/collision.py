@@ -1,0 +1,78 @@
+"""Collision: spheres of CollisionRadius against infinite planes, with restitution and friction.
+
+For each plane (unit normal n through `point`), a particle whose centre is closer than
+its radius r (0 where the emitter has no CollisionRadius) is projected out along n.
+If it moves into the plane (v.n < 0) the normal velocity becomes -restitution * v.n,
+and Coulomb friction acts on the tangential velocity vt with the normal velocity
+change dvn = (1 + restitution) |v.n| (the plane is an infinite mass): it sticks
+(vt = 0) when |vt| < static_friction * dvn, else |vt| loses kinetic_friction * dvn.
+The position takes the same tangential change times dt, so a sliding particle
+decelerates at kinetic_friction * g and stops where the textbook says.
+"""
+
+import taichi as ti
+from pydantic import BaseModel, ConfigDict, Field
+
+from ._base import FLOAT, PARTICLE_UPDATE, VEC3, Module, ModuleInputs, Piece
+from ._inputs import Float, Lit, vec_from
+
+
+class Plane(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    """points out of the solid side"""
+    point: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """any point on the plane, cm"""
+
+
+class Collision(Module):
+    name = "collision"
+    stages = frozenset({PARTICLE_UPDATE})
+    summary = "collide with planes: projection, restitution, static/kinetic friction"
+    reads = {"Particles.Position": VEC3, "Particles.Velocity": VEC3}
+    optional_reads = {"Particles.CollisionRadius": FLOAT}
+    writes = {"Particles.Position": VEC3, "Particles.Velocity": VEC3}
+
+    class Inputs(ModuleInputs):
+        planes: list[Plane] = Field(default_factory=lambda: [Plane()])
+        """infinite planes [{normal, point}]"""
+        restitution: Float = Lit(0.0)
+        """0: no bounce, 1: elastic"""
+        static_friction: Float = Lit(0.0)
+        """Coulomb static coefficient"""
+        kinetic_friction: Float = Lit(0.0)
+        """Coulomb kinetic coefficient"""
+
+    def build(self, ctx) -> Piece:
+        e, mus, muk = (ctx.input(n) for n in ("restitution", "static_friction", "kinetic_friction"))
+        planes = []
+        for k, pl in enumerate(self.inputs.planes):
+            norm = sum(x * x for x in pl.normal) ** 0.5 or 1.0
+            base = ctx.param([x / norm for x in pl.normal] + list(pl.point),
+                             f"{self.path}.planes[{k}]")
+            planes.append((vec_from(ctx.params, base, 3), vec_from(ctx.params, base + 3, 3)))
+        P, V = ctx.attr("Particles.Position"), ctx.attr("Particles.Velocity")
+        radius, dt = ctx.reader("Particles.CollisionRadius"), ctx.reader("Engine.DeltaTime")
+
+        @ti.func
+        def body(i):
+            r, h = radius(i), dt(i)
+            for k in ti.static(range(len(planes))):
+                n, q = planes[k][0](), planes[k][1]()
+                depth = r - (P[i] - q).dot(n)
+                if depth > 0.0:
+                    P[i] += depth * n
+                    v = V[i]
+                    vn = v.dot(n)
+                    if vn < 0.0:
+                        vt = v - vn * n
+                        dvn = -(1.0 + e(i)) * vn
+                        st = vt.norm()
+                        vt_new = vt
+                        if st < mus(i) * dvn:
+                            vt_new = ti.Vector([0.0, 0.0, 0.0])
+                        elif st > 0.0:
+                            vt_new = vt * ti.max(1.0 - muk(i) * dvn / st, 0.0)
+                        V[i] = vt_new - e(i) * vn * n
+                        P[i] += (vt_new - vt) * h
+        return Piece(body)

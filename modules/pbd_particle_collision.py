@@ -1,0 +1,149 @@
+"""PBD Particle Collision: Niagara's position-based sphere contacts, with working friction.
+
+One Jacobi iteration (run it `iterations` times in its simulation stage). Reads come
+from a snapshot taken before the iteration, gathered in cell order so the 27-cell scan
+reads memory contiguously (9 runs of 3 cells in x). For every neighbour j with
+d = |xi - xj| > 1e-5 and overlap o = ri + rj - d > 1e-5:
+
+    w = mi / (mi + mj), lerped toward 0 by unyielding_mass_percentage when only j is
+        unyielding and toward 1 when only i is
+    offset += (1 - w) * o * (xi - xj) / d
+    friction (Macklin et al. 2014, eqs. 23-24), n = (xi - xj) / d,
+    D = (xi - Prev_i) - (xj - Prev_j), Dt = D - (D.n) n:
+        |Dt| < static_friction * o  -> offset -= (1 - w) Dt
+        otherwise                   -> offset -= (1 - w) Dt min(kinetic_friction o / |Dt|, 1)
+
+then, for a particle with count > 0 contacts, xi += offset / (count * relaxation_amount)
+and Velocity = (xi - Previous.Position) / dt; an unyielding particle's Velocity is 0.
+With `simulate` false contacts are found and counted, nothing moves. Stats: contacts
+(touching pairs) and max_overlap (cm), both from the stage's last iteration.
+"""
+
+import taichi as ti
+
+from ._base import BOOL, FLOAT, SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece
+from ._inputs import Bool, Float, Lit
+
+
+class PbdParticleCollision(Module):
+    name = "pbd_particle_collision"
+    stages = frozenset({SIMULATION_STAGE})
+    summary = "position-based sphere-sphere contacts through a neighbour grid"
+    reads = {"Particles.Position": VEC3, "Particles.Previous.Position": VEC3,
+             "Particles.CollisionRadius": FLOAT}
+    optional_reads = {"Particles.Mass": FLOAT, "Particles.Unyielding": BOOL}
+    writes = {"Particles.Position": VEC3, "Particles.Velocity": VEC3}
+
+    class Inputs(ModuleInputs):
+        grid: str
+        """name of a populated neighbor_grid_3d"""
+        relaxation_amount: Float = Lit(1.0)
+        """divides the averaged correction (>1: softer)"""
+        simulate: Bool = Lit(True)
+        """false: detect and count contacts only"""
+        unyielding_mass_percentage: Float = Lit(1.0)
+        """how far an unyielding neighbour acts as infinite mass (0..1)"""
+        kinetic_friction: Float = Lit(0.0)
+        """Coulomb kinetic coefficient"""
+        static_friction: Float = Lit(0.0)
+        """Coulomb static coefficient"""
+
+    def grids(self) -> dict[str, str]:
+        return {"grid": self.inputs.grid}
+
+    def build(self, ctx) -> Piece:
+        g = ctx.grid(self.inputs.grid)
+        nx, ny, nz = g.dims
+        capped = g.max_per_cell > 0
+        relax, simulate = ctx.input("relaxation_amount"), ctx.input("simulate")
+        upct = ctx.input("unyielding_mass_percentage")
+        muk, mus = ctx.input("kinetic_friction"), ctx.input("static_friction")
+        P, V, Prev = (ctx.attr(n) for n in ("Particles.Position", "Particles.Velocity",
+                                             "Particles.Previous.Position"))
+        radius, mass = ctx.reader("Particles.CollisionRadius"), ctx.reader("Particles.Mass")
+        unyielding, dt = ctx.reader("Particles.Unyielding"), ctx.reader("Engine.DeltaTime")
+        cap = ctx.capacity
+        sx, sprev = ti.Vector.field(3, ti.f32, cap), ti.Vector.field(3, ti.f32, cap)
+        sr, sm, su = ti.field(ti.f32, cap), ti.field(ti.f32, cap), ti.field(ti.i32, cap)
+        contacts, max_overlap = ctx.stat("contacts", ti.i32), ctx.stat("max_overlap", ti.f32)
+
+        @ti.func
+        def reset(_):
+            contacts[None] = 0
+            max_overlap[None] = 0.0
+
+        @ti.func
+        def gather(k):
+            if k < g.start[g.n_cells]:
+                j = g.sorted[k]
+                sx[k], sprev[k] = P[j], Prev[j]
+                sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
+
+        @ti.func
+        def contact(xi, di, ri, mi, ui, k, pct, s_mu, k_mu, offset, count, worst):
+            xj = sx[k]
+            delta = xi - xj
+            d = delta.norm()
+            o = ri + sr[k] - d
+            if d > 1e-5 and o > 1e-5:
+                w = mi / (mi + sm[k])
+                uj = su[k] != 0
+                if uj and not ui:
+                    w += (0.0 - w) * pct
+                elif ui and not uj:
+                    w += (1.0 - w) * pct
+                n = delta / d
+                offset += (1.0 - w) * o * n
+                rel = di - (xj - sprev[k])
+                dt_ = rel - rel.dot(n) * n
+                lt = dt_.norm()
+                if lt > 0.0:
+                    if lt < s_mu * o:
+                        offset -= (1.0 - w) * dt_
+                    else:
+                        offset -= (1.0 - w) * dt_ * ti.min(k_mu * o / lt, 1.0)
+                count += 1
+                worst = ti.max(worst, o)
+            return offset, count, worst
+
+        @ti.func
+        def solve(i):
+            c = g.cell[i]
+            if c >= 0:
+                xi, previ = P[i], Prev[i]
+                ri, mi, ui = radius(i), mass(i), unyielding(i) != 0
+                pct, s_mu, k_mu = upct(i), mus(i), muk(i)
+                di = xi - previ
+                cc = g.unlinear(c)
+                offset = ti.Vector([0.0, 0.0, 0.0])
+                count = 0
+                worst = 0.0
+                x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
+                for dz in ti.static(range(-1, 2)):
+                    for dy in ti.static(range(-1, 2)):
+                        z, y = cc[2] + dz, cc[1] + dy
+                        if 0 <= z and z < nz and 0 <= y and y < ny:
+                            row = (z * ny + y) * nx
+                            if ti.static(capped):
+                                for x in range(x0, x1 + 1):
+                                    s = g.start[row + x]
+                                    for k in range(s, s + g.count[row + x]):
+                                        offset, count, worst = contact(
+                                            xi, di, ri, mi, ui, k, pct, s_mu, k_mu,
+                                            offset, count, worst)
+                            else:
+                                for k in range(g.start[row + x0], g.start[row + x1 + 1]):
+                                    offset, count, worst = contact(
+                                        xi, di, ri, mi, ui, k, pct, s_mu, k_mu,
+                                        offset, count, worst)
+                if count > 0:
+                    ti.atomic_add(contacts[None], count)
+                    ti.atomic_max(max_overlap[None], worst)
+                    if simulate(i):
+                        xi += offset / (count * relax(i))
+                        P[i] = xi
+                        V[i] = (xi - previ) / dt(i)
+                if ui and simulate(i):
+                    V[i] = ti.Vector([0.0, 0.0, 0.0])
+
+        return Piece(body=solve, pre=[Block(reset, 1), Block(gather)])

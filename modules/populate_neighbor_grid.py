@@ -1,0 +1,93 @@
+"""Populate Neighbor Grid: cell lists of a neighbor_grid_3d by counting sort.
+
+Counts per cell (atomic), an exclusive prefix sum, a scatter, then each cell's list
+sorted by particle index so that the order never depends on thread timing. With the
+grid's `max_neighbors_per_cell`, only the first that many (in UniqueID order) stay in
+a cell, as in Niagara; the rest are counted as grid_overflow. A particle outside the
+box, or not finite, is in no cell and is counted as grid_out_of_grid.
+"""
+
+import taichi as ti
+
+from ._base import SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece
+from ._ti import nonfinite_vec
+
+
+class PopulateNeighborGrid(Module):
+    name = "populate_neighbor_grid"
+    stages = frozenset({SIMULATION_STAGE})
+    summary = "build the cell lists of a neighbor_grid_3d"
+    reads = {"Particles.Position": VEC3}
+
+    class Inputs(ModuleInputs):
+        grid: str
+        """name of a neighbor_grid_3d in the emitter's data_interfaces"""
+
+    def grids(self) -> dict[str, str]:
+        return {"grid": self.inputs.grid}
+
+    def build(self, ctx) -> Piece:
+        g = ctx.grid(self.inputs.grid)
+        P = ctx.attr("Particles.Position")
+        n_cells, cap = g.n_cells, g.max_per_cell
+
+        @ti.func
+        def clear_cells(c):
+            g.count[c] = 0
+
+        @ti.func
+        def clear_particle(i):
+            g.cell[i] = -1
+
+        @ti.func
+        def clear_counters(_):
+            g.out_of_grid[None] = 0
+            g.overflow[None] = 0
+
+        @ti.func
+        def bin_particle(i):
+            p = P[i]
+            c = g.coord(p)
+            if nonfinite_vec(p):
+                pass  # the runtime counts and kills it
+            elif g.inside(c):
+                k = g.linear(c)
+                g.cell[i] = k
+                ti.atomic_add(g.count[k], 1)
+            else:
+                ti.atomic_add(g.out_of_grid[None], 1)
+
+        @ti.func
+        def prefix_sum(_):
+            g.start[0] = 0
+            for c in range(n_cells):  # serial: inner loop of a one-thread block
+                g.start[c + 1] = g.start[c] + g.count[c]
+                g.cursor[c] = 0
+
+        @ti.func
+        def scatter(i):
+            k = g.cell[i]
+            if k >= 0:
+                g.sorted[g.start[k] + ti.atomic_add(g.cursor[k], 1)] = i
+
+        @ti.func
+        def sort_cell(c):
+            lo, hi = g.start[c], g.start[c + 1]
+            for a in range(lo + 1, hi):  # insertion sort: cells hold a handful
+                v = g.sorted[a]
+                b = a
+                while b > lo and g.sorted[b - 1] > v:
+                    g.sorted[b] = g.sorted[b - 1]
+                    b -= 1
+                g.sorted[b] = v
+            if ti.static(cap > 0):
+                n = hi - lo
+                if n > cap:
+                    ti.atomic_add(g.overflow[None], n - cap)
+                    g.count[c] = cap
+
+        return Piece(
+            body=bin_particle,
+            pre=[Block(clear_cells, n_cells), Block(clear_particle), Block(clear_counters, 1)],
+            post=[Block(prefix_sum, 1), Block(scatter), Block(sort_cell, n_cells)],
+        )

@@ -1,0 +1,17 @@
+"""Spawn Rate: `spawn_rate` particles per second; the fraction carries to the next frame."""
+
+from ._base import EMITTER_UPDATE, Module, ModuleInputs
+from ._inputs import Float
+
+
+class SpawnRate(Module):
+    name = "spawn_rate"
+    stages = frozenset({EMITTER_UPDATE})
+    summary = "spawn particles continuously (fractional counts carry over)"
+
+    class Inputs(ModuleInputs):
+        spawn_rate: Float
+        """particles per second"""
+
+    def spawn_count(self, ctx) -> float:
+        return max(ctx.host(self.inputs.spawn_rate), 0.0) * ctx.dt

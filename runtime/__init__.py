@@ -1,0 +1,1 @@
+"""Particle storage, neighbour grid, stepping, Rerun recording and the CLI."""

@@ -1,0 +1,50 @@
+"""Taichi initialisation: one place that calls ti.init (never at import time).
+
+`arch`: "cpu", "gpu" (CUDA, Vulkan or Metal; CPU with one warning where none works —
+never ti.gpu, which can segfault probing OpenGL on a machine without a GPU), or a
+Taichi backend name ("cuda", "vulkan", "metal", "x64", "arm64"). Re-initialising with
+other settings invalidates every field made before (Taichi's rule), so a Simulation
+remembers the generation it was built in and refuses to run after a re-init.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+
+import taichi as ti  # noqa: E402
+
+log = logging.getLogger("takifx")
+
+_BY_NAME = {"cuda": "cuda", "vulkan": "vulkan", "metal": "metal", "opengl": "opengl",
+            "x64": "x64", "arm64": "arm64", "cpu": "cpu"}
+_state: dict = {"key": None, "arch": None, "generation": 0}
+
+
+def generation() -> int:
+    return _state["generation"]
+
+
+def init(arch: str = "cpu", cpu_threads: int | None = None) -> str:
+    """Initialise Taichi (once per settings); returns the backend that actually runs."""
+    key = (arch, cpu_threads)
+    if _state["key"] == key:
+        return _state["arch"]
+    if arch == "gpu":
+        want = [ti.cuda, ti.vulkan, ti.metal]
+    elif arch in _BY_NAME:
+        want = getattr(ti, _BY_NAME[arch])
+    else:
+        raise ValueError(f"unknown arch {arch!r}: use cpu, gpu or one of {', '.join(_BY_NAME)}")
+    if _state["key"] is not None:
+        ti.reset()
+    kw = {"cpu_max_num_threads": cpu_threads} if cpu_threads else {}
+    ti.init(arch=want, offline_cache=True, log_level=ti.WARN, default_fp=ti.f32,
+            default_ip=ti.i32, **kw)
+    actual = ti.lang.impl.current_cfg().arch.name
+    if arch == "gpu" and actual in ("x64", "arm64"):
+        log.warning("takifx: no GPU backend available; running on the CPU (%s)", actual)
+    _state.update(key=key, arch=actual, generation=_state["generation"] + 1)
+    return actual

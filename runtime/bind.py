@@ -1,0 +1,369 @@
+"""bind: an EmitterPlan -> Taichi fields and one kernel per stage.
+
+Every stage kernel has the signature (lo, hi, id0): the particle range it runs on
+(the newborns for particle_spawn, all alive otherwise) and the first UniqueID of the
+newborns. Its body is: the modules' `pre` blocks, one parallel loop over [lo, hi)
+calling each module's ti.func in stack order, then the `post` blocks.
+"""
+
+
+from typing import Any, Callable
+
+import taichi as ti
+
+from takifx.graph.plan import EmitterPlan, KernelPlan
+from takifx.modules import ATTRIBUTES, BOOL, ENGINE, FLOAT, INT, VEC3, VEC4, WIDTH, Piece
+from takifx.modules._inputs import ParamBlock, compile_input, field_kind
+from takifx.modules._rng import uniform
+from takifx.modules._ti import nonfinite, nonfinite_vec
+
+from .grid import NeighborGrid3D
+
+
+def new_field(kind: str, n: int):
+    if kind in (VEC3, VEC4):
+        return ti.Vector.field(WIDTH[kind], ti.f32, n)
+    return ti.field(ti.i32 if kind in (INT, BOOL) else ti.f32, n)
+
+
+def default_of(name: str, kind: str) -> Any:
+    a = ATTRIBUTES.get(name)
+    if a is not None:
+        return a.default
+    return {FLOAT: 0.0, INT: 0, BOOL: False, VEC3: (0.0,) * 3, VEC4: (0.0,) * 4}[kind]
+
+
+def constant(kind: str, value: Any) -> Callable:
+    """A ti.func(i) returning a compile-time constant (absent optional attributes)."""
+    if kind in (VEC3, VEC4):
+        vals = tuple(float(x) for x in value)
+
+        @ti.func
+        def vec(i):
+            return ti.Vector(vals, dt=ti.f32)
+        return vec
+    v = int(value) if kind in (INT, BOOL) else float(value)
+
+    @ti.func
+    def scalar(i):
+        return v
+    return scalar
+
+
+class SystemFields:
+    """What every emitter's kernels share: engine values and user parameters."""
+
+    def __init__(self, graph, seed: int):
+        self.engine_f = ti.field(ti.f32, 2)  # time, dt
+        self.engine_i = ti.field(ti.i32, 2)  # frame, seed
+        self.user = ParamBlock()
+        self.user_kinds: dict[str, str] = {}
+        for name, v in graph.user.items():
+            vals = [float(v)] if isinstance(v, (bool, float)) else list(v)
+            self.user.add(vals, "User." + name)
+            self.user_kinds["User." + name] = (BOOL if isinstance(v, bool) else FLOAT
+                                               if isinstance(v, float) else VEC3 if len(v) == 3
+                                               else VEC4)
+        self.user.field = ti.field(ti.f32, max(1, len(self.user.values)))
+        if self.user.values:
+            self.user.field.from_numpy(_f32(self.user.values))
+        self.seed = seed
+        ef, ei = self.engine_f, self.engine_i
+
+        @ti.kernel
+        def set_engine(t: ti.f32, dt: ti.f32, frame: ti.i32, seed: ti.i32):
+            ef[0], ef[1] = t, dt
+            ei[0], ei[1] = frame, seed
+        self.set_engine = set_engine
+
+
+def _f32(values):
+    import numpy as np
+
+    return np.asarray(values, dtype=np.float32)
+
+
+class ModuleContext:
+    """What a module's `build` sees: its inputs compiled, the emitter's fields."""
+
+    def __init__(self, em: "EmitterFields", call, slot: int, stage: str):
+        self.em, self.call, self.slot, self.stage = em, call, slot, stage
+        self._draw = 0
+
+    # storage
+    @property
+    def capacity(self) -> int:
+        return self.em.capacity
+
+    @property
+    def params(self) -> ParamBlock:
+        return self.em.params
+
+    def param(self, values: list[float], path: str) -> int:
+        return self.em.params.add(values, path)
+
+    def attr(self, name: str):
+        return self.em.fields[name]
+
+    def has(self, name: str) -> bool:
+        return name in self.em.fields
+
+    def grid(self, name: str) -> NeighborGrid3D:
+        return self.em.grids[name]
+
+    def stat(self, name: str, dtype) -> Any:
+        f = ti.field(dtype, ())
+        self.em.stat_fields[name] = f
+        return f
+
+    # values
+    def kind_of(self, name: str) -> str | None:
+        return self.em.kind_of(name)
+
+    def reader(self, name: str, kind: str | None = None) -> Callable:
+        return self.em.reader(name, kind)
+
+    def input(self, name: str) -> Callable:
+        model = type(self.call.module.inputs)
+        return compile_input(getattr(self.call.module.inputs, name), field_kind(model, name),
+                             self, f"{self.call.path}.{name}")
+
+    # randomness: keyed by (seed, UniqueID, module slot, draw[, frame outside spawn])
+    def next_draw(self) -> int:
+        self._draw += 1
+        return self._draw - 1
+
+    def uniform(self, draw: int) -> Callable:
+        uid, ei, slot = self.em.fields["Particles.UniqueID"], self.em.system.engine_i, self.slot
+        per_frame = self.stage != "particle_spawn"
+
+        @ti.func
+        def u(i):
+            frame = ei[0] if ti.static(per_frame) else 0
+            return uniform(ei[1], uid[i], slot, draw, frame)
+        return u
+
+
+class EmitterFields:
+    """An emitter's particle storage: one field per attribute, plus bookkeeping."""
+
+    def __init__(self, plan: EmitterPlan, system: SystemFields):
+        self.plan, self.system = plan, system
+        self.capacity = plan.spec.capacity
+        self.kinds = dict(plan.attributes)
+        self.fields = {n: new_field(k, self.capacity) for n, k in self.kinds.items()}
+        self.dead = ti.field(ti.i32, self.capacity)
+        self.nan_count = ti.field(ti.i32, ())
+        self.alive_after = ti.field(ti.i32, ())
+        self.params = ParamBlock()
+        self.stat_fields: dict[str, Any] = {}
+        self.grids = {name: NeighborGrid3D(name, spec, self.capacity)
+                      for name, spec in plan.spec.data_interfaces.items()}
+
+    def kind_of(self, name: str) -> str | None:
+        if name in ENGINE:
+            return ENGINE[name]
+        if name.startswith("User."):
+            return self.system.user_kinds.get(name)
+        return self.kinds.get(name)
+
+    def reader(self, name: str, kind: str | None = None) -> Callable:
+        if name == "Engine.Time" or name == "Engine.DeltaTime":
+            ef, k = self.system.engine_f, 0 if name == "Engine.Time" else 1
+
+            @ti.func
+            def engine(i):
+                return ef[k]
+            return engine
+        if name.startswith("User."):
+            from takifx.modules._inputs import vec_from
+
+            base, n = self.system.user.slots[name]
+            get = vec_from(self.system.user, base, n)
+            if self.system.user_kinds[name] == BOOL:
+                @ti.func
+                def user_b(i):
+                    return get() != 0.0
+                return user_b
+
+            @ti.func
+            def user(i):
+                return get()
+            return user
+        f = self.fields.get(name)
+        if f is None:  # an optional read nobody writes: its default
+            a = ATTRIBUTES[name]
+            return constant(a.kind, a.default)
+        if self.kinds[name] == INT and kind == FLOAT:
+            @ti.func
+            def as_float(i):
+                return ti.cast(f[i], ti.f32)
+            return as_float
+
+        @ti.func
+        def read(i):
+            return f[i]
+        return read
+
+
+def _pieces_for(k: KernelPlan, em: EmitterFields, slot0: int) -> list[Piece]:
+    pieces = []
+    if k.stage == "particle_spawn":
+        pieces.append(_newborn_piece(em))
+    if k.stage == "particle_update" and em.plan.has_age:
+        pieces.append(_age_piece(em))
+    for n, call in enumerate(k.calls):
+        pieces.append(call.module.build(ModuleContext(em, call, slot0 + n, k.stage)))
+    if k.stage == "particle_update":
+        pieces.append(_nan_piece(em))
+    return pieces
+
+
+def _newborn_piece(em: EmitterFields) -> Piece:
+    """Every attribute of a newborn at its default; UniqueID from id0 (in `body` via lo)."""
+    sets = [(em.fields[n], constant(k, default_of(n, k))) for n, k in em.kinds.items()
+            if n != "Particles.UniqueID"]
+    return Piece(body=_setter(sets))
+
+
+def _setter(sets):
+    @ti.func
+    def body(i):
+        for s in ti.static(range(len(sets))):
+            sets[s][0][i] = sets[s][1](i)
+    return body
+
+
+def _age_piece(em: EmitterFields) -> Piece:
+    """Niagara's Particle State: Age += dt, NormalizedAge = Age / Lifetime."""
+    A, L, N = (em.fields[n] for n in ("Particles.Age", "Particles.Lifetime",
+                                       "Particles.NormalizedAge"))
+    ef = em.system.engine_f
+
+    @ti.func
+    def body(i):
+        A[i] += ef[1]
+        N[i] = A[i] / ti.max(L[i], 1e-30)
+    return Piece(body)
+
+
+def _finite_check(em: EmitterFields) -> Callable:
+    vecs = [em.fields[n] for n, k in em.kinds.items() if k in (VEC3, VEC4)]
+    scalars = [em.fields[n] for n, k in em.kinds.items() if k == FLOAT]
+
+    @ti.func
+    def bad(i):
+        b = False
+        for s in ti.static(range(len(vecs))):
+            b = b | nonfinite_vec(vecs[s][i])
+        for s in ti.static(range(len(scalars))):
+            b = b | nonfinite(scalars[s][i])
+        return b
+    return bad
+
+
+def _nan_piece(em: EmitterFields) -> Piece:
+    """A non-finite particle is killed and counted before any neighbour can read it."""
+    bad, dead, nan = _finite_check(em), em.dead, em.nan_count
+
+    @ti.func
+    def body(i):
+        if bad(i):
+            dead[i] = 1
+            ti.atomic_add(nan[None], 1)
+    return Piece(body)
+
+
+def make_stage_kernel(name: str, pieces: list[Piece], em: EmitterFields, spawn: bool):
+    pre = [b for p in pieces for b in p.pre]
+    post = [b for p in pieces for b in p.post]
+    bodies = [p.body for p in pieces if p.body is not None]
+    dead, uid = em.dead, em.fields["Particles.UniqueID"]
+
+    def stage(lo: ti.i32, hi: ti.i32, id0: ti.i32):
+        for b in ti.static(pre):
+            if ti.static(b.extent == "particles"):
+                for i in range(lo, hi):
+                    b.func(i)
+            else:
+                for i in range(b.extent):
+                    b.func(i)
+        if ti.static(len(bodies) > 0):
+            for i in range(lo, hi):
+                if ti.static(spawn):
+                    dead[i] = 0
+                    uid[i] = id0 + i - lo
+                if dead[i] == 0:
+                    for f in ti.static(bodies):
+                        f(i)
+        for b in ti.static(post):
+            if ti.static(b.extent == "particles"):
+                for i in range(lo, hi):
+                    b.func(i)
+            else:
+                for i in range(b.extent):
+                    b.func(i)
+
+    stage.__name__ = stage.__qualname__ = name.replace(".", "__").replace(" ", "_")
+    return ti.kernel(stage)
+
+
+def make_end_of_frame(em: EmitterFields):
+    """(mark, compact): kill aged-out and non-finite particles; stable in-place compaction."""
+    dead, nan, out = em.dead, em.nan_count, em.alive_after
+    bad = _finite_check(em)
+    has_age = em.plan.has_age
+    A = em.fields.get("Particles.Age")
+    L = em.fields.get("Particles.Lifetime")
+    fields = list(em.fields.values())
+
+    @ti.kernel
+    def mark(n: ti.i32) -> ti.i32:
+        died = 0
+        for i in range(n):
+            if dead[i] == 0 and bad(i):
+                dead[i] = 1
+                ti.atomic_add(nan[None], 1)
+            if ti.static(has_age):
+                if A[i] >= L[i]:
+                    dead[i] = 1
+            died += dead[i]
+        return died
+
+    @ti.kernel
+    def compact(n: ti.i32):
+        for _ in range(1):  # one thread: dst <= src, so moving forward in place is safe
+            k = 0
+            for i in range(n):
+                if dead[i] == 0:
+                    if k != i:
+                        for f in ti.static(fields):
+                            f[k] = f[i]
+                    k += 1
+            out[None] = k
+        for i in range(n):
+            dead[i] = 0
+
+    return mark, compact
+
+
+class BoundEmitter:
+    """An emitter ready to step: fields, stage kernels, spawn scripts."""
+
+    def __init__(self, plan: EmitterPlan, system: SystemFields, slot0: int):
+        self.plan = plan
+        self.f = EmitterFields(plan, system)
+        self.kernels: list[tuple[KernelPlan, Any]] = []
+        slot = slot0
+        for k in plan.kernels:
+            pieces = _pieces_for(k, self.f, slot)
+            slot += len(k.calls)
+            kern = make_stage_kernel(k.name, pieces, self.f, k.stage == "particle_spawn")
+            self.kernels.append((k, kern))
+        self.next_slot = slot
+        p = self.f.params
+        p.field = ti.field(ti.f32, max(1, len(p.values)))
+        if p.values:
+            p.field.from_numpy(_f32(p.values))
+        self.mark, self.compact = make_end_of_frame(self.f)
+

@@ -1,0 +1,208 @@
+"""The Python API: Simulation.from_file / from_dict, step, particles, stats.
+
+One frame (DESIGN "Stage order"): engine values; per emitter: spawn scripts decide the
+newborn count (clipped to capacity, the rest counted as spawn_dropped), the spawn
+kernel runs on the newborn range, particle_update on all, each simulation stage its
+`iterations` times, then the end of frame kills aged-out and non-finite particles and
+compacts the rest in UniqueID order.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from takifx.graph import Plan, compile_data, compile_file
+from takifx.graph.load import Locator
+from takifx.modules import BOOL
+from takifx.modules._inputs import Lit, UserRef
+
+from . import backend
+from .bind import BoundEmitter, SystemFields
+
+log = logging.getLogger("takifx")
+
+LOSSES = {
+    "spawn_dropped": "spawns beyond capacity {capacity} were dropped",
+    "grid_out_of_grid": "particles outside the neighbour grid collide with nothing",
+    "grid_overflow": "grid cells over max_neighbors_per_cell left particles out",
+    "nan_count": "particles became NaN/inf and were killed",
+}
+
+
+class _HostCtx:
+    """What an emitter script (spawn count) sees on the host."""
+
+    def __init__(self, graph, t: float, dt: float):
+        self.graph, self.time, self.dt = graph, t, dt
+
+    def host(self, dyn) -> Any:
+        if isinstance(dyn, Lit):
+            return dyn.value
+        if isinstance(dyn, UserRef):
+            return self.graph.user[dyn.name]
+        raise TypeError(dyn)
+
+
+class _Emitter:
+    def __init__(self, bound: BoundEmitter):
+        self.b = bound
+        self.n = 0
+        self.next_id = 0
+        self.carry = [0.0] * len(bound.plan.spawn_scripts)
+        self.frame_stats: dict[str, Any] = {}
+
+
+class Simulation:
+    """A compiled system graph, ready to step. Build with from_file or from_dict."""
+
+    def __init__(self, plan: Plan, arch: str = "cpu", seed: int | None = None,
+                 cpu_threads: int | None = None):
+        self.plan = plan
+        self.graph = plan.graph
+        self.arch = backend.init(arch, cpu_threads)
+        self._generation = backend.generation()
+        self.seed = self.graph.seed if seed is None else int(seed)
+        self.dt = float(self.graph.fixed_dt)
+        self.frame = 0
+        self.time = 0.0
+        self.messages: list[str] = []
+        self._warned: set[tuple[str, str]] = set()
+        t0 = time.perf_counter()
+        self.system = SystemFields(self.graph, self.seed)
+        self._emitters: dict[str, _Emitter] = {}
+        slot = 0
+        for ep in plan.emitters:
+            b = BoundEmitter(ep, self.system, slot)
+            slot = b.next_slot
+            self._emitters[ep.name] = _Emitter(b)
+        self.build_seconds = time.perf_counter() - t0
+        self.compile_seconds: float | None = None  # first step: Taichi compiles the kernels
+
+    # ---- construction ---------------------------------------------------------------
+    @classmethod
+    def from_file(cls, path: str | Path, arch: str = "cpu", seed: int | None = None,
+                  cpu_threads: int | None = None) -> "Simulation":
+        return cls(compile_file(path), arch=arch, seed=seed, cpu_threads=cpu_threads)
+
+    @classmethod
+    def from_dict(cls, data: dict, arch: str = "cpu", seed: int | None = None,
+                  cpu_threads: int | None = None) -> "Simulation":
+        return cls(compile_data(data, Locator(None, {})), arch=arch, seed=seed,
+                   cpu_threads=cpu_threads)
+
+    @property
+    def emitter_names(self) -> list[str]:
+        return list(self._emitters)
+
+    # ---- stepping -------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        if backend.generation() != self._generation:
+            raise RuntimeError("Taichi was re-initialised (another arch or thread count) "
+                               "after this Simulation was built; build it again")
+        for _ in range(n):
+            first = self.compile_seconds is None
+            t0 = time.perf_counter()
+            self._frame()
+            if first:
+                self.compile_seconds = time.perf_counter() - t0
+
+    def _frame(self) -> None:
+        self.system.set_engine(self.time, self.dt, self.frame, self.seed & 0x7FFFFFFF)
+        host = _HostCtx(self.graph, self.time, self.dt)
+        for e in self._emitters.values():
+            self._emitter_frame(e, host)
+        self.time += self.dt
+        self.frame += 1
+
+    def _emitter_frame(self, e: _Emitter, host: _HostCtx) -> None:
+        b, cap = e.b, e.b.plan.spec.capacity
+        ms: dict[str, float] = {}
+        want = 0
+        for k, call in enumerate(b.plan.spawn_scripts):
+            total = e.carry[k] + call.module.spawn_count(host)
+            whole = math.floor(total)
+            e.carry[k] = total - whole
+            want += int(whole)
+        born = min(want, cap - e.n)
+        dropped = want - born
+        b.f.nan_count[None] = 0
+        for kp, kern in b.kernels:
+            t0 = time.perf_counter()
+            if kp.stage == "particle_spawn":
+                if born > 0:
+                    kern(e.n, e.n + born, e.next_id)
+                    e.n += born
+                    e.next_id += born
+            else:
+                for _ in range(kp.iterations):
+                    kern(0, e.n, 0)
+            _sync()
+            ms[kp.label] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        died = int(b.mark(e.n)) if e.n else 0
+        if died:
+            b.compact(e.n)
+            e.n = int(b.f.alive_after[None])
+        ms["end_of_frame"] = (time.perf_counter() - t0) * 1e3
+        s: dict[str, Any] = {"alive": e.n, "spawned": born, "died": died,
+                             "spawn_dropped": dropped, "nan_count": int(b.f.nan_count[None]),
+                             "grid_out_of_grid": 0, "grid_overflow": 0, "contacts": 0,
+                             "max_overlap": 0.0}
+        for g in b.f.grids.values():
+            for key, v in g.counters().items():
+                s[key] += v
+        for key, f in b.f.stat_fields.items():
+            s[key] = f[None] if key != "contacts" else int(f[None])
+        s["max_overlap"] = float(s["max_overlap"])
+        s["ms"] = ms
+        e.frame_stats = s
+        self._warn_losses(b.plan.name, s, cap)
+
+    def _warn_losses(self, name: str, s: dict, capacity: int) -> None:
+        for key, text in LOSSES.items():
+            if s[key] and (name, key) not in self._warned:
+                self._warned.add((name, key))
+                msg = (f"{name}: {s[key]} {key} at frame {self.frame}: "
+                       f"{text.format(capacity=capacity)} (warned once; see stats)")
+                log.warning(msg)
+                self.messages.append(msg)
+
+    # ---- reading --------------------------------------------------------------------
+    def _get(self, name: str) -> _Emitter:
+        try:
+            return self._emitters[name]
+        except KeyError:
+            raise KeyError(f"no emitter {name!r}; emitters: {', '.join(self._emitters)}") from None
+
+    def particles(self, name: str) -> dict[str, np.ndarray]:
+        """Alive particles of emitter `name`, ordered by UniqueID; keys drop 'Particles.'."""
+        e = self._get(name)
+        out = {}
+        for attr, f in e.b.f.fields.items():
+            a = f.to_numpy()[: e.n]
+            if e.b.f.kinds[attr] == BOOL:
+                a = a != 0
+            out[attr.removeprefix("Particles.")] = a
+        order = np.argsort(out["UniqueID"], kind="stable")
+        if np.any(order != np.arange(len(order))):
+            out = {k: v[order] for k, v in out.items()}
+        return out
+
+    def stats(self, name: str) -> dict[str, Any]:
+        """Counters of the last frame for emitter `name` (see README, "Stats")."""
+        return dict(self._get(name).frame_stats)
+
+    def alive(self, name: str) -> int:
+        return self._get(name).n
+
+
+def _sync() -> None:
+    import taichi as ti
+
+    ti.sync()

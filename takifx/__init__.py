@@ -1,0 +1,21 @@
+"""takifx: Niagara-like particle systems as JSON graphs, compiled to fused Taichi kernels."""
+
+import os
+
+os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")  # ti.init would otherwise try the network
+
+from takifx.graph import GraphError, Problem  # noqa: E402
+
+__version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    # Simulation pulls in Taichi; keep `import takifx` light for validate/schema.
+    if name == "Simulation":
+        from takifx.runtime.simulation import Simulation
+
+        return Simulation
+    raise AttributeError(name)
+
+
+__all__ = ["GraphError", "Problem", "Simulation", "__version__"]
