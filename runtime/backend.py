@@ -9,10 +9,14 @@ remembers the generation it was built in and refuses to run after a re-init.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import os
 
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")  # keep stdout clean (schema)
+os.environ.setdefault("TI_LOG_LEVEL", "warn")
 
 import taichi as ti  # noqa: E402
 
@@ -41,8 +45,8 @@ def init(arch: str = "cpu", cpu_threads: int | None = None) -> str:
     if _state["key"] is not None:
         ti.reset()
     kw = {"cpu_max_num_threads": cpu_threads} if cpu_threads else {}
-    ti.init(arch=want, offline_cache=True, log_level=ti.WARN, default_fp=ti.f32,
-            default_ip=ti.i32, **kw)
+    with contextlib.redirect_stdout(io.StringIO()):  # ti.init prints its arch; we report it
+        ti.init(arch=want, offline_cache=True, default_fp=ti.f32, default_ip=ti.i32, **kw)
     actual = ti.lang.impl.current_cfg().arch.name
     if arch == "gpu" and actual in ("x64", "arm64"):
         log.warning("takifx: no GPU backend available; running on the CPU (%s)", actual)

@@ -2,7 +2,9 @@
 
 import os
 
-os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")  # ti.init would otherwise try the network
+os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")  # keep stdout clean (schema)
+os.environ.setdefault("TI_LOG_LEVEL", "warn")  # ti.init would otherwise try the network
 
 from takifx.graph import GraphError, Problem  # noqa: E402
 

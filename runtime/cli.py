@@ -1,0 +1,120 @@
+"""The `takifx` command (DESIGN "CLI"). A graph problem prints its places and exits 2."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from takifx.graph import GraphError, compile_file, describe
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="takifx: particle systems as JSON graphs, compiled to Taichi, shown in Rerun.")
+
+EXIT_GRAPH = 2
+
+
+def _fail(e: GraphError) -> None:
+    for p in e.problems:
+        typer.echo(str(p), err=True)
+    n = len(e.problems)
+    typer.echo(f"{n} problem{'s' if n != 1 else ''}; nothing was run.", err=True)
+    raise typer.Exit(EXIT_GRAPH)
+
+
+def _plan(graph: Path):
+    try:
+        return compile_file(graph)
+    except GraphError as e:
+        _fail(e)
+
+
+@app.command()
+def validate(graph: Path = typer.Argument(..., help="system graph JSON")) -> None:
+    """Check a graph: exit 0, or print every problem with its place and exit 2."""
+    plan = _plan(graph)
+    typer.echo(f"{graph}: ok ({len(plan.emitters)} emitter(s))")
+
+
+@app.command()
+def explain(graph: Path = typer.Argument(..., help="system graph JSON")) -> None:
+    """Print the compiled plan: stages, kernels, attributes, reads and writes."""
+    typer.echo(describe(_plan(graph)))
+
+
+@app.command()
+def schema() -> None:
+    """Print the JSON Schema of the graph format (point "$schema" at it)."""
+    from takifx.graph.schema import json_schema
+
+    typer.echo(json.dumps(json_schema(), indent=2))
+
+
+@app.command()
+def modules() -> None:
+    """List the module library with each module's stages, inputs and defaults."""
+    from takifx.graph.schema import module_table
+
+    typer.echo(module_table())
+
+
+@app.command()
+def run(
+    graph: Path = typer.Argument(..., help="system graph JSON"),
+    frames: int = typer.Option(240, "--frames", min=0, help="frames to simulate"),
+    arch: str = typer.Option("cpu", "--arch", help="cpu, gpu, or a Taichi backend name"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="override the graph's seed"),
+    rrd: Optional[Path] = typer.Option(None, "--rrd", help="write a Rerun recording here"),
+    spawn: bool = typer.Option(False, "--spawn", help="stream to a new native viewer"),
+    connect: Optional[str] = typer.Option(None, "--connect", help="stream to a running viewer"),
+) -> None:
+    """Simulate GRAPH for N frames and record it for Rerun."""
+    from takifx.runtime.preview import Recorder, has_display, open_command
+    from takifx.runtime.simulation import Simulation
+
+    plan = _plan(graph)
+    if spawn and not has_display():
+        typer.echo("--spawn needs a display and none was found; use --rrd OUT.rrd", err=True)
+        raise typer.Exit(1)
+    if rrd is None and not spawn and connect is None:
+        rrd = Path(f"{plan.graph.name}.rrd")
+    sim = Simulation(plan, arch=arch, seed=seed)
+    rec = Recorder(sim, rrd=rrd, spawn=spawn, connect=connect)
+    rec.log_text(f"takifx run {graph} --frames {frames} (arch {sim.arch}, seed {sim.seed})")
+    _loop(sim, rec, frames)
+    rec.close()
+    for name in sim.emitter_names:
+        s = sim.stats(name)
+        typer.echo(f"{name}: alive={s.get('alive', 0)} contacts={s.get('contacts', 0)} "
+                   f"max_overlap={s.get('max_overlap', 0.0):.4g} cm "
+                   f"out_of_grid={s.get('grid_out_of_grid', 0)} nan={s.get('nan_count', 0)}")
+    if rrd is not None:
+        typer.echo(f"wrote {rrd} ({frames} frames, arch {sim.arch}); open it with:\n"
+                   f"  {open_command(rrd)}")
+
+
+def _loop(sim, rec, frames: int) -> None:
+    if sys.stderr.isatty():
+        from rich.progress import Progress
+
+        with Progress(transient=True) as bar:
+            task = bar.add_task("simulating", total=frames)
+            for _ in range(frames):
+                sim.step()
+                rec.log_frame()
+                bar.advance(task)
+        return
+    for _ in range(frames):
+        sim.step()
+        rec.log_frame()
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

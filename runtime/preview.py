@@ -1,0 +1,111 @@
+"""All Rerun logging: a recording of a Simulation (the simulation never imports rerun).
+
+Entity paths (DESIGN "What the viewer shows"):
+    /<system>/<emitter>/particles   Points3D per frame (positions, radii, packed colours)
+    /<system>/graph                 GraphNodes + GraphEdges of the module stacks (static)
+    /<system>/stats/<emitter>/...   Scalars per frame
+    /<system>/log                   TextLog of validation and runtime messages
+Timelines: `frame` (sequence) and `sim_time` (seconds).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+STAT_KEYS = ("alive", "spawned", "died", "spawn_dropped", "grid_out_of_grid", "grid_overflow",
+             "contacts", "max_overlap", "nan_count")
+
+
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def pack_colors(rgba: np.ndarray) -> np.ndarray:
+    """Linear float RGBA (n, 4) -> packed 0xRRGGBBAA uint32, ~3x cheaper to log."""
+    c = (np.clip(rgba, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint32)
+    return (c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | c[:, 3]
+
+
+def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]]]:
+    """(node ids, labels, edges): a node per module call, edges in stack order."""
+    ids, labels, edges = [], [], []
+    for em in plan.emitters:
+        prev = None
+        stacks = [("emitter_update", em.spawn_scripts)] + [(k.label, k.calls) for k in em.kernels]
+        for label, calls in stacks:
+            for n, call in enumerate(calls):
+                node = f"{em.name}/{label}/{n}"
+                ids.append(node)
+                labels.append(f"{em.name}: {call.module.name}\n[{label}]")
+                if prev is not None:
+                    edges.append((prev, node))
+                prev = node
+    return ids, labels, edges
+
+
+class Recorder:
+    """Streams a Simulation to an .rrd file, a spawned viewer or a running one."""
+
+    def __init__(self, sim, rrd: str | Path | None = None, spawn: bool = False,
+                 connect: str | None = None):
+        self.sim = sim
+        self.root = f"/{sim.graph.name}"
+        self.rec = rr.RecordingStream("takifx", recording_id=f"{sim.graph.name}-seed{sim.seed}")
+        if rrd is not None:
+            self.rec.save(str(rrd))
+        elif connect is not None:
+            self.rec.connect_grpc(connect)
+        elif spawn:
+            self.rec.spawn()
+        self._sent_messages = 0
+        self._log_static()
+
+    def _log_static(self) -> None:
+        ids, labels, edges = graph_of(self.sim.plan)
+        self.rec.log(f"{self.root}/graph", rr.GraphNodes(ids, labels=labels), static=True)
+        self.rec.log(f"{self.root}/graph", rr.GraphEdges(edges, graph_type="directed"),
+                     static=True)
+
+    def log_frame(self) -> None:
+        sim, rec = self.sim, self.rec
+        rec.set_time("frame", sequence=sim.frame)
+        rec.set_time("sim_time", duration=sim.time)
+        for name in sim.emitter_names:
+            em = sim.plan.emitters[sim.emitter_names.index(name)]
+            p = sim.particles(name)
+            n = len(p["UniqueID"])
+            for r in em.spec.renderers[:1] or [None]:
+                radius = getattr(r, "radius", 1.0)
+                color = getattr(r, "color", "Particles.Color")
+                radii = (p[radius.removeprefix("Particles.")] if isinstance(radius, str)
+                         else np.full(n, float(radius), np.float32))
+                key = color.removeprefix("Particles.")
+                colors = pack_colors(p[key]) if key in p else np.full(n, 0xFFFFFFFF, np.uint32)
+                rec.log(f"{self.root}/{name}/particles",
+                        rr.Points3D(p["Position"], radii=radii, colors=colors))
+            s = sim.stats(name)
+            for key in STAT_KEYS:
+                rec.log(f"{self.root}/stats/{name}/{key}", rr.Scalars(float(s.get(key, 0))))
+            for stage, ms in s.get("ms", {}).items():
+                rec.log(f"{self.root}/stats/{name}/ms/{rr.escape_entity_path_part(stage)}",
+                        rr.Scalars(ms))
+        for msg in sim.messages[self._sent_messages:]:
+            rec.log(f"{self.root}/log", rr.TextLog(msg, level="WARN"))
+        self._sent_messages = len(sim.messages)
+
+    def log_text(self, text: str, level: str = "INFO") -> None:
+        self.rec.log(f"{self.root}/log", rr.TextLog(text, level=level))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def open_command(rrd: str | Path) -> str:
+    exe = "rerun" if shutil.which("rerun") else "python -m rerun"
+    return f"{exe} {rrd}"
