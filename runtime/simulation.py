@@ -19,11 +19,11 @@ import numpy as np
 
 from takifx.graph import Plan, compile_data, compile_file
 from takifx.graph.load import Locator
-from takifx.modules import BOOL
+from takifx.modules import BOOL, WIDTH
 from takifx.modules._inputs import Lit, UserRef
 
 from . import backend
-from .bind import BoundEmitter, SystemFields
+from .bind import BoundEmitter, SystemFields, default_of
 
 log = logging.getLogger("takifx")
 
@@ -193,6 +193,43 @@ class Simulation:
         if np.any(order != np.arange(len(order))):
             out = {k: v[order] for k, v in out.items()}
         return out
+
+    def set_particles(self, name: str, values: dict[str, np.ndarray]) -> None:
+        """Replace emitter `name`'s particles: n = the arrays' length; attributes not given
+        take their defaults, UniqueID defaults to 0..n-1. Keys may drop 'Particles.'."""
+        e = self._get(name)
+        f = e.b.f
+        full = {k if k.startswith("Particles.") else "Particles." + k: np.asarray(v)
+                for k, v in values.items()}
+        unknown = sorted(set(full) - set(f.fields))
+        if unknown:
+            raise KeyError(f"emitter {name!r} has no attribute(s) {', '.join(unknown)}")
+        n = len(next(iter(full.values()))) if full else 0
+        if n > f.capacity:
+            raise ValueError(f"{n} particles exceed capacity {f.capacity}")
+        full.setdefault("Particles.UniqueID", np.arange(n))
+        for attr, field in f.fields.items():
+            kind = f.kinds[attr]
+            arr = np.asarray(full[attr]) if attr in full else np.broadcast_to(
+                np.asarray(default_of(attr, kind), dtype=np.float64), (n, WIDTH[kind]) if
+                WIDTH[kind] > 1 else (n,))
+            if arr.shape[0] != n:
+                raise ValueError(f"{attr}: {arr.shape[0]} values for {n} particles")
+            host = field.to_numpy()
+            host[:n] = arr.astype(host.dtype)
+            field.from_numpy(host)
+        f.dead.fill(0)
+        e.n = n
+        e.next_id = int(full["Particles.UniqueID"].max()) + 1 if n else 0
+
+    def grid_cells(self, name: str, grid: str) -> dict[str, np.ndarray]:
+        """The cell lists of data interface `grid` as last populated: `cell` (per particle,
+        -1 if none), `start`/`count` (per cell) and `sorted` (particle indices)."""
+        g = self._get(name).b.f.grids[grid]
+        n = self._get(name).n
+        start = g.start.to_numpy()
+        return {"cell": g.cell.to_numpy()[:n], "start": start[:-1], "count": g.count.to_numpy(),
+                "sorted": g.sorted.to_numpy()[: start[-1]]}
 
     def stats(self, name: str) -> dict[str, Any]:
         """Counters of the last frame for emitter `name` (see README, "Stats")."""

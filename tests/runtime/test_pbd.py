@@ -1,0 +1,120 @@
+"""pbd_particle_collision: one frame against a brute-force numpy implementation of DESIGN."""
+
+import numpy as np
+import pytest
+import reference as ref
+from conftest import system
+
+import takifx
+
+DT = 1.0 / 60.0
+GRID = {"type": "neighbor_grid_3d", "num_cells": [10, 10, 10], "world_bbox_size": [200, 200, 200],
+        "center": [0, 0, 0]}
+
+
+def pbd_graph(iterations=4, **pbd):
+    return system({
+        "capacity": 128,
+        "particle_spawn": [{"module": "set_parameters", "values": {
+            "Particles.Position": [0, 0, 0], "Particles.CollisionRadius": 1.0, "Particles.Mass": 1.0,
+            "Particles.Unyielding": False, "Particles.Velocity": [0, 0, 0]}}],
+        "particle_update": [{"module": "solve_forces_and_velocity"}],
+        "simulation_stages": [
+            {"name": "grid", "modules": [{"module": "populate_neighbor_grid", "grid": "G"}]},
+            {"name": "pbd", "iterations": iterations,
+             "modules": [{"module": "pbd_particle_collision", "grid": "G", **pbd}]}],
+        "data_interfaces": {"G": GRID},
+    }, fixed_dt=DT)
+
+
+def random_state(n=70, seed=0, box=45.0):
+    rng = np.random.default_rng(seed)
+    return {
+        "Position": rng.uniform(-box / 2, box / 2, (n, 3)),
+        "Velocity": rng.uniform(-150, 150, (n, 3)),
+        "CollisionRadius": rng.uniform(3.0, 6.0, n),
+        "Mass": rng.uniform(1.0, 3.0, n),
+        "Unyielding": rng.random(n) < 0.3,
+    }
+
+
+def reference_frame(st, iterations=4, relax=1.0, upct=1.0, mus=0.0, muk=0.0, simulate=True):
+    f32 = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
+    x0, v0 = f32(st["Position"]), f32(st["Velocity"])
+    r, m, u = f32(st["CollisionRadius"]), f32(st["Mass"]), st["Unyielding"]
+    prev, v, x = ref.solve_forces(x0, v0, np.zeros_like(x0), m, np.zeros(len(m)), DT)
+    in_grid = ref.grid_cells(x, GRID["num_cells"], GRID["world_bbox_size"], GRID["center"]) >= 0
+    for _ in range(iterations):
+        x, v, contacts, worst = ref.pbd_iteration(x, prev, r, m, u, DT, in_grid, relax, upct,
+                                                  mus, muk, simulate, v)
+    return x, v, contacts, worst
+
+
+CASES = [
+    dict(),
+    dict(static_friction=0.3, kinetic_friction=0.2),
+    dict(static_friction=0.9, kinetic_friction=0.6, unyielding_mass_percentage=0.5),
+    dict(relaxation_amount=1.5, kinetic_friction=0.4),
+    dict(simulate=False),
+]
+
+
+@pytest.mark.parametrize("inputs", CASES, ids=[str(c) or "seed" for c in CASES])
+def test_one_frame_matches_brute_force(inputs):
+    st = random_state(seed=len(str(inputs)))
+    sim = takifx.Simulation.from_dict(pbd_graph(**inputs))
+    sim.set_particles("E", st)
+    sim.step(1)
+    p = sim.particles("E")
+    x, v, contacts, worst = reference_frame(
+        st, relax=inputs.get("relaxation_amount", 1.0),
+        upct=inputs.get("unyielding_mass_percentage", 1.0),
+        mus=inputs.get("static_friction", 0.0), muk=inputs.get("kinetic_friction", 0.0),
+        simulate=inputs.get("simulate", True))
+    assert contacts > 20, "the state must have many contacts to test anything"
+    assert np.abs(p["Position"] - x).max() <= 1e-4
+    assert np.abs(p["Velocity"] - v).max() <= 1e-4 / DT
+    s = sim.stats("E")
+    assert s["contacts"] == contacts
+    assert s["max_overlap"] == pytest.approx(worst, abs=1e-4)
+
+
+def test_friction_is_not_inert():
+    st = random_state(seed=3)
+    out = []
+    for mu in (0.0, 0.5):
+        sim = takifx.Simulation.from_dict(pbd_graph(static_friction=mu, kinetic_friction=mu))
+        sim.set_particles("E", st)
+        sim.step(1)
+        out.append(sim.particles("E")["Position"])
+    assert np.abs(out[0] - out[1]).max() > 1e-2
+
+
+def test_unyielding_particles_do_not_move_and_have_zero_velocity():
+    st = random_state(seed=5)
+    st["Velocity"][:] = 0.0
+    sim = takifx.Simulation.from_dict(pbd_graph())
+    sim.set_particles("E", st)
+    sim.step(1)
+    p = sim.particles("E")
+    u = st["Unyielding"].copy()
+    # Two unyielding spheres push each other by plain mass weighting: leave those out.
+    x, r = st["Position"], st["CollisionRadius"]
+    d = np.linalg.norm(x[:, None] - x[None], axis=2)
+    touch = (d < r[:, None] + r[None]) & (d > 0)
+    alone = u & ~np.any(touch & u[None, :], axis=1)
+    assert alone.sum() >= 5
+    assert np.abs(p["Position"][alone] - x[alone]).max() < 1e-4
+    assert np.all(p["Velocity"][u] == 0.0)
+    assert np.abs(p["Position"][~u] - st["Position"][~u]).max() > 0.1
+
+
+def test_overlap_shrinks_over_frames():
+    sim = takifx.Simulation.from_file("assets/pbd_basic.json")
+    sim.step(30)
+    early = sim.stats("Spheres")["max_overlap"]
+    sim.step(210)
+    late = sim.stats("Spheres")["max_overlap"]
+    r = sim.particles("Spheres")["CollisionRadius"].min()
+    assert late < 0.05 * r
+    assert late <= early
