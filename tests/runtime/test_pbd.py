@@ -110,11 +110,15 @@ def test_unyielding_particles_do_not_move_and_have_zero_velocity():
 
 
 def test_overlap_shrinks_over_frames():
+    # Spawned overlapping: the first frame's last iteration still sees deep overlaps;
+    # once drawn together and settled, what is left is a small fraction of a radius.
     sim = takifx.Simulation.from_file("assets/pbd_basic.json")
-    sim.step(30)
-    early = sim.stats("Spheres")["max_overlap"]
-    sim.step(210)
-    late = sim.stats("Spheres")["max_overlap"]
+    sim.step(1)
+    first = sim.stats("Spheres")["max_overlap"]
+    late = []
+    for _ in range(239):
+        sim.step(1)
+        late.append(sim.stats("Spheres")["max_overlap"])
     r = sim.particles("Spheres")["CollisionRadius"].min()
-    assert late < 0.05 * r
-    assert late <= early
+    assert first > 0.1 * r
+    assert max(late[-60:]) < 0.05 * r
