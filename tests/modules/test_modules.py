@@ -1,0 +1,229 @@
+"""Each module against a small numpy reference (float64, from DESIGN's formulas)."""
+
+import math
+
+import numpy as np
+import pytest
+import reference as ref
+from conftest import system
+
+import takifx
+from takifx.modules._rng import np_uniform
+
+DT = 1.0 / 60.0
+SEED = 7
+
+
+def spawn_graph(spawn, n=20, update=(), **em):
+    em.setdefault("capacity", max(64, n))
+    return system({"emitter_update": [{"module": "spawn_burst_instantaneous", "count": n}],
+                   "particle_spawn": list(spawn), "particle_update": list(update), **em})
+
+
+def run(graph, frames=1, state=None):
+    sim = takifx.Simulation.from_dict(graph)
+    if state is not None:
+        sim.set_particles("E", state)
+    sim.step(frames)
+    return sim, sim.particles("E")
+
+
+def u(slot, draw, n, frame=0):
+    return np_uniform(SEED, np.arange(n), slot, draw, frame).astype(np.float64)
+
+
+def test_uniform_twin_matches_taichi():
+    _, p = run(spawn_graph([{"module": "set_parameters", "values": {
+        "Particles.Mass": {"random_range": [0.0, 1.0]}}}], n=50))
+    assert np.array_equal(p["Mass"], u(0, 0, 50).astype(np.float32))
+    assert len(np.unique(p["Mass"])) == 50
+
+
+def test_initialize_particle():
+    sim, p = run(spawn_graph([{"module": "initialize_particle", "mass": {"random_range": [1, 3]},
+                               "lifetime": 2.5, "color": [0.1, 0.2, 0.3, 0.4],
+                               "scale": [1, 2, 3]}]))
+    assert np.allclose(p["Mass"], 1 + 2 * u(0, 0, 20), atol=1e-6)
+    assert np.all(p["Lifetime"] == np.float32(2.5))
+    assert np.allclose(p["Color"], [0.1, 0.2, 0.3, 0.4])
+    assert np.allclose(p["Scale"], [1, 2, 3])
+    assert np.allclose(p["Age"], DT)  # particle state ran once
+    assert np.allclose(p["NormalizedAge"], DT / 2.5)
+
+
+def test_sphere_location_volume_and_surface():
+    for surface in (False, True):
+        _, p = run(spawn_graph([{"module": "sphere_location", "radius": 30.0,
+                                 "center": [1, 2, 3], "surface_only": surface}], n=200))
+        z = 1 - 2 * u(0, 0, 200)
+        phi = 2 * math.pi * u(0, 1, 200)
+        s = np.sqrt(1 - z * z)
+        r = np.full(200, 30.0) if surface else 30.0 * np.cbrt(u(0, 2, 200))
+        want = np.array([1, 2, 3]) + r[:, None] * np.stack([s * np.cos(phi), s * np.sin(phi), z], 1)
+        assert np.abs(p["Position"] - want).max() < 1e-3
+
+
+def test_box_location():
+    _, p = run(spawn_graph([{"module": "box_location", "size": [10, 20, 30], "center": [5, 0, 0]}]))
+    want = np.array([5, 0, 0]) + (np.stack([u(0, k, 20) for k in range(3)], 1) - 0.5) * [10, 20, 30]
+    assert np.abs(p["Position"] - want).max() < 1e-4
+
+
+def test_add_velocity_spawn_and_update():
+    _, p = run(spawn_graph([{"module": "add_velocity", "velocity": [1, 2, 3]}],
+                           update=[{"module": "add_velocity", "velocity": [0, 0, 10]}]), frames=3)
+    assert np.allclose(p["Velocity"], [1, 2, 33])
+
+
+def test_calculate_size_and_rotational_inertia_by_mass():
+    _, p = run(spawn_graph([{"module": "initialize_particle", "mass": {"random_range": [1, 3]}},
+                            {"module": "calculate_size_and_rotational_inertia_by_mass",
+                             "density": 0.002, "mesh_dimensions": [2, 4, 8]}]))
+    m = p["Mass"].astype(np.float64)
+    r = np.cbrt(3 * m / (4 * math.pi * 0.002))
+    assert np.allclose(p["Scale"], 2 * r[:, None] / [2, 4, 8], rtol=1e-5)
+    assert np.allclose(p["RotationalInertia"], 0.4 * m * r * r, rtol=1e-5)
+
+
+def test_calculate_particle_radius_methods():
+    for method, f in (("minimum_axis", np.min), ("maximum_axis", np.max),
+                      ("average_axis", np.mean)):
+        _, p = run(spawn_graph(
+            [{"module": "initialize_particle", "scale": {"random_range": [[1, 1, 1], [2, 3, 4]]}}],
+            update=[{"module": "set_parameters", "values": {"Particles.CollisionRadius": {
+                "calculate_particle_radius": {"method": method, "mesh_dimensions": [2, 3, 4]}}}}]))
+        want = 0.5 * f(p["Scale"].astype(np.float64) * [2, 3, 4], axis=1)
+        assert np.allclose(p["CollisionRadius"], want, rtol=1e-5)
+
+
+def state(n=30, seed=0):
+    rng = np.random.default_rng(seed)
+    return {"Position": rng.uniform(-200, 200, (n, 3)), "Velocity": rng.uniform(-50, 50, (n, 3)),
+            "Mass": rng.uniform(1, 3, n)}
+
+
+def force_graph(update):
+    return system({"particle_spawn": [{"module": "set_parameters", "values": {
+        "Particles.Position": [0, 0, 0], "Particles.Velocity": [0, 0, 0], "Particles.Mass": 1.0}}],
+        "particle_update": update})
+
+
+def f64(a):
+    return np.asarray(a, np.float32).astype(np.float64)
+
+
+@pytest.mark.parametrize("falloff", [0.0, 2.0])
+def test_point_attraction_gravity_drag_and_solve(falloff):
+    st = state()
+    sim, p = run(force_graph([
+        {"module": "gravity_force", "gravity": [0, 0, -980]},
+        {"module": "point_attraction_force", "strength": 300, "position": [10, 0, 0],
+         "radius": 250, "falloff_exponent": falloff},
+        {"module": "drag", "drag": 3.0},
+        {"module": "solve_forces_and_velocity", "speed_limit": 60.0}]), state=st)
+    x, v, m = f64(st["Position"]), f64(st["Velocity"]), f64(st["Mass"])
+    delta = np.array([10, 0, 0]) - x
+    d = np.linalg.norm(delta, axis=1)
+    inside = (d > 1e-4) & (d < 250)
+    att = np.where(inside[:, None], 300 * delta / d[:, None] * ((1 - d / 250) ** falloff)[:, None], 0)
+    force = np.array([0, 0, -980]) * m[:, None] + att
+    prev, v1, x1 = ref.solve_forces(x, v, force, m, np.full(len(m), 3.0), DT, speed_limit=60.0)
+    assert np.abs(p["Previous.Position"] - prev).max() < 1e-4
+    assert np.abs(p["Velocity"] - v1).max() < 1e-3
+    assert np.abs(p["Position"] - x1).max() < 1e-4
+    assert np.all(p["PhysicsForce"] == 0) and np.all(p["PhysicsDrag"] == 0)  # cleared
+    assert (np.linalg.norm(v1, axis=1) >= 59.99).any()  # the limit was exercised
+
+
+def collision_reference(x, v, r, normal, point, e, mus, muk):
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    x, v = x.copy(), v.copy()
+    for i in range(len(x)):
+        depth = r[i] - (x[i] - point).dot(n)
+        if depth > 0:
+            x[i] += depth * n
+            vn = v[i].dot(n)
+            if vn < 0:
+                vt = v[i] - vn * n
+                dvn = -(1 + e) * vn
+                st = np.linalg.norm(vt)
+                vt_new = np.zeros(3) if st < mus * dvn else vt * max(1 - muk * dvn / st, 0) if st > 0 else vt
+                v[i] = vt_new - e * vn * n
+                x[i] += (vt_new - vt) * DT
+    return x, v
+
+
+@pytest.mark.parametrize("e,mus,muk", [(0.0, 0.0, 0.0), (0.5, 0.2, 0.1), (0.0, 0.9, 0.5)])
+def test_collision_against_plane(e, mus, muk):
+    rng = np.random.default_rng(4)
+    n = 40
+    st = {"Position": np.c_[rng.uniform(-50, 50, (n, 2)), rng.uniform(-3, 6, n)],
+          "Velocity": np.c_[rng.uniform(-300, 300, (n, 2)), rng.uniform(-300, 50, n)],
+          "CollisionRadius": rng.uniform(1, 4, n)}
+    g = system({"particle_spawn": [{"module": "set_parameters", "values": {
+        "Particles.Position": [0, 0, 0], "Particles.Velocity": [0, 0, 0],
+        "Particles.CollisionRadius": 1.0}}],
+        "particle_update": [{"module": "collision", "planes": [{"normal": [0, 0.2, 1], "point": [0, 0, 1]}],
+                             "restitution": e, "static_friction": mus, "kinetic_friction": muk}]})
+    _, p = run(g, state=st)
+    x, v = collision_reference(f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"]),
+                               [0, 0.2, 1], np.array([0, 0, 1.0]), e, mus, muk)
+    assert np.abs(p["Position"] - x).max() < 1e-4
+    assert np.abs(p["Velocity"] - v).max() < 1e-3
+
+
+def test_spawn_burst_time_and_rate_carry():
+    g = system({"emitter_update": [{"module": "spawn_burst_instantaneous", "count": 5,
+                                    "spawn_time": 0.04},
+                                   {"module": "spawn_rate", "spawn_rate": 30.0}],
+                "particle_spawn": [{"module": "initialize_particle", "lifetime": 100}]})
+    sim = takifx.Simulation.from_dict(g)
+    born = []
+    for _ in range(10):
+        sim.step()
+        born.append(sim.stats("E")["spawned"])
+    rate = [math.floor(30 * DT * (k + 1) + 1e-9) - math.floor(30 * DT * k + 1e-9) for k in range(10)]
+    assert born == [r + (5 if k == 2 else 0) for k, r in enumerate(rate)]
+    assert sim.alive("E") == sum(born)
+    assert list(sim.particles("E")["UniqueID"]) == list(range(sum(born)))
+
+
+def test_user_attribute_curve_and_expr_inputs():
+    g = spawn_graph([{"module": "initialize_particle", "lifetime": 1.0,
+                      "mass": {"expr": "2.0 * User.K + Particles.UniqueID"}}],
+                    update=[{"module": "set_parameters", "values": {
+                        "Particles.CollisionRadius": {"curve": [[0, 1], [0.5, 3], [1, 5]]},
+                        "Particles.Color": {"curve": [[0, [1, 0, 0, 1]], [1, [0, 0, 1, 1]]]},
+                        "Particles.RotationalInertia": {"attribute": "Particles.Mass"},
+                        "Particles.Unyielding": {"expr": "Particles.Mass > 7 and not false"}}}],
+                    n=10)
+    g["user"] = {"K": 2.0}
+    sim, p = run(g, frames=15)
+    t = 15 * DT
+    assert np.allclose(p["Mass"], 4.0 + np.arange(10))
+    assert np.allclose(p["CollisionRadius"], np.interp(t, [0, 0.5, 1], [1, 3, 5]), atol=1e-5)
+    assert np.allclose(p["Color"], [1 - t, 0, t, 1], atol=1e-5)
+    assert np.array_equal(p["RotationalInertia"], p["Mass"])
+    assert np.array_equal(p["Unyielding"], p["Mass"] > 7)
+
+
+def test_random_chance_and_update_stage_randomness():
+    g = spawn_graph([{"module": "set_parameters", "values": {
+        "Particles.Unyielding": {"random_chance": 0.3}}}],
+        update=[{"module": "set_parameters", "values": {
+            "Particles.Mass": {"random_range": [0.0, 1.0]}}}], n=400)
+    sim, p = run(g, frames=2)
+    assert np.array_equal(p["Unyielding"], u(0, 0, 400) < np.float32(0.3))
+    # update-stage draws change every frame (frame 1 was the second frame)
+    assert np.array_equal(p["Mass"], u(1, 0, 400, frame=1).astype(np.float32))
+
+
+def test_random_cone():
+    g = spawn_graph([{"module": "add_velocity", "velocity": {"random_cone": {
+        "axis": [0, 0, 2], "angle": 20, "speed": [100, 200]}}}], n=300)
+    _, p = run(g)
+    v = p["Velocity"].astype(np.float64)
+    s = np.linalg.norm(v, axis=1)
+    assert np.allclose(s, 100 + 100 * u(0, 2, 300), rtol=1e-4)
+    cos = v[:, 2] / s
+    assert np.allclose(cos, 1 - u(0, 0, 300) * (1 - math.cos(math.radians(20))), atol=1e-5)
