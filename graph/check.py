@@ -39,14 +39,22 @@ def all_calls(calls: dict[str, Any]) -> list:
 
 
 def check(graph: SystemGraph, emitter_calls: list[dict[str, Any]], where: Locator) -> list[Problem]:
-    problems: list[Problem] = []
-    users = user_kinds(graph)
-    for e, (em, calls) in enumerate(zip(graph.emitters, emitter_calls)):
-        problems += _check_emitter(e, em, calls, users, where)
+    problems = check_emitters(list(enumerate(graph.emitters)), emitter_calls, user_kinds(graph),
+                              where)
     names = [em.name for em in graph.emitters]
     for e, n in enumerate(names):
         if names.index(n) != e:
             problems.append(where.problem(("emitters", e, "name"), f"emitter name {n!r} is used twice"))
+    return problems
+
+
+def check_emitters(emitters: list[tuple[int, Any]], emitter_calls: list[dict[str, Any]],
+                   users: dict[str, str], where: Locator) -> list[Problem]:
+    """Check the given (index, Emitter) pairs; also used on the valid parts of a graph
+    that failed elsewhere, so that one run reports every problem."""
+    problems: list[Problem] = []
+    for e, em in emitters:
+        problems += _check_emitter(e, em, emitter_calls[e], users, where)
     return problems
 
 
@@ -147,7 +155,8 @@ def _check_emitter(e: int, em, calls, users, where: Locator) -> list[Problem]:
                 report(call.loc + ("module",), f"{m.name} reads {attr} as {kind}, "
                        f"but it is a {kind_of(attr)}")
         for sub, kind, dyn in m.input_refs():
-            reads, errs = references(dyn, kind, kind_of)
+            known = (*ATTRIBUTES, *written, *ENGINE, *users)
+            reads, errs = references(dyn, kind, kind_of, known)
             missing = [r for r in reads if kind_of(r) is None]
             for r in sorted(missing):
                 explain_missing(call.loc + sub, r)

@@ -125,6 +125,12 @@ def pydantic_problems(e: ValidationError, root: type, where: Locator, prefix: tu
         loc = tuple(err["loc"])
         msg, at_key = plain_message(root, loc, err["msg"], err["type"], err.get("ctx"))
         out.append(where.problem(prefix + loc, msg, at_key))
+    # "unknown key 'emiters'; did you mean 'emitters'?" already says what is missing.
+    suggested = {(p.path.rsplit(".", 1)[0] if "." in p.path else "", p.message.split("'")[-2])
+                 for p in out if "did you mean" in p.message}
+    out = [p for p in out if not (p.message.startswith("missing required key") and
+                                  (p.path.rsplit(".", 1)[0] if "." in p.path else "",
+                                   p.path.rsplit(".", 1)[-1]) in suggested)]
     seen, unique = set(), []
     for p in out:
         if (p.path, p.message) not in seen:

@@ -111,8 +111,7 @@ def parse(raw: Any, kind: str) -> Dyn:
         return Lit(lit)
     if not isinstance(raw, dict):
         _fail(f"expected {KIND_WORDS[kind]} or a dynamic input "
-              f"({', '.join('{' + repr(k)[1:-1] + ': ...}' for k in DYNAMIC_KEYS)}), "
-              f"got {_show(raw)}")
+              f"({', '.join('{' + k + ': ...}' for k in _keys_for(kind))}), got {_show(raw)}")
     keys = set(raw)
     if keys == {"curve", "of"} or keys == {"curve"}:
         return _parse_curve(raw, kind)
@@ -158,6 +157,12 @@ def parse(raw: Any, kind: str) -> Dyn:
     close = difflib.get_close_matches(key, known, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else f" (known: {', '.join(known)})"
     _fail(f"unknown dynamic input {key!r}{hint}")
+
+
+def _keys_for(kind: str) -> list[str]:
+    skip = {BOOL: {"random_range", "curve"}, INT: {"random_range", "random_chance", "curve"}}.get(
+        kind, {"random_chance"})
+    return [k for k in DYNAMIC_KEYS if k not in skip]
 
 
 def _parse_curve(raw: dict, kind: str) -> Curve:
@@ -270,11 +275,12 @@ class Helper:
 
 # ---- dataflow and type checks -----------------------------------------------------
 
-def references(dyn: Dyn, kind: str, kind_of: Callable[[str], str | None]
-               ) -> tuple[set[str], list[str]]:
+def references(dyn: Dyn, kind: str, kind_of: Callable[[str], str | None],
+               known: tuple[str, ...] = ()) -> tuple[set[str], list[str]]:
     """(attribute/engine/user names read, problems) for an input of `kind`.
 
-    `kind_of(name)` gives the kind of a readable name, or None when unknown.
+    `kind_of(name)` gives the kind of a readable name, or None when unknown; `known`
+    are the names offered as did-you-mean.
     """
     if isinstance(dyn, AttrRef):
         k = kind_of(dyn.name)
@@ -302,7 +308,7 @@ def references(dyn: Dyn, kind: str, kind_of: Callable[[str], str | None]
         def resolve(name):
             k = kind_of(name)
             if k is None:
-                raise _expr.ExprError(f"unknown name {name!r}")
+                raise _expr.unknown_name(name, known)
             return k, None
         try:
             c = _expr.compile_tree(dyn.tree, resolve, build=False)

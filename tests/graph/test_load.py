@@ -1,0 +1,134 @@
+"""The loader: every bad graph yields its messages with places; CLI exit code 2."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from conftest import ASSETS, ROOT, load_asset, system
+
+import takifx
+from takifx.graph import GraphError, compile_data, compile_file
+
+BAD = ROOT / "tests" / "bad_graphs"
+EXPECTED = json.loads((BAD / "expected.json").read_text())
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_bad_graph_problems(name):
+    with pytest.raises(GraphError) as e:
+        compile_file(BAD / f"{name}.json")
+    got = [(p.path, p.message, p.line) for p in e.value.problems]
+    want = EXPECTED[name]
+    assert len(got) == len(want), got
+    for (path, msg, line), (wpath, wmsg, wline) in zip(got, want):
+        assert path == wpath
+        assert wmsg in msg
+        assert line == wline
+    for p in e.value.problems:
+        assert p.file.endswith(f"{name}.json") and p.column >= 1
+
+
+def test_every_bad_graph_has_expectations():
+    assert sorted(p.stem for p in BAD.glob("*.json") if p.stem != "expected") == sorted(EXPECTED)
+
+
+def test_validate_cli_exit_codes():
+    bad = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "validate",
+                          str(BAD / "misspelt_module.json")], capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert "Traceback" not in bad.stderr
+    assert "misspelt_module.json:74:21: emitters[0].particle_update[1].module: unknown module" \
+        in bad.stderr
+    good = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "validate",
+                           str(ASSETS / "pbd_basic.json")], capture_output=True, text=True)
+    assert good.returncode == 0, good.stderr
+
+
+def test_from_dict_raises_graph_error_and_nothing_runs():
+    g = system({"particle_spawn": [{"module": "initialize_particle", "mass": "heavy"}]})
+    with pytest.raises(takifx.GraphError) as e:
+        takifx.Simulation.from_dict(g)
+    assert e.value.problems[0].path == "emitters[0].particle_spawn[0].mass"
+
+
+def test_schema_key_accepted_and_schema_describes_modules():
+    from takifx.graph.schema import json_schema
+
+    data = load_asset("pbd_basic.json")
+    assert "$schema" in data
+    compile_data(data)
+    s = json_schema()
+    names = {d["title"] for k, d in s["$defs"].items() if k.startswith("module.")}
+    assert {"pbd_particle_collision", "populate_neighbor_grid", "collision"} <= names
+    pbd = s["$defs"]["module.pbd_particle_collision"]["properties"]
+    assert "static_friction" in pbd and pbd["static_friction"]["description"]
+
+
+def test_schema_validates_the_shipped_assets():
+    jsonschema = pytest.importorskip("jsonschema", reason="jsonschema not installed")
+    from takifx.graph.schema import json_schema
+
+    s = json_schema()
+    for path in ASSETS.glob("*.json"):
+        jsonschema.validate(json.loads(path.read_text()), s)
+
+
+@pytest.mark.parametrize("bad,fragment", [
+    ({"user": {"K": "x"}}, "a user parameter is a number"),
+    ({"fixed_dt": 0}, "greater than 0"),
+    ({"emitters": []}, "at least 1 item"),
+])
+def test_top_level_problems(bad, fragment):
+    g = {**system({}), **bad}
+    with pytest.raises(GraphError) as e:
+        compile_data(g)
+    assert any(fragment in p.message for p in e.value.problems), e.value.problems
+
+
+@pytest.mark.parametrize("call,fragment", [
+    ({"module": "set_parameters", "values": {"Particles.Colr": [1, 0, 0, 1]}},
+     "did you mean 'Particles.Color'"),
+    ({"module": "set_parameters", "values": {"Particles.Mass": {"random_rnge": [1, 2]}}},
+     "unknown dynamic input 'random_rnge'; did you mean 'random_range'?"),
+    ({"module": "set_parameters", "values": {"Particles.Mass": {"expr": "Particles.Mas * 2"}}},
+     "did you mean 'Particles.Mass'"),
+    ({"module": "set_parameters", "values": {"Particles.Mass": {"expr": "Particles.Color * 2"}}},
+     "expr gives a vec4, this input needs a float"),
+    ({"module": "set_parameters", "values": {"Particles.Unyielding": {"random_range": [0, 1]}}},
+     "use random_chance for a bool"),
+    ({"module": "initialize_particle", "mass": {"curve": [[1, 1], [0, 2]]}}, "increasing t"),
+    ({"module": "initialize_particle", "mass": {"user": "Nope"}}, "unknown user parameter 'Nope'"),
+])
+def test_input_problems(call, fragment):
+    g = system({"particle_spawn": [{"module": "initialize_particle"}, call]})
+    with pytest.raises(GraphError) as e:
+        compile_data(g)
+    assert any(fragment in p.message for p in e.value.problems), e.value.problems
+    assert all(p.path.startswith("emitters[0].particle_spawn[1]") for p in e.value.problems)
+
+
+def test_grid_read_before_populated_and_emitter_inputs():
+    g = system({
+        "emitter_update": [{"module": "spawn_rate", "spawn_rate": {"random_range": [1, 2]}}],
+        "particle_spawn": [{"module": "set_parameters", "values": {
+            "Particles.Position": [0, 0, 0], "Particles.CollisionRadius": 1.0}}],
+        "particle_update": [{"module": "solve_forces_and_velocity"}],
+        "simulation_stages": [{"name": "s", "modules": [
+            {"module": "pbd_particle_collision", "grid": "G"},
+            {"module": "populate_neighbor_grid", "grid": "G"}]}],
+        "data_interfaces": {"G": {"type": "neighbor_grid_3d", "num_cells": [2, 2, 2],
+                                  "world_bbox_size": [10, 10, 10]}}})
+    with pytest.raises(GraphError) as e:
+        compile_data(g)
+    msgs = [p.message for p in e.value.problems]
+    assert any("read before it is populated" in m for m in msgs)
+    assert any("emitter_update input takes a literal" in m for m in msgs)
+
+
+def test_explain_lists_kernels_and_attributes():
+    from takifx.graph import describe
+
+    text = describe(compile_file(ASSETS / "pbd_basic.json"))
+    assert "kernel Spheres.Particle_Collisions x4" in text
+    assert "Particles.CollisionRadius" in text and "bool" in text
