@@ -1,0 +1,48 @@
+"""Same graph + seed -> bitwise identical particles across processes and CPU thread counts."""
+
+import hashlib
+import subprocess
+import sys
+
+import numpy as np
+from conftest import ASSETS
+
+import takifx
+
+SCRIPT = """
+import hashlib, sys, numpy as np, takifx
+sim = takifx.Simulation.from_file(sys.argv[1], cpu_threads=int(sys.argv[2]))
+sim.step(int(sys.argv[3]))
+h = hashlib.sha256()
+for name in sim.emitter_names:
+    for k, v in sorted(sim.particles(name).items()):
+        h.update(k.encode()); h.update(np.ascontiguousarray(v).tobytes())
+print(h.hexdigest())
+"""
+
+
+def digest(asset, threads, frames):
+    out = subprocess.run([sys.executable, "-c", SCRIPT, str(ASSETS / asset), str(threads),
+                          str(frames)], capture_output=True, text=True, check=True)
+    return out.stdout.strip().splitlines()[-1]
+
+
+def test_bitwise_across_processes_and_thread_counts():
+    a = digest("pbd_10k.json", 2, 40)
+    b = digest("pbd_10k.json", 2, 40)
+    c = digest("pbd_10k.json", 1, 40)
+    assert a == b == c
+
+
+def test_fountain_with_deaths_bitwise_across_thread_counts():
+    assert digest("fountain.json", 1, 150) == digest("fountain.json", 2, 150)
+
+
+def test_seed_changes_the_result():
+    sims = [takifx.Simulation.from_file(ASSETS / "pbd_basic.json", seed=s) for s in (1, 1, 2)]
+    for s in sims:
+        s.step(5)
+    pos = [s.particles("Spheres")["Position"] for s in sims]
+    assert np.array_equal(pos[0], pos[1])
+    assert not np.array_equal(pos[0], pos[2])
+    assert hashlib.sha256(pos[0].tobytes()).hexdigest()

@@ -1,0 +1,78 @@
+"""The .rrd a run writes, read back with Rerun's own reader (rerun.chunk.RrdReader)."""
+
+import subprocess
+import sys
+
+import numpy as np
+from conftest import ASSETS
+
+import takifx
+from takifx.runtime.preview import Recorder
+
+
+def chunks_of(path):
+    from rerun.chunk import RrdReader
+
+    return RrdReader(str(path)).stream().to_chunks()
+
+
+def last_positions(path, entity):
+    """Positions of the entity's row with the largest frame index."""
+    best, pos = -1, None
+    for c in chunks_of(path):
+        if str(c.entity_path) != entity or c.is_static:
+            continue
+        b = c.to_record_batch()
+        if "Points3D:positions" not in b.schema.names:
+            continue
+        frames = b.column("frame").to_pylist()
+        k = int(np.argmax(frames))
+        if frames[k] > best:
+            best = frames[k]
+            pos = np.array(b.column("Points3D:positions")[k].as_py(), dtype=np.float32)
+    return best, pos
+
+
+def entities(path):
+    return {str(c.entity_path) for c in chunks_of(path)}
+
+
+def test_recording_last_frame_equals_sim_particles(tmp_path):
+    out = tmp_path / "rec.rrd"
+    sim = takifx.Simulation.from_file(ASSETS / "fountain.json")
+    rec = Recorder(sim, rrd=out)
+    for _ in range(90):
+        sim.step()
+        rec.log_frame()
+    rec.close()
+    frame, pos = last_positions(out, "/fountain/Drops/particles")
+    assert frame == 90
+    assert np.array_equal(pos, sim.particles("Drops")["Position"])
+    ents = entities(out)
+    assert {"/fountain/graph", "/fountain/stats/Drops/alive", "/fountain/stats/Drops/max_overlap",
+            "/fountain/stats/Drops/grid_overflow", "/fountain/stats/Drops/contacts"} <= ents
+
+
+def test_cli_run_writes_rrd_and_says_how_to_open_it(tmp_path):
+    out = tmp_path / "basic.rrd"
+    r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "run",
+                        str(ASSETS / "pbd_basic.json"), "--frames", "30", "--rrd", str(out)],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert f"rerun {out}" in r.stdout
+    frame, pos = last_positions(out, "/pbd_basic/Spheres/particles")
+    assert frame == 30 and pos.shape == (10, 3)
+    sim = takifx.Simulation.from_file(ASSETS / "pbd_basic.json")
+    sim.step(30)
+    assert np.array_equal(pos, sim.particles("Spheres")["Position"])
+    assert "/pbd_basic/log" in entities(out)
+
+
+def test_cli_run_without_flags_writes_name_rrd(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "run",
+                        str(ASSETS / "pbd_basic.json"), "--frames", "3"],
+                       capture_output=True, text=True, cwd=tmp_path,
+                       env={**__import__("os").environ, "DISPLAY": ""})
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "pbd_basic.rrd").exists()
+    assert "pbd_basic.rrd" in r.stdout

@@ -1,0 +1,93 @@
+"""The particle store: capacity, UniqueID, death and stable compaction, NaN kill, stats."""
+
+import numpy as np
+from conftest import system
+
+import takifx
+
+
+def test_spawn_beyond_capacity_is_dropped_counted_and_warned_once(caplog):
+    g = system({"capacity": 50, "emitter_update": [{"module": "spawn_rate", "spawn_rate": 1800}],
+                "particle_spawn": [{"module": "initialize_particle", "lifetime": 100}]})
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(1)
+    assert sim.stats("E")["spawned"] == 30 and sim.stats("E")["spawn_dropped"] == 0
+    sim.step(1)
+    s = sim.stats("E")
+    assert (s["spawned"], s["spawn_dropped"], s["alive"]) == (20, 10, 50)
+    sim.step(3)
+    assert sim.stats("E")["spawn_dropped"] == 30
+    assert sum("spawn_dropped" in m for m in sim.messages) == 1
+    assert sum("spawn_dropped" in r.message for r in caplog.records) == 1
+
+
+def test_death_and_stable_compaction_keep_uniqueid_order():
+    g = system({"capacity": 400, "emitter_update": [{"module": "spawn_rate", "spawn_rate": 600}],
+                "particle_spawn": [{"module": "initialize_particle",
+                                    "lifetime": {"random_range": [0.05, 0.4]},
+                                    "mass": {"expr": "Particles.UniqueID"}}]})
+    sim = takifx.Simulation.from_dict(g)
+    total_died = 0
+    for _ in range(40):
+        sim.step()
+        total_died += sim.stats("E")["died"]
+        p = sim.particles("E")
+        ids = p["UniqueID"]
+        assert np.all(np.diff(ids) > 0)
+        assert np.array_equal(p["Mass"], ids.astype(np.float32))  # rows moved together
+        assert np.all(p["Age"] < p["Lifetime"])
+    assert total_died > 100
+    assert sim.alive("E") + total_died == 40 * 10
+
+
+def test_nan_particles_are_killed_counted_and_not_propagated():
+    grid = {"type": "neighbor_grid_3d", "num_cells": [4, 4, 4], "world_bbox_size": [100, 100, 100]}
+    g = system({
+        "emitter_update": [{"module": "spawn_burst_instantaneous", "count": 20}],
+        "particle_spawn": [
+            {"module": "initialize_particle", "lifetime": 100,
+             "mass": {"expr": "0.0 if Particles.UniqueID < 5 else 1.0"}},
+            {"module": "set_parameters", "values": {"Particles.CollisionRadius": 5.0}},
+            {"module": "sphere_location", "radius": 8.0}],
+        "particle_update": [{"module": "gravity_force"}, {"module": "solve_forces_and_velocity"}],
+        "simulation_stages": [
+            {"name": "grid", "modules": [{"module": "populate_neighbor_grid", "grid": "G"}]},
+            {"name": "pbd", "iterations": 4,
+             "modules": [{"module": "pbd_particle_collision", "grid": "G"}]}],
+        "data_interfaces": {"G": grid}})
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(1)
+    s = sim.stats("E")
+    assert s["nan_count"] == 5 and s["died"] == 5 and s["alive"] == 15
+    p = sim.particles("E")
+    assert np.isfinite(p["Position"]).all() and np.isfinite(p["Velocity"]).all()
+    assert list(p["UniqueID"]) == list(range(5, 20))
+    assert any("nan_count" in m for m in sim.messages)
+    sim.step(5)
+    assert sim.stats("E")["nan_count"] == 0
+
+
+def test_stats_keys_and_stage_timings():
+    sim = takifx.Simulation.from_file("assets/pbd_basic.json")
+    sim.step(2)
+    s = sim.stats("Spheres")
+    for key in ("alive", "spawned", "died", "spawn_dropped", "grid_out_of_grid", "grid_overflow",
+                "contacts", "max_overlap", "nan_count", "ms"):
+        assert key in s
+    assert set(s["ms"]) >= {"particle_update", "Populate Grid", "Particle Collisions"}
+
+
+def test_user_parameter_is_honoured():
+    ends = []
+    for strength in (100.0, 800.0):
+        g = system({"emitter_update": [{"module": "spawn_burst_instantaneous", "count": 5}],
+                    "particle_spawn": [{"module": "box_location", "size": [50, 50, 50],
+                                        "center": [300, 0, 0]}],
+                    "particle_update": [{"module": "point_attraction_force",
+                                         "strength": {"user": "S"}, "radius": 1000},
+                                        {"module": "solve_forces_and_velocity"}]},
+                   user={"S": strength})
+        sim = takifx.Simulation.from_dict(g)
+        sim.step(10)
+        ends.append(np.linalg.norm(sim.particles("E")["Velocity"], axis=1))
+    assert np.allclose(ends[1], 8 * ends[0], rtol=1e-4)

@@ -1,0 +1,58 @@
+"""Every shipped asset loads, compiles and steps 120 frames headless without NaN."""
+
+import numpy as np
+import pytest
+from conftest import ASSETS
+
+import takifx
+
+ALL = sorted(p.name for p in ASSETS.glob("*.json"))
+
+
+def test_the_four_issue_assets_ship():
+    assert {"pbd_basic.json", "pbd_unyielding.json", "pbd_10k.json", "fountain.json"} <= set(ALL)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_asset_steps_120_frames(name):
+    sim = takifx.Simulation.from_file(ASSETS / name)
+    sim.step(120)
+    for em in sim.emitter_names:
+        p = sim.particles(em)
+        assert len(p["UniqueID"]) > 0
+        for k, v in p.items():
+            if v.dtype.kind == "f":
+                assert np.isfinite(v).all(), (em, k)
+        assert sim.stats(em)["nan_count"] == 0
+
+
+def test_unyielding_asset_is_about_a_third_red():
+    sim = takifx.Simulation.from_file(ASSETS / "pbd_unyielding.json")
+    sim.step(1)
+    p = sim.particles("Spheres")
+    u = p["Unyielding"]
+    assert 0.15 < u.mean() < 0.55
+    assert np.allclose(p["Color"][u], [1.0, 0.1, 0.1, 1.0])
+    assert np.allclose(p["Color"][~u], [0.2, 0.4, 1.0, 1.0])
+
+
+def test_fountain_shows_birth_death_and_ground():
+    sim = takifx.Simulation.from_file(ASSETS / "fountain.json")
+    died = 0
+    for _ in range(240):
+        sim.step()
+        died += sim.stats("Drops")["died"]
+    p = sim.particles("Drops")
+    assert died > 100
+    assert (p["Position"][:, 2] >= p["CollisionRadius"] - 1e-3).all()  # nothing under the ground
+
+
+def test_10k_grid_cell_covers_the_largest_contact():
+    import json
+
+    g = json.loads((ASSETS / "pbd_10k.json").read_text())
+    grid = g["emitters"][0]["data_interfaces"]["Grid"]
+    cell = min(s / n for s, n in zip(grid["world_bbox_size"], grid["num_cells"]))
+    sim = takifx.Simulation.from_file(ASSETS / "pbd_10k.json")
+    sim.step(1)
+    assert cell >= 2 * sim.particles("Spheres")["CollisionRadius"].max()
