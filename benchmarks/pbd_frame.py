@@ -1,0 +1,119 @@
+"""takifx's compiled pbd_10k graph vs a hand-fused Taichi baseline, in the same run.
+
+    python benchmarks/pbd_frame.py            # N = 10k, 100k, 1M
+    python benchmarks/pbd_frame.py --quick    # N = 10k, few frames (CI keeps it alive)
+
+Each (N, side) runs in its own process so peak RSS is its own; cold compile uses an
+empty Taichi offline cache, cached compile a second process on the warm cache.
+Prints ms/frame (median), ratio takifx/baseline, compile times and peak RSS.
+"""
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).parent))
+
+
+def scaled_graph(n: int) -> dict:
+    g = json.loads((ROOT / "assets" / "pbd_10k.json").read_text())
+    k = (n / 10_000) ** (1 / 3)
+    em = g["emitters"][0]
+    em["capacity"] = n
+    em["emitter_update"][0]["count"] = n
+    em["particle_spawn"][2]["radius"] = 300.0 * k
+    cells = max(4, round(50 * k))
+    em["data_interfaces"]["Grid"]["num_cells"] = [cells] * 3
+    em["data_interfaces"]["Grid"]["world_bbox_size"] = [20.0 * cells] * 3
+    return g
+
+
+def worker(side: str, n: int, frames: int, warmup: int) -> dict:
+    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    t0 = time.perf_counter()
+    if side == "takifx":
+        import takifx
+
+        sim = takifx.Simulation.from_dict(scaled_graph(n))
+        sim.step(1)
+        step = sim.step
+    else:
+        import taichi as ti
+
+        import takifx.runtime.backend as backend
+        from baseline_pbd import HandPBD
+
+        backend.init("cpu")
+        cells = max(4, round(50 * (n / 10_000) ** (1 / 3)))
+        hand = HandPBD(n, cells, 20.0 * cells, spawn_radius=300.0 * (n / 10_000) ** (1 / 3))
+        hand.step()
+        ti.sync()
+        step = hand.step
+    first = time.perf_counter() - t0
+    import taichi as ti
+
+    for _ in range(warmup):
+        step()
+    ti.sync()
+    times = []
+    for _ in range(frames):
+        t = time.perf_counter()
+        step()
+        ti.sync()
+        times.append((time.perf_counter() - t) * 1e3)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"ms": statistics.median(times), "first_s": first, "rss_mb": rss}
+
+
+def run_worker(side, n, frames, warmup, cache_dir):
+    env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": cache_dir}
+    out = subprocess.run([sys.executable, __file__, "--worker", side, str(n), str(frames),
+                          str(warmup)], capture_output=True, text=True, env=env)
+    if out.returncode != 0:
+        raise SystemExit(f"worker {side} N={n} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="10k particles, few frames")
+    ap.add_argument("--sizes", type=int, nargs="*", default=None)
+    ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.worker:
+        side, n, frames, warmup = a.worker
+        print(json.dumps(worker(side, int(n), int(frames), int(warmup))))
+        return
+    sizes = a.sizes or ([10_000] if a.quick else [10_000, 100_000, 1_000_000])
+    rows = []
+    for n in sizes:
+        frames = 5 if a.quick else (30 if n <= 100_000 else 10)
+        warmup = 2 if a.quick else 10
+        with tempfile.TemporaryDirectory() as cache:
+            cold = run_worker("takifx", n, 1, 0, cache)
+            ours = run_worker("takifx", n, frames, warmup, cache)
+        with tempfile.TemporaryDirectory() as cache:
+            base = run_worker("baseline", n, frames, warmup, cache)
+        rows.append((n, ours["ms"], base["ms"], ours["ms"] / base["ms"], cold["first_s"],
+                     ours["first_s"], ours["rss_mb"], base["rss_mb"]))
+    head = ("N", "takifx ms/frame", "hand ms/frame", "ratio", "cold compile s",
+            "cached compile s", "takifx RSS MB", "hand RSS MB")
+    print(" | ".join(head))
+    print(" | ".join("-" * len(h) for h in head))
+    for r in rows:
+        print(f"{r[0]:,} | {r[1]:.2f} | {r[2]:.2f} | {r[3]:.3f} | {r[4]:.2f} | {r[5]:.2f} | "
+              f"{r[6]:.0f} | {r[7]:.0f}")
+    print(f"\n(CPU threads: {os.cpu_count()}; compile = graph build + first frame, "
+          "which includes Taichi's JIT; ms/frame = median over frames after warm-up)")
+
+
+if __name__ == "__main__":
+    main()
