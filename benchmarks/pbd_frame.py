@@ -47,7 +47,6 @@ def worker(side: str, n: int, frames: int, warmup: int) -> dict:
         step = sim.step
     else:
         import taichi as ti
-
         import takifx.runtime.backend as backend
         from baseline_pbd import HandPBD
 

@@ -130,7 +130,8 @@ def _check_emitter(e: int, em, calls, users, where: Locator) -> list[Problem]:
 
     def explain_missing(loc, name):
         if name.startswith("User."):
-            report(loc, f"unknown user parameter {name[5:]!r}" + did_you_mean(name[5:], [u[5:] for u in users]))
+            report(loc, f"unknown user parameter {name[5:]!r}"
+                   + did_you_mean(name[5:], [u[5:] for u in users]))
         elif name in later and later[name] != loc[:len(later[name])]:
             report(loc, f"reads {name} before any module writes it (first written at "
                    f"{format_path(later[name])})")

@@ -39,8 +39,8 @@ def _check_valid_parts(data: Any, calls, where: Locator) -> list:
     if not isinstance(data, dict) or not isinstance(data.get("emitters"), list):
         return []
     try:
-        users = user_kinds(SystemGraph.model_validate({"name": "_", "emitters": [{"name": "_", "capacity": 1}],
-                                                       "user": data.get("user", {})}))
+        stub = {"name": "_", "emitters": [{"name": "_", "capacity": 1}], "user": data.get("user", {})}
+        users = user_kinds(SystemGraph.model_validate(stub))
     except ValidationError:
         return []
     ok = []

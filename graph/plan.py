@@ -124,5 +124,5 @@ def _input_reads(m) -> set[str]:
 
     names: set[str] = set()
     for _, kind, dyn in m.input_refs():
-        names |= references(dyn, kind, lambda n: kind)[0]
+        names |= references(dyn, kind, lambda n, k=kind: k)[0]
     return {n for n in names if n.startswith("Particles.")}

@@ -4,8 +4,22 @@ input) and registers it on import; adding a module means adding a file."""
 import importlib
 import pkgutil
 
-from ._base import (ATTRIBUTES, BOOL, ENGINE, FLOAT, INT, REGISTRY, VEC3, VEC4, WIDTH, Attribute,
-                    Block, Module, ModuleInputs, Piece)
+from ._base import (
+    ATTRIBUTES,
+    BOOL,
+    ENGINE,
+    FLOAT,
+    INT,
+    REGISTRY,
+    VEC3,
+    VEC4,
+    WIDTH,
+    Attribute,
+    Block,
+    Module,
+    ModuleInputs,
+    Piece,
+)
 from ._inputs import HELPERS
 
 for _info in pkgutil.iter_modules(__path__):

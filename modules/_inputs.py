@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any, Callable, ClassVar
 
 import taichi as ti
-from pydantic import PlainValidator, WithJsonSchema
+from pydantic import PlainValidator, ValidationError, WithJsonSchema
 from pydantic_core import PydanticCustomError
 
 from . import _expr
@@ -258,13 +258,24 @@ class Helper:
 
     name: ClassVar[str]
     kind: ClassVar[str]
+    Args: ClassVar[type]  # a pydantic model of the helper's arguments
 
     def __init_subclass__(cls, **kw):
         super().__init_subclass__(**kw)
         HELPERS[cls.name] = cls()
 
     def parse(self, raw: Any) -> dict:
-        raise NotImplementedError
+        try:
+            args = self.Args.model_validate(raw)
+        except ValidationError as e:
+            err = e.errors()[0]
+            where = ".".join(str(x) for x in err["loc"])
+            _fail(f"{self.name}.{where}: {err['msg']}")
+        return self.normalize(args)
+
+    def normalize(self, args: Any) -> dict:
+        """Validated arguments -> the plain dict `compile` reads."""
+        return args.model_dump()
 
     def reads(self, args: dict) -> dict[str, str]:
         return {}

@@ -9,8 +9,7 @@ radius = 0.5 * reduce(Scale * mesh_dimensions), reduce = min, max or mean over t
 from typing import Literal
 
 import taichi as ti
-from pydantic import BaseModel, ConfigDict, ValidationError
-from pydantic_core import PydanticCustomError
+from pydantic import BaseModel, ConfigDict
 
 from ._base import FLOAT, VEC3
 from ._inputs import Helper, vec_from
@@ -26,13 +25,9 @@ class CalculateParticleRadius(Helper):
     name = "calculate_particle_radius"
     kind = FLOAT
 
-    def parse(self, raw) -> dict:
-        try:
-            a = _Args.model_validate(raw)
-        except ValidationError as e:
-            err = e.errors()[0]
-            where = ".".join(str(x) for x in err["loc"])
-            raise PydanticCustomError("takifx", f"calculate_particle_radius.{where}: {err['msg']}")
+    Args = _Args
+
+    def normalize(self, a) -> dict:
         return {"method": a.method, "mesh_dimensions": tuple(a.mesh_dimensions)}
 
     def reads(self, args) -> dict[str, str]:

@@ -26,13 +26,13 @@ class CalculateSizeAndRotationalInertiaByMass(Module):
 
     def build(self, ctx) -> Piece:
         density, dims = ctx.input("density"), ctx.input("mesh_dimensions")
-        M, S, I = ctx.attr("Particles.Mass"), ctx.attr("Particles.Scale"), ctx.attr(
-            "Particles.RotationalInertia")
+        M, S = ctx.attr("Particles.Mass"), ctx.attr("Particles.Scale")
+        inertia = ctx.attr("Particles.RotationalInertia")
 
         @ti.func
         def body(i):
             m = M[i]
             r = ti.pow(3.0 * m / (4.0 * math.pi * density(i)), 1.0 / 3.0)
             S[i] = 2.0 * r / dims(i)
-            I[i] = 0.4 * m * r * r
+            inertia[i] = 0.4 * m * r * r
         return Piece(body)

@@ -9,7 +9,7 @@ Directions are uniform over the spherical cap of half-angle `angle` degrees abou
 import math
 
 import taichi as ti
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 from pydantic_core import PydanticCustomError
 
 from ._base import VEC3
@@ -27,13 +27,9 @@ class RandomCone(Helper):
     name = "random_cone"
     kind = VEC3
 
-    def parse(self, raw) -> dict:
-        try:
-            a = _Args.model_validate(raw)
-        except ValidationError as e:
-            err = e.errors()[0]
-            where = ".".join(str(x) for x in err["loc"])
-            raise PydanticCustomError("takifx", f"random_cone.{where}: {err['msg']}")
+    Args = _Args
+
+    def normalize(self, a) -> dict:
         n = math.sqrt(sum(x * x for x in a.axis))
         if n < 1e-9:
             raise PydanticCustomError("takifx", "random_cone.axis: must not be zero")

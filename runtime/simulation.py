@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from takifx.graph import Plan, compile_data, compile_file
 from takifx.graph.load import Locator
 from takifx.modules import BOOL, WIDTH

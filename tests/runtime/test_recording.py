@@ -5,9 +5,9 @@ import sys
 
 import numpy as np
 from conftest import ASSETS
+from takifx.runtime.preview import Recorder
 
 import takifx
-from takifx.runtime.preview import Recorder
 
 
 def chunks_of(path):
