@@ -132,3 +132,13 @@ def test_explain_lists_kernels_and_attributes():
     text = describe(compile_file(ASSETS / "pbd_basic.json"))
     assert "kernel Spheres.Particle_Collisions x4" in text
     assert "Particles.CollisionRadius" in text and "bool" in text
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_cli_validate_each_bad_graph(name):
+    r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "validate",
+                        str(BAD / f"{name}.json")], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr + r.stdout
+    for path, msg, line in EXPECTED[name]:
+        assert f"{name}.json:{line}:" in r.stderr and msg in r.stderr

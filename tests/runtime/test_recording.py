@@ -76,3 +76,12 @@ def test_cli_run_without_flags_writes_name_rrd(tmp_path):
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "pbd_basic.rrd").exists()
     assert "pbd_basic.rrd" in r.stdout
+
+
+def test_cli_arch_gpu_falls_back_to_cpu_with_one_warning(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "run",
+                        str(ASSETS / "pbd_basic.json"), "--frames", "2", "--arch", "gpu",
+                        "--rrd", str(tmp_path / "g.rrd")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    if "arch x64" in r.stdout or "arch arm64" in r.stdout:  # no GPU here
+        assert r.stderr.count("takifx: no GPU backend available") == 1
