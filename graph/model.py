@@ -62,6 +62,9 @@ class Emitter(_Strict):
     name: str
     capacity: PosInt
     """most particles alive at once; spawns beyond it are dropped and counted"""
+    substeps: PosInt = 1
+    """particle_update and the simulation stages run this many times a frame at
+    Engine.DeltaTime = fixed_dt / substeps; spawning happens once a frame"""
     emitter_update: list[ModuleCall] = []
     particle_spawn: list[ModuleCall] = []
     particle_update: list[ModuleCall] = []

@@ -8,12 +8,15 @@ change dvn = (1 + restitution) |v.n| (the plane is an infinite mass): it sticks
 (vt = 0) when |vt| < static_friction * dvn, else |vt| loses kinetic_friction * dvn.
 The position takes the same tangential change times dt, so a sliding particle
 decelerates at kinetic_friction * g and stops where the textbook says.
+
+In a simulation stage after pbd_particle_collision (same stage), the planes join the
+PBD iterations: the ground holds a stack instead of being pushed through between frames.
 """
 
 import taichi as ti
 from pydantic import BaseModel, ConfigDict, Field
 
-from ._base import FLOAT, PARTICLE_UPDATE, VEC3, Module, ModuleInputs, Piece
+from ._base import FLOAT, PARTICLE_UPDATE, SIMULATION_STAGE, VEC3, Module, ModuleInputs, Piece
 from ._inputs import Float, Lit, vec_from
 
 
@@ -27,7 +30,7 @@ class Plane(BaseModel):
 
 class Collision(Module):
     name = "collision"
-    stages = frozenset({PARTICLE_UPDATE})
+    stages = frozenset({PARTICLE_UPDATE, SIMULATION_STAGE})
     summary = "collide with planes: projection, restitution, static/kinetic friction"
     reads = {"Particles.Position": VEC3, "Particles.Velocity": VEC3}
     optional_reads = {"Particles.CollisionRadius": FLOAT}

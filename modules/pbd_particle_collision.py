@@ -13,8 +13,19 @@ d = |xi - xj| > 1e-5 and overlap o = ri + rj - d > 1e-5:
         |Dt| < static_friction * o  -> offset -= (1 - w) Dt
         otherwise                   -> offset -= (1 - w) Dt min(kinetic_friction o / |Dt|, 1)
 
-then, for a particle with count > 0 contacts, xi += offset / (count * relaxation_amount)
-and Velocity = (xi - Previous.Position) / dt; an unyielding particle's Velocity is 0.
+then, for a particle with count > 0 contacts, xi += omega * offset / (count *
+relaxation_amount) and Velocity = (xi - Previous.Position) / dt; an unyielding
+particle's Velocity is 0.
+
+Stability inputs beyond Niagara, each off by default (the seed's result is unchanged):
+- sor_omega: omega above, successive over-relaxation of the averaged correction
+  (Macklin et al. 2014, sec. 4.2.2); 1 = off, 1..2 converges faster, above 2 diverges.
+- max_depenetration_speed (cm/s): the correction this module adds to a particle over
+  one step (all iterations of a substep) is capped at speed * dt, so spheres spawned
+  overlapping separate at most that fast instead of exploding.
+- stack_mass_scaling k: masses in w are scaled by exp(-k * height) (z up, cm; Macklin
+  2014 sec. 5.1), so lower particles of a stack act heavier and the stack holds with
+  few iterations. Only height differences matter: w = mi / (mi + mj exp(-k (zj - zi))).
 With `simulate` false contacts are found and counted, nothing moves. Stats: contacts
 (touching pairs) and max_overlap (cm), both from the stage's last iteration.
 """
@@ -47,6 +58,12 @@ class PbdParticleCollision(Module):
         """Coulomb kinetic coefficient"""
         static_friction: Float = Lit(0.0)
         """Coulomb static coefficient"""
+        sor_omega: Float = Lit(1.0)
+        """over-relaxation of the averaged correction (1: off)"""
+        max_depenetration_speed: Float | None = None
+        """cm/s; caps the correction per step (none: no cap)"""
+        stack_mass_scaling: Float = Lit(0.0)
+        """k in exp(-k * height), 1/cm (0: off)"""
 
     def grids(self) -> dict[str, str]:
         return {"grid": self.inputs.grid}
@@ -58,6 +75,11 @@ class PbdParticleCollision(Module):
         relax, simulate = ctx.input("relaxation_amount"), ctx.input("simulate")
         upct = ctx.input("unyielding_mass_percentage")
         muk, mus = ctx.input("kinetic_friction"), ctx.input("static_friction")
+        omega, kstack = ctx.input("sor_omega"), ctx.input("stack_mass_scaling")
+        capped_speed = self.inputs.max_depenetration_speed is not None
+        cap_speed = ctx.input("max_depenetration_speed") if capped_speed else None
+        acc = ti.Vector.field(3, ti.f32, ctx.capacity) if capped_speed else None
+        iteration = ctx.iteration
         P, V, Prev = (ctx.attr(n) for n in ("Particles.Position", "Particles.Velocity",
                                              "Particles.Previous.Position"))
         radius, mass = ctx.reader("Particles.CollisionRadius"), ctx.reader("Particles.Mass")
@@ -80,13 +102,13 @@ class PbdParticleCollision(Module):
                 sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
 
         @ti.func
-        def contact(xi, di, ri, mi, ui, k, pct, s_mu, k_mu, offset, count, worst):
+        def contact(xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, offset, count, worst):
             xj = sx[k]
             delta = xi - xj
             d = delta.norm()
             o = ri + sr[k] - d
             if d > 1e-5 and o > 1e-5:
-                w = mi / (mi + sm[k])
+                w = mi / (mi + sm[k] * ti.exp(-ks * (xj[2] - xi[2])))
                 uj = su[k] != 0
                 if uj and not ui:
                     w += (0.0 - w) * pct
@@ -108,11 +130,14 @@ class PbdParticleCollision(Module):
 
         @ti.func
         def solve(i):
+            if ti.static(capped_speed):
+                if iteration[None] == 0:
+                    acc[i] = ti.Vector([0.0, 0.0, 0.0])
             c = g.cell[i]
             if c >= 0:
                 xi, previ = P[i], Prev[i]
                 ri, mi, ui = radius(i), mass(i), unyielding(i) != 0
-                pct, s_mu, k_mu = upct(i), mus(i), muk(i)
+                pct, s_mu, k_mu, ks = upct(i), mus(i), muk(i), kstack(i)
                 di = xi - previ
                 cc = g.unlinear(c)
                 offset = ti.Vector([0.0, 0.0, 0.0])
@@ -129,18 +154,27 @@ class PbdParticleCollision(Module):
                                     s = g.start[row + x]
                                     for k in range(s, s + g.count[row + x]):
                                         offset, count, worst = contact(
-                                            xi, di, ri, mi, ui, k, pct, s_mu, k_mu,
+                                            xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks,
                                             offset, count, worst)
                             else:
                                 for k in range(g.start[row + x0], g.start[row + x1 + 1]):
                                     offset, count, worst = contact(
-                                        xi, di, ri, mi, ui, k, pct, s_mu, k_mu,
+                                        xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks,
                                         offset, count, worst)
                 if count > 0:
                     ti.atomic_add(contacts[None], count)
                     ti.atomic_max(max_overlap[None], worst)
                     if simulate(i):
-                        xi += offset / (count * relax(i))
+                        step = omega(i) * offset / (count * relax(i))
+                        if ti.static(capped_speed):
+                            total = acc[i] + step
+                            limit = cap_speed(i) * dt(i)
+                            length = total.norm()
+                            if length > limit:
+                                total *= limit / length
+                            step = total - acc[i]
+                            acc[i] = total
+                        xi += step
                         P[i] = xi
                         V[i] = (xi - previ) / dt(i)
                 if ui and simulate(i):

@@ -1,8 +1,9 @@
 """bind: an EmitterPlan -> Taichi fields and one kernel per stage.
 
-Every stage kernel has the signature (lo, hi, id0): the particle range it runs on
-(the newborns for particle_spawn, all alive otherwise) and the first UniqueID of the
-newborns. Its body is: the modules' `pre` blocks, one parallel loop over [lo, hi)
+Every stage kernel has the signature (lo, hi, id0, it): the particle range it runs on
+(the newborns for particle_spawn, all alive otherwise), the first UniqueID of the
+newborns, and the iteration index within the step (modules read it as ctx.iteration).
+Its body is: the modules' `pre` blocks, one parallel loop over [lo, hi)
 calling each module's ti.func in stack order, then the `post` blocks.
 """
 
@@ -85,9 +86,15 @@ def _f32(values):
 class ModuleContext:
     """What a module's `build` sees: its inputs compiled, the emitter's fields."""
 
-    def __init__(self, em: "EmitterFields", call, slot: int, stage: str):
+    def __init__(self, em: "EmitterFields", call, slot: int, stage: str, iterations: int = 1):
         self.em, self.call, self.slot, self.stage = em, call, slot, stage
+        self.iterations = iterations  # how many times a frame step runs this stage
         self._draw = 0
+
+    @property
+    def iteration(self):
+        """0-d field: the index of the running iteration (0 .. iterations - 1)."""
+        return self.em.iteration
 
     # storage
     @property
@@ -154,6 +161,7 @@ class EmitterFields:
         self.dead = ti.field(ti.i32, self.capacity)
         self.nan_count = ti.field(ti.i32, ())
         self.alive_after = ti.field(ti.i32, ())
+        self.iteration = ti.field(ti.i32, ())
         self.params = ParamBlock()
         self.stat_fields: dict[str, Any] = {}
         self.grids = {name: NeighborGrid3D(name, spec, self.capacity)
@@ -212,7 +220,7 @@ def _pieces_for(k: KernelPlan, em: EmitterFields, slot0: int) -> list[Piece]:
     if k.stage == "particle_update" and em.plan.has_age:
         pieces.append(_age_piece(em))
     for n, call in enumerate(k.calls):
-        pieces.append(call.module.build(ModuleContext(em, call, slot0 + n, k.stage)))
+        pieces.append(call.module.build(ModuleContext(em, call, slot0 + n, k.stage, k.iterations)))
     if k.stage == "particle_update":
         pieces.append(_nan_piece(em))
     return pieces
@@ -277,9 +285,10 @@ def make_stage_kernel(name: str, pieces: list[Piece], em: EmitterFields, spawn: 
     pre = [b for p in pieces for b in p.pre]
     post = [b for p in pieces for b in p.post]
     bodies = [p.body for p in pieces if p.body is not None]
-    dead, uid = em.dead, em.fields["Particles.UniqueID"]
+    dead, uid, iteration = em.dead, em.fields["Particles.UniqueID"], em.iteration
 
-    def stage(lo: ti.i32, hi: ti.i32, id0: ti.i32):
+    def stage(lo: ti.i32, hi: ti.i32, id0: ti.i32, it: ti.i32):
+        iteration[None] = it
         for b in ti.static(pre):
             if ti.static(b.extent == "particles"):
                 for i in range(lo, hi):

@@ -131,18 +131,29 @@ class Simulation:
         born = min(want, cap - e.n)
         dropped = want - born
         b.f.nan_count[None] = 0
-        for kp, kern in b.kernels:
-            t0 = time.perf_counter()
-            if kp.stage == "particle_spawn":
-                if born > 0:
-                    kern(e.n, e.n + born, e.next_id)
-                    e.n += born
-                    e.next_id += born
-            else:
-                for _ in range(kp.iterations):
-                    kern(0, e.n, 0)
-            _sync()
-            ms[kp.label] = (time.perf_counter() - t0) * 1e3
+        spawn, *steps = b.kernels
+        t0 = time.perf_counter()
+        if born > 0:
+            spawn[1](e.n, e.n + born, e.next_id, 0)
+            e.n += born
+            e.next_id += born
+        _sync()
+        ms[spawn[0].label] = (time.perf_counter() - t0) * 1e3
+        # Substeps: particle_update and the simulation stages n times at fixed_dt / n.
+        n_sub = b.plan.spec.substeps
+        h = self.dt / n_sub
+        for sub in range(n_sub):
+            if n_sub > 1:
+                self.system.set_engine(self.time + sub * h, h, self.frame * n_sub + sub,
+                                       self.seed & 0x7FFFFFFF)
+            for kp, kern in steps:
+                t0 = time.perf_counter()
+                for it in range(kp.iterations):
+                    kern(0, e.n, 0, it)
+                _sync()
+                ms[kp.label] = ms.get(kp.label, 0.0) + (time.perf_counter() - t0) * 1e3
+        if n_sub > 1:  # the next emitter sees this frame's engine values again
+            self.system.set_engine(self.time, self.dt, self.frame, self.seed & 0x7FFFFFFF)
         t0 = time.perf_counter()
         died = int(b.mark(e.n)) if e.n else 0
         if died:

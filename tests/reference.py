@@ -24,7 +24,7 @@ def grid_cells(x, num_cells, size, center):
 
 
 def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, muk=0.0,
-                  simulate=True, v=None):
+                  simulate=True, v=None, omega=1.0, kstack=0.0, cap=None, acc=None):
     """One Jacobi iteration by brute force over all pairs (every pair closer than
     ri + rj must lie in adjacent cells: the tests size the grid so)."""
     n = len(x)
@@ -41,7 +41,7 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
             d = np.linalg.norm(delta)
             o = r[i] + r[j] - d
             if d > 1e-5 and o > 1e-5:
-                w = m[i] / (m[i] + m[j])
+                w = m[i] / (m[i] + m[j] * np.exp(-kstack * (x[j][2] - x[i][2])))
                 if u[j] and not u[i]:
                     w = w + (0.0 - w) * upct
                 elif u[i] and not u[j]:
@@ -60,7 +60,14 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
                 worst = max(worst, o)
         contacts += cnt
         if cnt and simulate:
-            new_x[i] = x[i] + off / (cnt * relax)
+            step = omega * off / (cnt * relax)
+            if cap is not None:  # acc: this step's correction so far, capped at cap * dt
+                total = acc[i] + step
+                if np.linalg.norm(total) > cap * dt:
+                    total *= cap * dt / np.linalg.norm(total)
+                step = total - acc[i]
+                acc[i] = total
+            new_x[i] = x[i] + step
             new_v[i] = (new_x[i] - prev[i]) / dt
         if u[i] and simulate:
             new_v[i] = 0.0

@@ -141,4 +141,4 @@ def test_cli_validate_each_bad_graph(name):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr + r.stdout
     for path, msg, line in EXPECTED[name]:
-        assert f"{name}.json:{line}:" in r.stderr and msg in r.stderr
+        assert f"{name}.json:{line}:" in r.stderr and f"{path}: " in r.stderr and msg in r.stderr

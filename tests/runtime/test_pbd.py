@@ -38,15 +38,17 @@ def random_state(n=70, seed=0, box=45.0):
     }
 
 
-def reference_frame(st, iterations=4, relax=1.0, upct=1.0, mus=0.0, muk=0.0, simulate=True):
+def reference_frame(st, iterations=4, relax=1.0, upct=1.0, mus=0.0, muk=0.0, simulate=True,
+                    omega=1.0, kstack=0.0, cap=None):
     f32 = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
     x0, v0 = f32(st["Position"]), f32(st["Velocity"])
     r, m, u = f32(st["CollisionRadius"]), f32(st["Mass"]), st["Unyielding"]
     prev, v, x = ref.solve_forces(x0, v0, np.zeros_like(x0), m, np.zeros(len(m)), DT)
     in_grid = ref.grid_cells(x, GRID["num_cells"], GRID["world_bbox_size"], GRID["center"]) >= 0
+    acc = np.zeros_like(x)
     for _ in range(iterations):
         x, v, contacts, worst = ref.pbd_iteration(x, prev, r, m, u, DT, in_grid, relax, upct,
-                                                  mus, muk, simulate, v)
+                                                  mus, muk, simulate, v, omega, kstack, cap, acc)
     return x, v, contacts, worst
 
 
@@ -56,6 +58,9 @@ CASES = [
     dict(static_friction=0.9, kinetic_friction=0.6, unyielding_mass_percentage=0.5),
     dict(relaxation_amount=1.5, kinetic_friction=0.4),
     dict(simulate=False),
+    dict(sor_omega=1.5),
+    dict(stack_mass_scaling=0.05, static_friction=0.2, kinetic_friction=0.1),
+    dict(max_depenetration_speed=90.0),
 ]
 
 
@@ -70,7 +75,8 @@ def test_one_frame_matches_brute_force(inputs):
         st, relax=inputs.get("relaxation_amount", 1.0),
         upct=inputs.get("unyielding_mass_percentage", 1.0),
         mus=inputs.get("static_friction", 0.0), muk=inputs.get("kinetic_friction", 0.0),
-        simulate=inputs.get("simulate", True))
+        simulate=inputs.get("simulate", True), omega=inputs.get("sor_omega", 1.0),
+        kstack=inputs.get("stack_mass_scaling", 0.0), cap=inputs.get("max_depenetration_speed"))
     assert contacts > 20, "the state must have many contacts to test anything"
     assert np.abs(p["Position"] - x).max() <= 1e-4
     assert np.abs(p["Velocity"] - v).max() <= 1e-4 / DT
@@ -79,15 +85,27 @@ def test_one_frame_matches_brute_force(inputs):
     assert s["max_overlap"] == pytest.approx(worst, abs=1e-4)
 
 
-def test_friction_is_not_inert():
+@pytest.mark.parametrize("name,value", [("static_friction", 0.5), ("kinetic_friction", 0.5),
+                                        ("sor_omega", 1.6), ("stack_mass_scaling", 0.1),
+                                        ("max_depenetration_speed", 50.0)])
+def test_inputs_are_not_inert(name, value):
     st = random_state(seed=3)
     out = []
-    for mu in (0.0, 0.5):
-        sim = takifx.Simulation.from_dict(pbd_graph(static_friction=mu, kinetic_friction=mu))
+    for inputs in ({}, {name: value}):
+        sim = takifx.Simulation.from_dict(pbd_graph(**inputs))
         sim.set_particles("E", st)
         sim.step(1)
         out.append(sim.particles("E")["Position"])
     assert np.abs(out[0] - out[1]).max() > 1e-2
+
+
+def test_depenetration_cap_bounds_the_speed_it_adds():
+    st = random_state(seed=8)
+    st["Velocity"][:] = 0.0
+    sim = takifx.Simulation.from_dict(pbd_graph(max_depenetration_speed=40.0))
+    sim.set_particles("E", st)
+    sim.step(1)
+    assert np.linalg.norm(sim.particles("E")["Velocity"], axis=1).max() <= 40.0 * (1 + 1e-4)
 
 
 def test_unyielding_particles_do_not_move_and_have_zero_velocity():

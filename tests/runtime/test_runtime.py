@@ -91,3 +91,32 @@ def test_user_parameter_is_honoured():
         sim.step(10)
         ends.append(np.linalg.norm(sim.particles("E")["Velocity"], axis=1))
     assert np.allclose(ends[1], 8 * ends[0], rtol=1e-4)
+
+
+def test_substeps_equal_frames_of_a_smaller_dt():
+    def graph(substeps, dt):
+        g = system({"substeps": substeps,
+                    "emitter_update": [{"module": "spawn_burst_instantaneous", "count": 30}],
+                    "particle_spawn": [
+                        {"module": "initialize_particle", "lifetime": 100},
+                        {"module": "set_parameters", "values": {"Particles.CollisionRadius": 4.0}},
+                        {"module": "sphere_location", "radius": 15.0, "center": [0, 0, 20]}],
+                    "particle_update": [{"module": "gravity_force"},
+                                        {"module": "solve_forces_and_velocity"}],
+                    "simulation_stages": [
+                        {"name": "grid", "modules": [{"module": "populate_neighbor_grid", "grid": "G"}]},
+                        {"name": "pbd", "iterations": 2, "modules": [
+                            {"module": "pbd_particle_collision", "grid": "G"},
+                            {"module": "collision", "planes": [{"normal": [0, 0, 1]}]}]}],
+                    "data_interfaces": {"G": {"type": "neighbor_grid_3d", "num_cells": [8, 8, 8],
+                                              "world_bbox_size": [80, 80, 80], "center": [0, 0, 30]}}},
+                   fixed_dt=dt)
+        return takifx.Simulation.from_dict(g)
+
+    a, b = graph(4, 1 / 30), graph(1, 1 / 120)
+    a.step(10)
+    b.step(40)
+    pa, pb = a.particles("E"), b.particles("E")
+    assert np.abs(pa["Position"] - pb["Position"]).max() < 1e-4
+    assert np.allclose(pa["Age"], 10 / 30)
+    assert (pa["Position"][:, 2] > 3.0).all()  # the ground, inside the PBD stage, holds
