@@ -1,0 +1,282 @@
+"""Physics validation: each scene of assets/validation/ measured against its analytic value.
+
+    python benchmarks/physics.py            # the table (docs/physics.md holds a copy)
+    python benchmarks/physics.py --quick    # skip the 10k iterations-vs-substeps table
+
+tests/test_physics.py asserts the same rows within their tolerances (values, not times).
+Units: cm, s, kg; g = 980 cm/s^2 along -z.
+"""
+
+import argparse
+import copy
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "assets" / "validation"
+G = 980.0
+
+
+@dataclass
+class Row:
+    scene: str
+    quantity: str
+    measured: float
+    analytic: float | None
+    tolerance: str
+    ok: bool
+
+    @property
+    def error(self) -> str:
+        if self.analytic in (None, 0):
+            return "-"
+        return f"{abs(self.measured - self.analytic) / abs(self.analytic):.1%}"
+
+
+def scene(name: str) -> dict:
+    return json.loads((SCENES / f"{name}.json").read_text())
+
+
+def sim_of(graph: dict):
+    import takifx
+
+    return takifx.Simulation.from_dict(graph)
+
+
+def modules_named(graph: dict, name: str) -> list[dict]:
+    em = graph["emitters"][0]
+    calls = em["particle_update"] + [c for s in em.get("simulation_stages", []) for c in s["modules"]]
+    return [c for c in calls if c["module"] == name]
+
+
+def set_friction(graph: dict, mus: float, muk: float) -> dict:
+    g = copy.deepcopy(graph)
+    for c in modules_named(g, "pbd_particle_collision") + modules_named(g, "collision"):
+        c["static_friction"], c["kinetic_friction"] = mus, muk
+    return g
+
+
+# ---- scenes ---------------------------------------------------------------------------
+
+def sliding() -> list[Row]:
+    g = scene("slide")
+    muk = modules_named(g, "collision")[0]["kinetic_friction"]
+    v0 = g["emitters"][0]["particle_spawn"][0]["values"]["Particles.Velocity"][0]
+    sim = sim_of(g)
+    dt = g["fixed_dt"]
+    speeds, xs = [], []
+    for _ in range(int(3.0 / dt)):
+        sim.step()
+        p = sim.particles("P")
+        speeds.append(p["Velocity"][0, 0])
+        xs.append(p["Position"][0, 0])
+    speeds = np.array(speeds)
+    moving = speeds > 0.2 * v0
+    t = np.arange(1, len(speeds) + 1) * dt
+    decel = -np.polyfit(t[moving], speeds[moving], 1)[0]
+    stop = xs[-1]
+    a, d = muk * G, v0 ** 2 / (2 * muk * G)
+    return [Row("slide on a plane", "deceleration cm/s^2", decel, a, "5%", abs(decel - a) <= 0.05 * a),
+            Row("slide on a plane", "stopping distance cm", stop, d, "5%", abs(stop - d) <= 0.05 * d)]
+
+
+def slope(theta_deg: float) -> tuple[float, float, dict]:
+    g = scene("slope")
+    th = math.radians(theta_deg)
+    n = [-math.sin(th), 0.0, math.cos(th)]
+    c = modules_named(g, "collision")[0]
+    c["planes"] = [{"normal": n, "point": [0, 0, 0]}]
+    r = g["emitters"][0]["particle_spawn"][0]["values"]["Particles.CollisionRadius"]
+    g["emitters"][0]["particle_spawn"][0]["values"]["Particles.Position"] = [x * r for x in n]
+    sim = sim_of(g)
+    x0 = np.array([x * r for x in n])
+    steps = int(round(2.0 / g["fixed_dt"]))
+    sim.step(steps)
+    drift = float(np.linalg.norm(sim.particles("P")["Position"][0] - x0))
+    return drift, r, c
+
+
+def slopes() -> list[Row]:
+    rows = []
+    _, _, c = slope(0.0)
+    mus, muk = c["static_friction"], c["kinetic_friction"]
+    crit = math.degrees(math.atan(mus))
+    below, above = crit - 6.0, crit + 8.0
+    drift, r, _ = slope(below)
+    rows.append(Row(f"slope {below:.1f} deg < atan(mu_s)", "drift over 2 s / radius", drift / r,
+                    0.0, "< 1%", drift < 0.01 * r))
+    drift, r, _ = slope(above)
+    th = math.radians(above)
+    want = 0.5 * G * (math.sin(th) - muk * math.cos(th)) * 2.0 ** 2
+    rows.append(Row(f"slope {above:.1f} deg > atan(mu_s)", "slide distance in 2 s, cm", drift,
+                    want, "slides; 5%", abs(drift - want) <= 0.05 * want))
+    return rows
+
+
+def bed() -> list[Row]:
+    out = {}
+    for mu in (0.0, 0.5):
+        g = set_friction(scene("bed"), mu, mu)
+        sim = sim_of(g)
+        sim.step(1)
+        x0 = float(sim.particles("P")["Position"][-1, 0])
+        sim.step(int(1.0 / g["fixed_dt"]))
+        sim_x = sim.particles("P")["Position"][-1]
+        assert sim_x[2] > 10.0, "the slider must stay on the bed"
+        out[mu] = float(sim_x[0]) - x0
+    ratio = out[0.5] / out[0.0]
+    return [Row("slide over unyielding bed", "distance in 1 s, mu 0.5 / mu 0", ratio, None,
+                "< 0.5 (friction decelerates)", ratio < 0.5)]
+
+
+def stack() -> list[Row]:
+    g = scene("stack")
+    sim = sim_of(g)
+    sim.step(1)
+    top0 = sim.particles("P")["Position"][-1].copy()
+    worst = 0.0
+    for _ in range(int(10.0 / g["fixed_dt"])):
+        sim.step()
+        worst = max(worst, float(np.linalg.norm(sim.particles("P")["Position"][-1] - top0)))
+    r = g["emitters"][0]["particle_spawn"][0]["values"]["Particles.CollisionRadius"]
+    em = g["emitters"][0]
+    pbd = modules_named(g, "pbd_particle_collision")[0]
+    how = (f"substeps {em.get('substeps', 1)}, iterations {em['simulation_stages'][1]['iterations']}, "
+           f"stack_mass_scaling {pbd.get('stack_mass_scaling', 0)}")
+    return [Row(f"column of 10 ({how})", "top drift over 10 s / radius", worst / r, 0.0, "< 1%",
+                worst < 0.01 * r)]
+
+
+def repose(mu: float) -> float:
+    g = set_friction(scene("pile"), mu, 0.8 * mu)
+    sim = sim_of(g)
+    sim.step(int(7.0 / g["fixed_dt"]))
+    p = sim.particles("P")
+    x, r = p["Position"].astype(np.float64), float(p["CollisionRadius"][0])
+    rho = np.hypot(x[:, 0] - np.median(x[:, 0]), x[:, 1] - np.median(x[:, 1]))
+    height = np.percentile(x[:, 2], 99) - r
+    base = np.percentile(rho, 95)
+    return math.degrees(math.atan2(height, base))
+
+
+def piles() -> list[Row]:
+    mus = (0.0, 0.2, 0.5, 1.0)
+    angles = [repose(m) for m in mus]
+    mono = all(b > a for a, b in zip(angles, angles[1:]))
+    return [Row(f"pile, mu = {m}", "angle of repose, deg", a, None,
+                "increases with mu" if k == 0 else "", mono) for k, (m, a) in enumerate(zip(mus, angles))]
+
+
+def depenetration() -> list[Row]:
+    rows = []
+    for cap in (30.0, None):
+        g = scene("depenetration")
+        pbd = modules_named(g, "pbd_particle_collision")[0]
+        if cap is None:
+            pbd.pop("max_depenetration_speed", None)
+        else:
+            pbd["max_depenetration_speed"] = cap
+        sim = sim_of(g)
+        sim.step(1)
+        peak = float(np.linalg.norm(sim.particles("P")["Velocity"], axis=1).max())
+        if cap is None:
+            rows.append(Row("1000 overlapping, no cap (Niagara)", "peak speed after frame 1, cm/s",
+                            peak, None, "reported", True))
+        else:
+            rows.append(Row(f"1000 overlapping, cap {cap:g} cm/s", "peak speed after frame 1, cm/s",
+                            peak, cap, "<= cap", peak <= cap * (1 + 1e-4)))
+    return rows
+
+
+def box() -> list[Row]:
+    g = scene("box")
+    sim = sim_of(g)
+
+    def energy():
+        p = sim.particles("P")
+        return float(0.5 * (p["Mass"] * (p["Velocity"].astype(np.float64) ** 2).sum(1)).sum())
+
+    sim.step(1)
+    e0 = energy()
+    worst = 0.0
+    for _ in range(int(10.0 / g["fixed_dt"])):
+        sim.step()
+        worst = max(worst, energy() / e0 - 1.0)
+    return [Row("closed box, no gravity/friction", "max KE increase over 10 s", worst, 0.0,
+                "<= 1%", worst <= 0.01),
+            Row("closed box, no gravity/friction", "KE after 10 s / KE after frame 1",
+                energy() / e0, None, "reported (PBD contacts are inelastic)", True)]
+
+
+def overlap_after(sim_state, iterations: int, substeps: int) -> float:
+    import takifx
+
+    g = json.loads((ROOT / "assets" / "pbd_10k.json").read_text())
+    em = g["emitters"][0]
+    em["emitter_update"] = []
+    em["substeps"] = substeps
+    em["simulation_stages"][1]["iterations"] = iterations
+    sim = takifx.Simulation.from_dict(g)
+    sim.set_particles("Spheres", sim_state)
+    sim.step(1)
+    p = sim.particles("Spheres")
+    return overlaps(p["Position"].astype(np.float64), p["CollisionRadius"].astype(np.float64))
+
+
+def overlaps(x: np.ndarray, r: np.ndarray) -> tuple[float, float]:
+    """(deepest, mean) sphere-sphere overlap over touching pairs, brute force in blocks."""
+    worst, total, count = 0.0, 0.0, 0
+    for lo in range(0, len(x), 512):
+        d = np.linalg.norm(x[lo:lo + 512, None] - x[None], axis=2)
+        o = r[lo:lo + 512, None] + r[None] - d
+        o[d < 1e-9] = 0.0
+        touching = o > 0
+        worst = max(worst, float(o.max()))
+        total += float(o[touching].sum())
+        count += int(touching.sum())
+    return worst, total / max(count, 1)
+
+
+def iterations_vs_substeps() -> list[tuple[int, int, tuple[float, float]]]:
+    import takifx
+
+    sim = takifx.Simulation.from_file(ROOT / "assets" / "pbd_10k.json")
+    sim.step(90)
+    keep = ("Position", "Velocity", "Mass", "Scale", "CollisionRadius", "Previous.Position",
+            "Lifetime", "Color", "RotationalInertia", "UniqueID")
+    state = {k: v for k, v in sim.particles("Spheres").items() if k in keep}
+    return [(it, sub, overlap_after(state, it, sub)) for it, sub in ((8, 1), (4, 2), (2, 4), (1, 8))]
+
+
+SCENES_ALL = (sliding, slopes, bed, stack, piles, depenetration, box)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="skip the 10k table")
+    a = ap.parse_args()
+    rows = [r for f in SCENES_ALL for r in f()]
+    head = ("scene", "quantity", "measured", "analytic", "error", "tolerance", "ok")
+    print(" | ".join(head))
+    print(" | ".join("-" * len(h) for h in head))
+    for r in rows:
+        an = "-" if r.analytic is None else f"{r.analytic:.4g}"
+        print(f"{r.scene} | {r.quantity} | {r.measured:.4g} | {an} | {r.error} | {r.tolerance} | "
+              f"{'yes' if r.ok else 'NO'}")
+    if not a.quick:
+        print("\nresidual max overlap after one frame, pbd_10k after 90 frames, equal cost "
+              "(iterations x substeps = 8):")
+        print("iterations | substeps | max overlap cm | mean overlap cm")
+        print("---------- | -------- | -------------- | ---------------")
+        for it, sub, (worst, mean) in iterations_vs_substeps():
+            print(f"{it} | {sub} | {worst:.4f} | {mean:.4f}")
+    sys.exit(0 if all(r.ok for r in rows) else 1)
+
+
+if __name__ == "__main__":
+    main()
