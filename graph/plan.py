@@ -49,6 +49,18 @@ class Plan:
     source: str | None = None
 
 
+def structure(em: EmitterPlan) -> tuple:
+    """Everything of an emitter that its compiled kernels depend on (not input values)."""
+    from takifx.modules._inputs import shape_of
+
+    def calls(cs):
+        return tuple((c.module.name, shape_of(c.module.inputs)) for c in cs)
+    return (em.name, em.spec.capacity, em.spec.substeps, tuple(em.attributes.items()),
+            em.has_age, calls(em.spawn_scripts),
+            tuple((k.name, k.stage, k.iterations, calls(k.calls)) for k in em.kernels),
+            tuple((n, d.model_dump_json()) for n, d in em.spec.data_interfaces.items()))
+
+
 def layout(calls: dict[str, Any]) -> dict[str, str]:
     attrs = {"Particles.UniqueID": INT}
     for call in all_calls(calls):

@@ -92,7 +92,13 @@ REGISTRY: dict[str, type["Module"]] = {}
 
 
 class Module:
-    """Base class. Subclasses set the class attributes and implement `build`."""
+    """Base class. Subclasses set the class attributes and implement `build`.
+
+    `build(ctx)` returns the module's Piece. Every number of the inputs must reach the
+    kernel through `ctx.input`/`ctx.param` (never baked into the code), and fields are
+    made with `ctx.scratch`/`ctx.stat`: then a live edit of a value applies in place,
+    and the runtime can re-run `build` to learn the parameter layout without allocating.
+    """
 
     name: ClassVar[str]
     stages: ClassVar[frozenset[str]]

@@ -455,3 +455,37 @@ def _compile_curve(dyn: Curve, kind: str, ctx: Any, path: str) -> Callable:
                 r = val[s - 1]() + (val[s]() - val[s - 1]()) * a
         return r
     return curve
+
+
+def shape_of(v: Any) -> Any:
+    """What of a parsed input the compiled code depends on: everything but its numbers.
+
+    Two graphs whose module inputs have equal shapes differ only in values that live in
+    the parameter field, so a live edit between them needs no recompile.
+    """
+    if isinstance(v, Lit):
+        return ("lit", len(_flat(v.value)))
+    if isinstance(v, RandomRange):
+        return ("random_range", len(_flat(v.lo)))
+    if isinstance(v, RandomChance):
+        return ("random_chance",)
+    if isinstance(v, (AttrRef, UserRef)):
+        return (type(v).__name__, v.name)
+    if isinstance(v, Curve):
+        return ("curve", len(v.keys), len(_flat(v.keys[0][1])), v.of)
+    if isinstance(v, Expr):
+        return ("expr", v.src)  # constants in an expression are compiled in
+    if isinstance(v, HelperCall):
+        return ("helper", v.helper.name, shape_of(v.args))
+    if isinstance(v, bool) or v is None or isinstance(v, str):
+        return v
+    if isinstance(v, (int, float)):
+        return "num"
+    if isinstance(v, (list, tuple)):
+        return tuple(shape_of(x) for x in v)
+    if isinstance(v, dict):
+        return tuple((k, shape_of(x)) for k, x in v.items())
+    if hasattr(type(v), "model_fields"):
+        return (type(v).__name__, tuple((k, shape_of(getattr(v, k))) for k in type(v).model_fields))
+    raise TypeError(f"no shape for {v!r}")
+

@@ -32,7 +32,7 @@ With `simulate` false contacts are found and counted, nothing moves. Stats: cont
 
 import taichi as ti
 
-from ._base import BOOL, FLOAT, SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece
+from ._base import BOOL, FLOAT, INT, SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece
 from ._inputs import Bool, Float, Lit
 
 
@@ -78,15 +78,14 @@ class PbdParticleCollision(Module):
         omega, kstack = ctx.input("sor_omega"), ctx.input("stack_mass_scaling")
         capped_speed = self.inputs.max_depenetration_speed is not None
         cap_speed = ctx.input("max_depenetration_speed") if capped_speed else None
-        acc = ti.Vector.field(3, ti.f32, ctx.capacity) if capped_speed else None
+        acc = ctx.scratch(VEC3) if capped_speed else None
         iteration = ctx.iteration
         P, V, Prev = (ctx.attr(n) for n in ("Particles.Position", "Particles.Velocity",
                                              "Particles.Previous.Position"))
         radius, mass = ctx.reader("Particles.CollisionRadius"), ctx.reader("Particles.Mass")
         unyielding, dt = ctx.reader("Particles.Unyielding"), ctx.reader("Engine.DeltaTime")
-        cap = ctx.capacity
-        sx, sprev = ti.Vector.field(3, ti.f32, cap), ti.Vector.field(3, ti.f32, cap)
-        sr, sm, su = ti.field(ti.f32, cap), ti.field(ti.f32, cap), ti.field(ti.i32, cap)
+        sx, sprev = ctx.scratch(VEC3), ctx.scratch(VEC3)
+        sr, sm, su = ctx.scratch(FLOAT), ctx.scratch(FLOAT), ctx.scratch(INT)
         contacts, max_overlap = ctx.stat("contacts", ti.i32), ctx.stat("max_overlap", ti.f32)
 
         @ti.func

@@ -122,6 +122,10 @@ class ModuleContext:
         self.em.stat_fields[name] = f
         return f
 
+    def scratch(self, kind: str) -> Any:
+        """A per-particle field of `kind` owned by the module (capacity long)."""
+        return new_field(kind, self.em.capacity)
+
     # values
     def kind_of(self, name: str) -> str | None:
         return self.em.kind_of(name)
@@ -148,6 +152,40 @@ class ModuleContext:
             frame = ei[0] if ti.static(per_frame) else 0
             return uniform(ei[1], uid[i], slot, draw, frame)
         return u
+
+
+class LayoutContext(ModuleContext):
+    """Re-runs a module's build against a running emitter to learn its parameter layout
+    and values, allocating nothing (the ti.funcs it makes are never compiled)."""
+
+    def __init__(self, em: "EmitterFields", call, slot: int, stage: str, iterations: int,
+                 block: ParamBlock):
+        super().__init__(em, call, slot, stage, iterations)
+        self._block = block
+
+    @property
+    def params(self) -> ParamBlock:
+        return self._block
+
+    def param(self, values: list[float], path: str) -> int:
+        return self._block.add(values, path)
+
+    def stat(self, name: str, dtype) -> Any:
+        return self.em.stat_fields.get(name)
+
+    def scratch(self, kind: str) -> Any:
+        return None
+
+
+def param_layout(plan: EmitterPlan, em: "EmitterFields", slot0: int) -> ParamBlock:
+    """The ParamBlock that binding `plan` would fill, computed against fields `em`."""
+    block = ParamBlock()
+    slot = slot0
+    for k in plan.kernels:
+        for n, call in enumerate(k.calls):
+            call.module.build(LayoutContext(em, call, slot + n, k.stage, k.iterations, block))
+        slot += len(k.calls)
+    return block
 
 
 class EmitterFields:
@@ -360,6 +398,7 @@ class BoundEmitter:
 
     def __init__(self, plan: EmitterPlan, system: SystemFields, slot0: int):
         self.plan = plan
+        self.slot0 = slot0
         self.f = EmitterFields(plan, system)
         self.kernels: list[tuple[KernelPlan, Any]] = []
         slot = slot0

@@ -22,7 +22,7 @@ from takifx.modules import BOOL, WIDTH
 from takifx.modules._inputs import Lit, UserRef
 
 from . import backend
-from .bind import BoundEmitter, SystemFields, default_of
+from .bind import BoundEmitter, SystemFields, default_of, param_layout
 
 log = logging.getLogger("takifx")
 
@@ -49,8 +49,9 @@ class _HostCtx:
 
 
 class _Emitter:
-    def __init__(self, bound: BoundEmitter):
+    def __init__(self, bound: BoundEmitter, t0: float = 0.0):
         self.b = bound
+        self.t0 = t0  # simulation time at which this emitter (re)started
         self.n = 0
         self.next_id = 0
         self.carry = [0.0] * len(bound.plan.spawn_scripts)
@@ -66,20 +67,16 @@ class Simulation:
         self.graph = plan.graph
         self.arch = backend.init(arch, cpu_threads)
         self._generation = backend.generation()
+        self._seed_override = None if seed is None else int(seed)
         self.seed = self.graph.seed if seed is None else int(seed)
         self.dt = float(self.graph.fixed_dt)
         self.frame = 0
         self.time = 0.0
         self.messages: list[str] = []
         self._warned: set[tuple[str, str]] = set()
+        self.builds = 0  # emitters bound (each binding compiles its kernels once)
         t0 = time.perf_counter()
-        self.system = SystemFields(self.graph, self.seed)
-        self._emitters: dict[str, _Emitter] = {}
-        slot = 0
-        for ep in plan.emitters:
-            b = BoundEmitter(ep, self.system, slot)
-            slot = b.next_slot
-            self._emitters[ep.name] = _Emitter(b)
+        self._bind_all(plan)
         self.build_seconds = time.perf_counter() - t0
         self.compile_seconds: float | None = None  # first step: Taichi compiles the kernels
 
@@ -94,6 +91,64 @@ class Simulation:
                   cpu_threads: int | None = None) -> "Simulation":
         return cls(compile_data(data, Locator(None, {})), arch=arch, seed=seed,
                    cpu_threads=cpu_threads)
+
+    def _bind_all(self, plan: Plan) -> None:
+        self.system = SystemFields(plan.graph, self.seed)
+        self._emitters: dict[str, _Emitter] = {}
+        slot = 0
+        for ep in plan.emitters:
+            b = BoundEmitter(ep, self.system, slot)
+            self.builds += 1
+            slot = b.next_slot
+            self._emitters[ep.name] = _Emitter(b, self.time)
+
+    def reload(self, plan: Plan) -> dict[str, Any]:
+        """Apply an edited graph to the running simulation.
+
+        Value edits (input numbers, user parameters, fixed_dt, seed) are written into
+        the parameter fields in place: no recompile, particles kept. A structural edit
+        of an emitter (modules, attributes, capacity, iterations, grids, expressions)
+        rebinds and restarts that emitter; a change of the user parameters' names or
+        kinds, or of the emitter list, restarts them all. Returns what was done.
+        """
+        from takifx.graph.plan import structure
+
+        t0 = time.perf_counter()
+        old = self.plan
+        same_user = [(k, type(v), _width(v)) for k, v in old.graph.user.items()] == \
+                    [(k, type(v), _width(v)) for k, v in plan.graph.user.items()]
+        same_emitters = [e.name for e in old.emitters] == [e.name for e in plan.emitters]
+        self.dt = float(plan.graph.fixed_dt)
+        self.seed = plan.graph.seed if self._seed_override is None else self._seed_override
+        if not (same_user and same_emitters and old.graph.name == plan.graph.name):
+            self.plan, self.graph = plan, plan.graph
+            self._bind_all(plan)
+            return {"kind": "structural", "restarted": list(self._emitters),
+                    "ms": (time.perf_counter() - t0) * 1e3}
+        user = self.system.user
+        values = [float(x) for v in plan.graph.user.values()
+                  for x in ((v,) if isinstance(v, (bool, float)) else v)]
+        if values:
+            user.values = values
+            user.field.from_numpy(np.asarray(values, np.float32))
+        restarted = []
+        for ep in plan.emitters:
+            e = self._emitters[ep.name]
+            if structure(ep) == structure(e.b.plan):
+                block = param_layout(ep, e.b.f, e.b.slot0)
+                if block.slots == e.b.f.params.slots:
+                    if block.values:
+                        e.b.f.params.values = block.values
+                        e.b.f.params.field.from_numpy(np.asarray(block.values, np.float32))
+                    e.b.plan = ep
+                    continue
+            b = BoundEmitter(ep, self.system, e.b.slot0)
+            self.builds += 1
+            self._emitters[ep.name] = _Emitter(b, self.time)
+            restarted.append(ep.name)
+        self.plan, self.graph = plan, plan.graph
+        return {"kind": "structural" if restarted else "values", "restarted": restarted,
+                "ms": (time.perf_counter() - t0) * 1e3}
 
     @property
     def emitter_names(self) -> list[str]:
@@ -113,9 +168,8 @@ class Simulation:
 
     def _frame(self) -> None:
         self.system.set_engine(self.time, self.dt, self.frame, self.seed & 0x7FFFFFFF)
-        host = _HostCtx(self.graph, self.time, self.dt)
         for e in self._emitters.values():
-            self._emitter_frame(e, host)
+            self._emitter_frame(e, _HostCtx(self.graph, self.time - e.t0, self.dt))
         self.time += self.dt
         self.frame += 1
 
@@ -247,6 +301,10 @@ class Simulation:
 
     def alive(self, name: str) -> int:
         return self._get(name).n
+
+
+def _width(v: Any) -> int:
+    return len(v) if isinstance(v, tuple) else 1
 
 
 def _sync() -> None:

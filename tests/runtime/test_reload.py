@@ -1,0 +1,92 @@
+"""Simulation.reload: value edits in place (no recompile, particles kept), structural
+edits rebind and restart the emitter."""
+
+import copy
+
+import numpy as np
+from conftest import load_asset
+
+import takifx
+from takifx.graph import compile_data
+
+
+def edited(g, fn):
+    g = copy.deepcopy(g)
+    fn(g)
+    return compile_data(g)
+
+
+def test_value_edits_apply_in_place_without_recompiling():
+    g = load_asset("pbd_basic.json")
+    g["emitters"][0]["particle_update"].insert(0, {"module": "set_parameters", "values": {
+        "Particles.Color": [1.0, 0.0, 0.0, 1.0]}})
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(30)
+    ids = sim.particles("Spheres")["UniqueID"]
+    builds = sim.builds
+
+    def edit(h):
+        h["user"]["AttractionStrength"] = 1200.0
+        h["emitters"][0]["particle_update"][0]["values"]["Particles.Color"] = [0.0, 1.0, 0.0, 1.0]
+        h["emitters"][0]["simulation_stages"][1]["modules"][0]["kinetic_friction"] = 0.3
+
+    r = sim.reload(edited(g, edit))
+    assert r["kind"] == "values" and r["restarted"] == []
+    sim.step(1)
+    p = sim.particles("Spheres")
+    assert sim.builds == builds
+    assert np.array_equal(p["UniqueID"], ids)
+    assert np.allclose(p["Color"], [0, 1, 0, 1])
+    # the edit acts, and a reload is as deterministic as a run
+    a = takifx.Simulation.from_dict(g)
+    a.step(30)
+    a.reload(edited(g, edit))
+    a.step(5)
+    b = takifx.Simulation.from_dict(g)
+    b.step(30)
+    b.reload(edited(g, edit))
+    b.step(5)
+    assert np.array_equal(a.particles("Spheres")["Position"], b.particles("Spheres")["Position"])
+    c = takifx.Simulation.from_dict(g)
+    c.step(35)
+    assert not np.array_equal(a.particles("Spheres")["Position"], c.particles("Spheres")["Position"])
+
+
+def test_structural_edits_rebind_and_restart():
+    g = load_asset("fountain.json")
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(20)
+    builds = sim.builds
+
+    def add_drag(h):
+        h["emitters"][0]["particle_update"].insert(0, {"module": "drag", "drag": 2.0})
+
+    r = sim.reload(edited(g, add_drag))
+    assert r["kind"] == "structural" and r["restarted"] == ["Drops"]
+    assert sim.builds == builds + 1
+    assert sim.alive("Drops") == 0
+    sim.step(10)
+    assert sim.alive("Drops") > 0
+
+    def new_expr(h):
+        h["emitters"][0]["particle_spawn"][0]["mass"] = {"expr": "0.05 + 0.0 * Particles.UniqueID"}
+
+    assert sim.reload(edited(g, new_expr))["kind"] == "structural"
+
+    def capacity(h):
+        h["emitters"][0]["capacity"] = 2000
+
+    assert sim.reload(edited(g, capacity))["kind"] == "structural"
+
+
+def test_curve_and_plane_values_are_live():
+    g = load_asset("fountain.json")
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(10)
+
+    def edit(h):
+        up = h["emitters"][0]["particle_update"]
+        up[3]["planes"][0]["point"] = [0, 0, 5]
+        up[4]["values"]["Particles.Color"]["curve"][0][1] = [1, 1, 1, 1]
+
+    assert sim.reload(edited(g, edit))["kind"] == "values"
