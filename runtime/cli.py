@@ -95,6 +95,40 @@ def run(
                    f"  {open_command(rrd)}")
 
 
+@app.command()
+def preview(
+    graph: Path = typer.Argument(..., help="system graph JSON; re-loaded on every save"),
+    frames: Optional[int] = typer.Option(None, "--frames", min=1, help="stop after N frames"),
+    arch: str = typer.Option("cpu", "--arch", help="cpu, gpu, or a Taichi backend name"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="override the graph's seed"),
+    rrd: Optional[Path] = typer.Option(None, "--rrd", help="record to this file"),
+    spawn: bool = typer.Option(False, "--spawn", help="stream to a new native viewer"),
+    connect: Optional[str] = typer.Option(None, "--connect", help="stream to a running viewer"),
+    realtime: bool = typer.Option(True, "--realtime/--no-realtime", help="pace at fixed_dt"),
+) -> None:
+    """Run GRAPH live: value edits apply in place, structural edits recompile, bad saves
+    are reported while the last good graph keeps running."""
+    from takifx.runtime.live import Live
+    from takifx.runtime.preview import Recorder, has_display
+    from takifx.runtime.simulation import Simulation
+
+    plan = _plan(graph)
+    if spawn and not has_display():
+        typer.echo("--spawn needs a display and none was found; use --rrd OUT.rrd", err=True)
+        raise typer.Exit(1)
+    if rrd is None and connect is None and not spawn:
+        if has_display():
+            spawn = True
+        else:
+            rrd = Path(f"{plan.graph.name}.rrd")
+            typer.echo(f"no display: recording to {rrd} (use --connect ADDR for a running viewer)")
+    sim = Simulation(plan, arch=arch, seed=seed)
+    rec = Recorder(sim, rrd=rrd, spawn=spawn, connect=connect)
+    live = Live(graph, sim, rec, say=lambda t: typer.echo(t))
+    live.run(frames=frames, realtime=realtime)
+    rec.close()
+
+
 def _loop(sim, rec, frames: int) -> None:
     if sys.stderr.isatty():
         from rich.progress import Progress

@@ -5,36 +5,10 @@ import sys
 
 import numpy as np
 from conftest import ASSETS
+from rrd import entities, last_positions
 from takifx.runtime.preview import Recorder
 
 import takifx
-
-
-def chunks_of(path):
-    from rerun.chunk import RrdReader
-
-    return RrdReader(str(path)).stream().to_chunks()
-
-
-def last_positions(path, entity):
-    """Positions of the entity's row with the largest frame index."""
-    best, pos = -1, None
-    for c in chunks_of(path):
-        if str(c.entity_path) != entity or c.is_static:
-            continue
-        b = c.to_record_batch()
-        if "Points3D:positions" not in b.schema.names:
-            continue
-        frames = b.column("frame").to_pylist()
-        k = int(np.argmax(frames))
-        if frames[k] > best:
-            best = frames[k]
-            pos = np.array(b.column("Points3D:positions")[k].as_py(), dtype=np.float32)
-    return best, pos
-
-
-def entities(path):
-    return {str(c.entity_path) for c in chunks_of(path)}
 
 
 def test_recording_last_frame_equals_sim_particles(tmp_path):
