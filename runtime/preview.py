@@ -32,10 +32,17 @@ def pack_colors(rgba: np.ndarray) -> np.ndarray:
 
 
 def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]]]:
-    """(node ids, labels, edges): a node per module call, edges in stack order."""
+    """(node ids, labels, edges) of the module stacks.
+
+    A node per module call, edges in stack order, and dataflow: a writer of an attribute
+    -> a small node labelled with the attribute -> each later module reading it.
+    """
+    from takifx.graph.plan import _input_reads
+
     ids, labels, edges = [], [], []
     for em in plan.emitters:
         prev = None
+        writer: dict[str, str] = {}
         stacks = [("emitter_update", em.spawn_scripts)] + [(k.label, k.calls) for k in em.kernels]
         for label, calls in stacks:
             for n, call in enumerate(calls):
@@ -45,7 +52,39 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]]]:
                 if prev is not None:
                     edges.append((prev, node))
                 prev = node
+                m = call.module
+                reads = set(m.read_set()) | set(m.optional_reads) | _input_reads(m)
+                for attr in sorted(reads):
+                    if attr in writer:
+                        via = f"{writer[attr]}->{attr}"
+                        if via not in ids:
+                            ids.append(via)
+                            labels.append(attr.removeprefix("Particles."))
+                            edges.append((writer[attr], via))
+                        edges.append((via, node))
+                for attr in m.write_set():
+                    writer[attr] = node
     return ids, labels, edges
+
+
+def blueprint(plan):
+    """The viewer layout sent with every recording and preview."""
+    import rerun.blueprint as rrb
+
+    root = f"/{plan.graph.name}"
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin=root, contents=[f"{root}/{e.name}/**" for e in plan.emitters],
+                              name="particles"),
+            rrb.Vertical(
+                rrb.GraphView(origin=f"{root}/graph", name="module stacks"),
+                rrb.TimeSeriesView(origin=f"{root}/stats", name="stats"),
+                rrb.TextLogView(origin=f"{root}/log", name="log"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
 
 
 class Recorder:
@@ -56,12 +95,13 @@ class Recorder:
         self.sim = sim
         self.root = f"/{sim.graph.name}"
         self.rec = rr.RecordingStream("takifx", recording_id=f"{sim.graph.name}-seed{sim.seed}")
+        bp = blueprint(sim.plan)
         if rrd is not None:
-            self.rec.save(str(rrd))
+            self.rec.save(str(rrd), default_blueprint=bp)
         elif connect is not None:
-            self.rec.connect_grpc(connect)
+            self.rec.connect_grpc(connect, default_blueprint=bp)
         elif spawn:
-            self.rec.spawn()
+            self.rec.spawn(default_blueprint=bp)
         self._sent_messages = 0
         self._log_static()
 

@@ -59,3 +59,25 @@ def test_cli_arch_gpu_falls_back_to_cpu_with_one_warning(tmp_path):
     assert r.returncode == 0, r.stderr
     if "arch x64" in r.stdout or "arch arm64" in r.stdout:  # no GPU here
         assert r.stderr.count("takifx: no GPU backend available") == 1
+
+
+def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
+    from rerun.chunk import RrdReader
+    from takifx.runtime.preview import graph_of
+
+    out = tmp_path / "bp.rrd"
+    sim = takifx.Simulation.from_file(ASSETS / "pbd_basic.json")
+    rec = Recorder(sim, rrd=out)
+    sim.step()
+    rec.log_frame()
+    rec.close()
+    assert [s.kind for s in RrdReader(str(out)).blueprints()] == ["blueprint"]
+    ids, labels, edges = graph_of(sim.plan)
+    # solve_forces_and_velocity writes Previous.Position, which the PBD stage reads
+    solve = next(i for i, lab in zip(ids, labels) if "solve_forces_and_velocity" in lab)
+    pbd = next(i for i, lab in zip(ids, labels) if "pbd_particle_collision" in lab)
+    via = f"{solve}->Particles.Previous.Position"
+    assert (solve, via) in edges and (via, pbd) in edges
+    assert labels[ids.index(via)] == "Previous.Position"
+    nodes = [c for c in __import__("rrd").chunks_of(out) if str(c.entity_path) == "/pbd_basic/graph"]
+    assert nodes and all(c.is_static for c in nodes)
