@@ -8,6 +8,7 @@ populated, an emitter-script input that is not a literal or user parameter.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from takifx.modules import ATTRIBUTES, ENGINE, INT
@@ -38,9 +39,21 @@ def all_calls(calls: dict[str, Any]) -> list:
     return out
 
 
-def check(graph: SystemGraph, emitter_calls: list[dict[str, Any]], where: Locator) -> list[Problem]:
+def check_path(rel: str, base: Path, allow_outside: bool) -> str | None:
+    """A problem with a file a graph references, or None. Paths are relative to the graph
+    file and may not leave its folder unless allowed."""
+    p = (base / rel).resolve()
+    if not allow_outside and not p.is_relative_to(base.resolve()):
+        return f"{rel!r} is outside the graph's folder (allow it with --allow-outside-paths)"
+    if not p.is_file():
+        return f"no file {rel!r} (looked for {p})"
+    return None
+
+
+def check(graph: SystemGraph, emitter_calls: list[dict[str, Any]], where: Locator,
+          allow_outside: bool = False) -> list[Problem]:
     problems = check_emitters(list(enumerate(graph.emitters)), emitter_calls, user_kinds(graph),
-                              where)
+                              where, allow_outside)
     names = [em.name for em in graph.emitters]
     for e, n in enumerate(names):
         if names.index(n) != e:
@@ -49,16 +62,24 @@ def check(graph: SystemGraph, emitter_calls: list[dict[str, Any]], where: Locato
 
 
 def check_emitters(emitters: list[tuple[int, Any]], emitter_calls: list[dict[str, Any]],
-                   users: dict[str, str], where: Locator) -> list[Problem]:
+                   users: dict[str, str], where: Locator, allow_outside: bool = False
+                   ) -> list[Problem]:
     """Check the given (index, Emitter) pairs; also used on the valid parts of a graph
     that failed elsewhere, so that one run reports every problem."""
     problems: list[Problem] = []
+    base = graph_folder(where)
     for e, em in emitters:
-        problems += _check_emitter(e, em, emitter_calls[e], users, where)
+        problems += _check_emitter(e, em, emitter_calls[e], users, where, base, allow_outside)
     return problems
 
 
-def _check_emitter(e: int, em, calls, users, where: Locator) -> list[Problem]:
+def graph_folder(where: Locator) -> Path:
+    """Files a graph names are relative to its file (the working folder for a dict)."""
+    return Path(where.file).resolve().parent if where.file else Path.cwd()
+
+
+def _check_emitter(e: int, em, calls, users, where: Locator, base: Path,
+                   allow_outside: bool) -> list[Problem]:
     out: list[Problem] = []
 
     def report(loc, msg):
@@ -170,14 +191,17 @@ def _check_emitter(e: int, em, calls, users, where: Locator) -> list[Problem]:
                 report(call.loc + ("module",), f"writes {attr} as {kind}, but it is a {have[0]}")
             written.setdefault(attr, (kind, call.loc))
     for r, ren in enumerate(em.renderers):
-        for key, want in (("radius", "float"), ("color", "vec4")):
+        for key, (want, optional) in ren.ATTRS.items():
             v = getattr(ren, key)
             loc = ("emitters", e, "renderers", r, key)
-            if not isinstance(v, str) or (key == "color" and v == "Particles.Color"
-                                          and v not in written):
-                continue  # a literal radius, or the default colour (white when absent)
+            if not isinstance(v, str) or (v == optional and kind_of(v) is None):
+                continue  # a literal, or a default attribute the emitter does not have
             if kind_of(v) is None:
                 explain_missing(loc, v)
             elif kind_of(v) != want:
-                report(loc, f"{v} is a {kind_of(v)}, a renderer {key} needs a {want}")
+                report(loc, f"{v} is a {kind_of(v)}, a {ren.type} renderer's {key} needs a {want}")
+        if ren.type == "mesh":
+            problem = check_path(ren.mesh, base, allow_outside)
+            if problem:
+                report(("emitters", e, "renderers", r, "mesh"), problem)
     return out

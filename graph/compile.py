@@ -15,7 +15,7 @@ from .plan import Plan, plan
 from .resolve import resolve
 
 
-def compile_data(data: Any, where: Locator | None = None) -> Plan:
+def compile_data(data: Any, where: Locator | None = None, allow_outside_paths: bool = False) -> Plan:
     where = where or Locator(None, {})
     problems = []
     try:
@@ -28,7 +28,7 @@ def compile_data(data: Any, where: Locator | None = None) -> Plan:
         problems += _check_valid_parts(data, calls, where)
     if problems:
         raise GraphError(problems)
-    problems = check(graph, calls, where)
+    problems = check(graph, calls, where, allow_outside_paths)
     if problems:
         raise GraphError(problems)
     return plan(graph, calls, where.file)
@@ -52,6 +52,6 @@ def _check_valid_parts(data: Any, calls, where: Locator) -> list:
     return check_emitters(ok, calls, users, where)
 
 
-def compile_file(path: str | Path) -> Plan:
+def compile_file(path: str | Path, allow_outside_paths: bool = False) -> Plan:
     data, where = read_file(path)
-    return compile_data(data, where)
+    return compile_data(data, where, allow_outside_paths)

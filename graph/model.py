@@ -6,7 +6,7 @@ model by `load`, which knows the registry and reports per-call problems with pla
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PlainValidator, WithJsonSchema
 from pydantic_core import PydanticCustomError
@@ -47,15 +47,59 @@ class NeighborGrid3D(_Strict):
 DataInterface = NeighborGrid3D
 
 
-class SphereRenderer(_Strict):
-    type: Literal["sphere"]
-    radius: str | float = "Particles.CollisionRadius"
-    """an attribute name or a radius in cm"""
+class _Renderer(_Strict):
     color: str = "Particles.Color"
     """an RGBA attribute (white where the emitter has none)"""
 
+    # attribute-valued fields: name -> (kind wanted, default attribute that may be absent)
+    ATTRS: ClassVar[dict[str, tuple[str, str | None]]] = {"color": ("vec4", "Particles.Color")}
 
-Renderer = SphereRenderer
+
+class SphereRenderer(_Renderer):
+    """Spheres (Points3D) of a radius attribute or a literal radius."""
+
+    type: Literal["sphere"]
+    radius: str | float = "Particles.CollisionRadius"
+    """an attribute name or a radius in cm"""
+    ATTRS: ClassVar = {**_Renderer.ATTRS, "radius": ("float", None)}
+
+
+class SpriteRenderer(_Renderer):
+    """Camera-facing discs (Points3D) of a size attribute (diameter, cm) or a literal size."""
+
+    type: Literal["sprite"]
+    size: str | float = "Particles.SpriteSize"
+    """an attribute name or a diameter in cm"""
+    ATTRS: ClassVar = {**_Renderer.ATTRS, "size": ("float", None)}
+
+
+class MeshRenderer(_Renderer):
+    """Instances of a mesh file (glTF/GLB/OBJ/STL, via Rerun's Asset3D), posed per particle."""
+
+    type: Literal["mesh"]
+    mesh: str
+    """path of the mesh file, relative to the graph file"""
+    scale: str = "Particles.Scale"
+    """a vec3 attribute (1 where absent)"""
+    orientation: str = "Particles.MeshOrientation"
+    """a quaternion attribute [x, y, z, w] (identity where absent)"""
+    ATTRS: ClassVar = {**_Renderer.ATTRS, "scale": ("vec3", "Particles.Scale"),
+                       "orientation": ("vec4", "Particles.MeshOrientation")}
+
+
+class RibbonRenderer(_Renderer):
+    """Line strips joining the particles of each RibbonID, oldest to newest."""
+
+    type: Literal["ribbon"]
+    ribbon_id: str = "Particles.RibbonID"
+    """an int attribute (one ribbon where absent)"""
+    width: Annotated[float, Field(gt=0)] = 1.0
+    """ribbon width, cm"""
+    ATTRS: ClassVar = {**_Renderer.ATTRS, "ribbon_id": ("int", "Particles.RibbonID")}
+
+
+Renderer = Annotated[SphereRenderer | SpriteRenderer | MeshRenderer | RibbonRenderer,
+                     Field(discriminator="type")]
 
 
 class Emitter(_Strict):

@@ -54,6 +54,8 @@ ATTRIBUTES: dict[str, Attribute] = dict([
     _a("Particles.PhysicsForce", VEC3, (0.0, 0.0, 0.0), "force accumulator, cleared each frame"),
     _a("Particles.PhysicsDrag", FLOAT, 0.0, "drag accumulator (1/s), cleared each frame"),
     _a("Particles.RibbonID", INT, 0, "ribbon a particle belongs to"),
+    _a("Particles.SpriteSize", FLOAT, 10.0, "sprite diameter, cm"),
+    _a("Particles.MeshOrientation", VEC4, (0.0, 0.0, 0.0, 1.0), "quaternion [x, y, z, w]"),
 ])
 
 # Written by the runtime itself, readable by every module.

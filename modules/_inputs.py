@@ -325,7 +325,7 @@ def references(dyn: Dyn, kind: str, kind_of: Callable[[str], str | None],
             c = _expr.compile_tree(dyn.tree, resolve, build=False)
         except _expr.ExprError as e:
             return set(), [f"expr: {e}"]
-        if c.kind != kind and not (c.kind == INT and kind == FLOAT):
+        if c.kind != kind and {c.kind, kind} != {INT, FLOAT}:
             return c.names, [f"expr gives a {c.kind}, this input needs a {kind}"]
         return c.names, []
     if isinstance(dyn, HelperCall):
@@ -423,13 +423,13 @@ def compile_input(dyn: Dyn, kind: str, ctx: Any, path: str) -> Callable:
         return _compile_curve(dyn, kind, ctx, path)
     if isinstance(dyn, Expr):
         c = _expr.compile_tree(dyn.tree, lambda name: (ctx.kind_of(name), ctx.reader(name)))
-        if c.kind == INT and kind == FLOAT:
-            f = c.func
+        if c.kind != kind and {c.kind, kind} == {INT, FLOAT}:
+            f, to = c.func, ti.f32 if kind == FLOAT else ti.i32
 
             @ti.func
-            def as_float(i):
-                return ti.cast(f(i), ti.f32)
-            return as_float
+            def cast(i):  # an int input from a float expression truncates toward zero
+                return ti.cast(f(i), to)
+            return cast
         return c.func
     if isinstance(dyn, HelperCall):
         return dyn.helper.compile(dyn.args, ctx, path)

@@ -24,24 +24,30 @@ def _fail(e: GraphError) -> None:
     raise typer.Exit(EXIT_GRAPH)
 
 
-def _plan(graph: Path):
+OUTSIDE = typer.Option(False, "--allow-outside-paths",
+                       help="let the graph reference files outside its folder")
+
+
+def _plan(graph: Path, allow_outside: bool = False):
     try:
-        return compile_file(graph)
+        return compile_file(graph, allow_outside_paths=allow_outside)
     except GraphError as e:
         _fail(e)
 
 
 @app.command()
-def validate(graph: Path = typer.Argument(..., help="system graph JSON")) -> None:
+def validate(graph: Path = typer.Argument(..., help="system graph JSON"),
+             allow_outside: bool = OUTSIDE) -> None:
     """Check a graph: exit 0, or print every problem with its place and exit 2."""
-    plan = _plan(graph)
+    plan = _plan(graph, allow_outside)
     typer.echo(f"{graph}: ok ({len(plan.emitters)} emitter(s))")
 
 
 @app.command()
-def explain(graph: Path = typer.Argument(..., help="system graph JSON")) -> None:
+def explain(graph: Path = typer.Argument(..., help="system graph JSON"),
+            allow_outside: bool = OUTSIDE) -> None:
     """Print the compiled plan: stages, kernels, attributes, reads and writes."""
-    typer.echo(describe(_plan(graph)))
+    typer.echo(describe(_plan(graph, allow_outside)))
 
 
 @app.command()
@@ -69,12 +75,13 @@ def run(
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="write a Rerun recording here"),
     spawn: bool = typer.Option(False, "--spawn", help="stream to a new native viewer"),
     connect: Optional[str] = typer.Option(None, "--connect", help="stream to a running viewer"),
+    allow_outside: bool = OUTSIDE,
 ) -> None:
     """Simulate GRAPH for N frames and record it for Rerun."""
     from takifx.runtime.preview import Recorder, has_display, open_command
     from takifx.runtime.simulation import Simulation
 
-    plan = _plan(graph)
+    plan = _plan(graph, allow_outside)
     if spawn and not has_display():
         typer.echo("--spawn needs a display and none was found; use --rrd OUT.rrd", err=True)
         raise typer.Exit(1)
@@ -105,6 +112,7 @@ def preview(
     spawn: bool = typer.Option(False, "--spawn", help="stream to a new native viewer"),
     connect: Optional[str] = typer.Option(None, "--connect", help="stream to a running viewer"),
     realtime: bool = typer.Option(True, "--realtime/--no-realtime", help="pace at fixed_dt"),
+    allow_outside: bool = OUTSIDE,
 ) -> None:
     """Run GRAPH live: value edits apply in place, structural edits recompile, bad saves
     are reported while the last good graph keeps running."""
@@ -112,7 +120,7 @@ def preview(
     from takifx.runtime.preview import Recorder, has_display
     from takifx.runtime.simulation import Simulation
 
-    plan = _plan(graph)
+    plan = _plan(graph, allow_outside)
     if spawn and not has_display():
         typer.echo("--spawn needs a display and none was found; use --rrd OUT.rrd", err=True)
         raise typer.Exit(1)
@@ -124,7 +132,7 @@ def preview(
             typer.echo(f"no display: recording to {rrd} (use --connect ADDR for a running viewer)")
     sim = Simulation(plan, arch=arch, seed=seed)
     rec = Recorder(sim, rrd=rrd, spawn=spawn, connect=connect)
-    live = Live(graph, sim, rec, say=lambda t: typer.echo(t))
+    live = Live(graph, sim, rec, say=lambda t: typer.echo(t), allow_outside=allow_outside)
     live.run(frames=frames, realtime=realtime)
     rec.close()
 

@@ -42,8 +42,10 @@ def watch(path: Path, events: "queue.Queue[float]", stop: threading.Event) -> th
 class Live:
     """The preview loop: a Simulation, a Recorder, and the reload logic."""
 
-    def __init__(self, path: Path, sim, recorder, say: Callable[[str], None] = print):
+    def __init__(self, path: Path, sim, recorder, say: Callable[[str], None] = print,
+                 allow_outside: bool = False):
         self.path, self.sim, self.rec, self.say = Path(path), sim, recorder, say
+        self.allow_outside = allow_outside
         self.events: queue.Queue[float] = queue.Queue()
         self.stop = threading.Event()
         self.reloads: list[dict] = []
@@ -64,7 +66,7 @@ class Live:
         if seen is None:
             return
         try:
-            plan = compile_file(self.path)
+            plan = compile_file(self.path, allow_outside_paths=self.allow_outside)
         except GraphError as e:
             for p in e.problems:
                 self._note(f"reload rejected: {p}", "ERROR")

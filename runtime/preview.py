@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
+from takifx.graph.model import SphereRenderer
 
 STAT_KEYS = ("alive", "spawned", "died", "spawn_dropped", "grid_out_of_grid", "grid_overflow",
              "contacts", "max_overlap", "nan_count")
@@ -103,6 +104,7 @@ class Recorder:
         elif spawn:
             self.rec.spawn(default_blueprint=bp)
         self._sent_messages = 0
+        self._meshes: set[str] = set()
         self._log_static()
 
     def _log_static(self) -> None:
@@ -115,19 +117,12 @@ class Recorder:
         sim, rec = self.sim, self.rec
         rec.set_time("frame", sequence=sim.frame)
         rec.set_time("sim_time", duration=sim.time)
-        for name in sim.emitter_names:
-            em = sim.plan.emitters[sim.emitter_names.index(name)]
+        for em in sim.plan.emitters:
+            name = em.name
             p = sim.particles(name)
-            n = len(p["UniqueID"])
-            for r in em.spec.renderers[:1] or [None]:
-                radius = getattr(r, "radius", 1.0)
-                color = getattr(r, "color", "Particles.Color")
-                radii = (p[radius.removeprefix("Particles.")] if isinstance(radius, str)
-                         else np.full(n, float(radius), np.float32))
-                key = color.removeprefix("Particles.")
-                colors = pack_colors(p[key]) if key in p else np.full(n, 0xFFFFFFFF, np.uint32)
-                rec.log(f"{self.root}/{name}/particles",
-                        rr.Points3D(p["Position"], radii=radii, colors=colors))
+            # no renderer: default spheres, so an emitter is never invisible by accident
+            for k, r in enumerate(em.spec.renderers or [SphereRenderer(type="sphere")]):
+                self._render(f"{self.root}/{name}", k, r, p)
             s = sim.stats(name)
             for key in STAT_KEYS:
                 rec.log(f"{self.root}/stats/{name}/{key}", rr.Scalars(float(s.get(key, 0))))
@@ -137,6 +132,51 @@ class Recorder:
         for msg in sim.messages[self._sent_messages:]:
             rec.log(f"{self.root}/log", rr.TextLog(msg, level="WARN"))
         self._sent_messages = len(sim.messages)
+
+    def _render(self, base: str, k: int, r, p: dict) -> None:
+        """One renderer of an emitter: the archetype its `type` promises."""
+        rec, n = self.rec, len(p["UniqueID"])
+        suffix = f"_{k}" if k else ""
+
+        def attr(value, width=1, default=1.0):
+            if isinstance(value, str):
+                key = value.removeprefix("Particles.")
+                if key in p:
+                    return p[key]
+                value = default
+            shape = (n, width) if width > 1 else (n,)
+            return np.broadcast_to(np.asarray(value, np.float32), shape)
+
+        key = r.color.removeprefix("Particles.")
+        colors = pack_colors(p[key]) if key in p else np.full(n, 0xFFFFFFFF, np.uint32)
+        if r.type in ("sphere", "sprite"):
+            radii = attr(r.radius) if r.type == "sphere" else 0.5 * attr(r.size, default=10.0)
+            rec.log(f"{base}/particles{suffix}", rr.Points3D(p["Position"], radii=radii,
+                                                             colors=colors))
+        elif r.type == "mesh":
+            path = f"{base}/mesh{suffix}"
+            if path not in self._meshes:
+                self._meshes.add(path)
+                rec.log(path, rr.Asset3D(path=self._file(r.mesh)), static=True)
+            quats = attr(r.orientation, 4, (0.0, 0.0, 0.0, 1.0))
+            rec.log(path, rr.InstancePoses3D(translations=p["Position"],
+                                             scales=attr(r.scale, 3), quaternions=quats))
+        elif r.type == "ribbon":
+            ids = attr(r.ribbon_id, default=0).astype(np.int64)
+            age = p.get("Age", -p["UniqueID"].astype(np.float32))
+            strips, strip_colors = [], []
+            for rid in np.unique(ids):
+                sel = np.flatnonzero(ids == rid)
+                sel = sel[np.argsort(-age[sel], kind="stable")]  # oldest first
+                if len(sel) >= 2:
+                    strips.append(p["Position"][sel])
+                    strip_colors.append(colors[sel[-1]])
+            rec.log(f"{base}/ribbons{suffix}",
+                    rr.LineStrips3D(strips, radii=0.5 * r.width, colors=strip_colors))
+
+    def _file(self, rel: str) -> str:
+        base = Path(self.sim.plan.source).resolve().parent if self.sim.plan.source else Path.cwd()
+        return str(base / rel)
 
     def log_text(self, text: str, level: str = "INFO") -> None:
         self.rec.log(f"{self.root}/log", rr.TextLog(text, level=level))
