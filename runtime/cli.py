@@ -75,9 +75,10 @@ def run(
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="write a Rerun recording here"),
     spawn: bool = typer.Option(False, "--spawn", help="stream to a new native viewer"),
     connect: Optional[str] = typer.Option(None, "--connect", help="stream to a running viewer"),
+    usd: Optional[Path] = typer.Option(None, "--usd", help="also bake the particles to USD"),
     allow_outside: bool = OUTSIDE,
 ) -> None:
-    """Simulate GRAPH for N frames and record it for Rerun."""
+    """Simulate GRAPH for N frames and record it for Rerun (and/or bake it to USD)."""
     from takifx.runtime.preview import Recorder, has_display, open_command
     from takifx.runtime.simulation import Simulation
 
@@ -85,18 +86,27 @@ def run(
     if spawn and not has_display():
         typer.echo("--spawn needs a display and none was found; use --rrd OUT.rrd", err=True)
         raise typer.Exit(1)
-    if rrd is None and not spawn and connect is None:
+    if rrd is None and not spawn and connect is None and usd is None:
         rrd = Path(f"{plan.graph.name}.rrd")
     sim = Simulation(plan, arch=arch, seed=seed)
-    rec = Recorder(sim, rrd=rrd, spawn=spawn, connect=connect)
-    rec.log_text(f"takifx run {graph} --frames {frames} (arch {sim.arch}, seed {sim.seed})")
-    _loop(sim, rec, frames)
-    rec.close()
+    sinks = []
+    if rrd is not None or spawn or connect is not None:
+        sinks.append(Recorder(sim, rrd=rrd, spawn=spawn, connect=connect))
+        sinks[0].log_text(f"takifx run {graph} --frames {frames} (arch {sim.arch}, seed {sim.seed})")
+    if usd is not None:
+        from takifx.runtime.usd import UsdBake
+
+        sinks.append(UsdBake(sim, usd))
+    _loop(sim, sinks, frames)
+    for sink in sinks:
+        sink.close()
     for name in sim.emitter_names:
         s = sim.stats(name)
         typer.echo(f"{name}: alive={s.get('alive', 0)} contacts={s.get('contacts', 0)} "
                    f"max_overlap={s.get('max_overlap', 0.0):.4g} cm "
                    f"out_of_grid={s.get('grid_out_of_grid', 0)} nan={s.get('nan_count', 0)}")
+    if usd is not None:
+        typer.echo(f"wrote {usd} ({frames} frames, metersPerUnit 0.01, z up)")
     if rrd is not None:
         typer.echo(f"wrote {rrd} ({frames} frames, arch {sim.arch}); open it with:\n"
                    f"  {open_command(rrd)}")
@@ -137,20 +147,23 @@ def preview(
     rec.close()
 
 
-def _loop(sim, rec, frames: int) -> None:
+def _loop(sim, sinks, frames: int) -> None:
+    def frame():
+        sim.step()
+        for sink in sinks:
+            sink.log_frame()
+
     if sys.stderr.isatty():
         from rich.progress import Progress
 
         with Progress(transient=True) as bar:
             task = bar.add_task("simulating", total=frames)
             for _ in range(frames):
-                sim.step()
-                rec.log_frame()
+                frame()
                 bar.advance(task)
         return
     for _ in range(frames):
-        sim.step()
-        rec.log_frame()
+        frame()
 
 
 def main() -> None:

@@ -88,6 +88,24 @@ def blueprint(plan):
     )
 
 
+def attribute_or(p: dict, value, n: int, width: int = 1, default=1.0) -> np.ndarray:
+    """A renderer input: the named attribute, else the literal (or `default` when the
+    named attribute is absent), broadcast to n particles."""
+    if isinstance(value, str):
+        key = value.removeprefix("Particles.")
+        if key in p:
+            return p[key]
+        value = default
+    return np.broadcast_to(np.asarray(value, np.float32), (n, width) if width > 1 else (n,))
+
+
+def point_radii(r, p: dict, n: int) -> np.ndarray:
+    """Radii of a sphere (radius) or sprite (size / 2) renderer."""
+    if r.type == "sphere":
+        return attribute_or(p, r.radius, n)
+    return 0.5 * attribute_or(p, r.size, n, default=10.0)
+
+
 class Recorder:
     """Streams a Simulation to an .rrd file, a spawned viewer or a running one."""
 
@@ -139,18 +157,12 @@ class Recorder:
         suffix = f"_{k}" if k else ""
 
         def attr(value, width=1, default=1.0):
-            if isinstance(value, str):
-                key = value.removeprefix("Particles.")
-                if key in p:
-                    return p[key]
-                value = default
-            shape = (n, width) if width > 1 else (n,)
-            return np.broadcast_to(np.asarray(value, np.float32), shape)
+            return attribute_or(p, value, n, width, default)
 
         key = r.color.removeprefix("Particles.")
         colors = pack_colors(p[key]) if key in p else np.full(n, 0xFFFFFFFF, np.uint32)
         if r.type in ("sphere", "sprite"):
-            radii = attr(r.radius) if r.type == "sphere" else 0.5 * attr(r.size, default=10.0)
+            radii = point_radii(r, p, n)
             rec.log(f"{base}/particles{suffix}", rr.Points3D(p["Position"], radii=radii,
                                                              colors=colors))
         elif r.type == "mesh":

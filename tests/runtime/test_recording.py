@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from conftest import ASSETS
 from rrd import entities, last_positions
 from takifx.runtime.preview import Recorder
@@ -81,3 +82,29 @@ def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
     assert labels[ids.index(via)] == "Previous.Position"
     nodes = [c for c in __import__("rrd").chunks_of(out) if str(c.entity_path) == "/pbd_basic/graph"]
     assert nodes and all(c.is_static for c in nodes)
+
+
+def test_usd_bake_matches_the_simulation(tmp_path):
+    from pxr import Usd, UsdGeom
+    from takifx.runtime.usd import UsdBake
+
+    out = tmp_path / "f.usdc"
+    sim = takifx.Simulation.from_file(ASSETS / "fountain.json")
+    bake = UsdBake(sim, out)
+    seen = {}
+    for _ in range(40):
+        sim.step()
+        bake.log_frame()
+        if sim.frame in (20, 40):
+            seen[sim.frame] = sim.particles("Drops")
+    bake.close()
+    stage = Usd.Stage.Open(str(out))
+    assert UsdGeom.GetStageMetersPerUnit(stage) == 0.01
+    assert stage.GetTimeCodesPerSecond() == pytest.approx(60.0, rel=1e-6)
+    pts = UsdGeom.Points(stage.GetPrimAtPath("/fountain/Drops"))
+    for frame, p in seen.items():
+        got = np.array(pts.GetPointsAttr().Get(frame), dtype=np.float32)
+        assert got.shape == p["Position"].shape
+        assert np.array_equal(got, p["Position"])
+        assert list(pts.GetIdsAttr().Get(frame)) == list(p["UniqueID"])
+        assert np.allclose(np.array(pts.GetWidthsAttr().Get(frame)), 2 * p["CollisionRadius"])
