@@ -47,8 +47,9 @@ def worker(side: str, n: int, frames: int, warmup: int) -> dict:
         step = sim.step
     else:
         import taichi as ti
-        import takifx.runtime.backend as backend
         from baseline_pbd import HandPBD
+
+        import takifx.runtime.backend as backend
 
         backend.init("cpu")
         cells = max(4, round(50 * (n / 10_000) ** (1 / 3)))

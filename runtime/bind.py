@@ -11,6 +11,7 @@ calling each module's ti.func in stack order, then the `post` blocks.
 from typing import Any, Callable
 
 import taichi as ti
+
 from takifx.graph.plan import EmitterPlan, KernelPlan
 from takifx.modules import ATTRIBUTES, BOOL, ENGINE, FLOAT, INT, VEC3, VEC4, WIDTH, Piece
 from takifx.modules._inputs import ParamBlock, compile_input, field_kind

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+
 from takifx.graph import GraphError, compile_file, describe
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,

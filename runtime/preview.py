@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
+
 from takifx.graph.model import SphereRenderer
 
 STAT_KEYS = ("alive", "spawned", "died", "spawn_dropped", "grid_out_of_grid", "grid_overflow",
@@ -88,6 +89,15 @@ def blueprint(plan):
     )
 
 
+def needed_attributes(em) -> set[str]:
+    """The attributes an emitter's renderers read (read back from the device per frame)."""
+    names = {"Particles.UniqueID", "Particles.Position", "Particles.Age",
+             "Particles.CollisionRadius"}
+    for r in em.spec.renderers:
+        names |= {getattr(r, key) for key in r.ATTRS if isinstance(getattr(r, key), str)}
+    return names
+
+
 def attribute_or(p: dict, value, n: int, width: int = 1, default=1.0) -> np.ndarray:
     """A renderer input: the named attribute, else the literal (or `default` when the
     named attribute is absent), broadcast to n particles."""
@@ -123,6 +133,7 @@ class Recorder:
             self.rec.spawn(default_blueprint=bp)
         self._sent_messages = 0
         self._meshes: set[str] = set()
+        self._needs = {em.name: needed_attributes(em) for em in sim.plan.emitters}
         self._log_static()
 
     def _log_static(self) -> None:
@@ -137,7 +148,7 @@ class Recorder:
         rec.set_time("sim_time", duration=sim.time)
         for em in sim.plan.emitters:
             name = em.name
-            p = sim.particles(name)
+            p = sim.particles(name, self._needs.get(name))
             # no renderer: default spheres, so an emitter is never invisible by accident
             for k, r in enumerate(em.spec.renderers or [SphereRenderer(type="sphere")]):
                 self._render(f"{self.root}/{name}", k, r, p)

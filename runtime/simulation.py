@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from takifx.graph import Plan, compile_data, compile_file
 from takifx.graph.load import Locator
 from takifx.modules import BOOL, WIDTH
@@ -244,18 +245,25 @@ class Simulation:
         except KeyError:
             raise KeyError(f"no emitter {name!r}; emitters: {', '.join(self._emitters)}") from None
 
-    def particles(self, name: str) -> dict[str, np.ndarray]:
-        """Alive particles of emitter `name`, ordered by UniqueID; keys drop 'Particles.'."""
+    def particles(self, name: str, attributes=None) -> dict[str, np.ndarray]:
+        """Alive particles of emitter `name`, ordered by UniqueID; keys drop 'Particles.'.
+
+        `attributes` (names, with or without 'Particles.') limits what is read back. The
+        store is in UniqueID order by construction: spawns append increasing ids and
+        compaction is stable.
+        """
         e = self._get(name)
+        f = e.b.f
+        wanted = None if attributes is None else {
+            a if a.startswith("Particles.") else "Particles." + a for a in attributes}
         out = {}
-        for attr, f in e.b.f.fields.items():
-            a = f.to_numpy()[: e.n]
-            if e.b.f.kinds[attr] == BOOL:
+        for attr, field in f.fields.items():
+            if wanted is not None and attr not in wanted:
+                continue
+            a = field.to_numpy()[: e.n]
+            if f.kinds[attr] == BOOL:
                 a = a != 0
             out[attr.removeprefix("Particles.")] = a
-        order = np.argsort(out["UniqueID"], kind="stable")
-        if np.any(order != np.arange(len(order))):
-            out = {k: v[order] for k, v in out.items()}
         return out
 
     def set_particles(self, name: str, values: dict[str, np.ndarray]) -> None:
@@ -272,6 +280,8 @@ class Simulation:
         if n > f.capacity:
             raise ValueError(f"{n} particles exceed capacity {f.capacity}")
         full.setdefault("Particles.UniqueID", np.arange(n))
+        if n > 1 and np.any(np.diff(full["Particles.UniqueID"].astype(np.int64)) <= 0):
+            raise ValueError("UniqueID must increase along the arrays (the store's order)")
         for attr, field in f.fields.items():
             kind = f.kinds[attr]
             arr = np.asarray(full[attr]) if attr in full else np.broadcast_to(

@@ -6,9 +6,9 @@ import sys
 
 import pytest
 from conftest import ASSETS, ROOT, load_asset, system
-from takifx.graph import GraphError, compile_data, compile_file
 
 import takifx
+from takifx.graph import GraphError, compile_data, compile_file
 
 BAD = ROOT / "tests" / "bad_graphs"
 EXPECTED = json.loads((BAD / "expected.json").read_text())

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import reference as ref
 from conftest import system
-from takifx.modules._rng import np_uniform
 
 import takifx
+from takifx.modules._rng import np_uniform
 
 DT = 1.0 / 60.0
 SEED = 7

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from conftest import ASSETS
 from rrd import entities, last_positions
-from takifx.runtime.preview import Recorder
 
 import takifx
+from takifx.runtime.preview import Recorder
 
 
 def test_recording_last_frame_equals_sim_particles(tmp_path):
@@ -64,6 +64,7 @@ def test_cli_arch_gpu_falls_back_to_cpu_with_one_warning(tmp_path):
 
 def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
     from rerun.chunk import RrdReader
+
     from takifx.runtime.preview import graph_of
 
     out = tmp_path / "bp.rrd"
@@ -86,6 +87,7 @@ def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
 
 def test_usd_bake_matches_the_simulation(tmp_path):
     from pxr import Usd, UsdGeom
+
     from takifx.runtime.usd import UsdBake
 
     out = tmp_path / "f.usdc"

@@ -5,9 +5,9 @@ import copy
 
 import numpy as np
 from conftest import load_asset
-from takifx.graph import compile_data
 
 import takifx
+from takifx.graph import compile_data
 
 
 def edited(g, fn):

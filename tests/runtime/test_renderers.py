@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from conftest import ASSETS, load_asset
 from rrd import by_frame, chunks_of
-from takifx.graph import GraphError, compile_file
-from takifx.runtime.preview import Recorder
 
 import takifx
+from takifx.graph import GraphError, compile_file
+from takifx.runtime.preview import Recorder
 
 
 def record(asset, tmp_path, frames=30):
