@@ -25,6 +25,7 @@ def _fail(e: GraphError) -> None:
     raise typer.Exit(EXIT_GRAPH)
 
 
+BIND = typer.Option("127.0.0.1", "--bind", help="address the web viewer serves on")
 OUTSIDE = typer.Option(False, "--allow-outside-paths",
                        help="let the graph reference files outside its folder")
 
@@ -77,9 +78,12 @@ def run(
     spawn: bool = typer.Option(False, "--spawn", help="stream to a new native viewer"),
     connect: Optional[str] = typer.Option(None, "--connect", help="stream to a running viewer"),
     usd: Optional[Path] = typer.Option(None, "--usd", help="also bake the particles to USD"),
+    web: bool = typer.Option(False, "--web", help="serve a web viewer (prints its URL)"),
+    bind: str = BIND,
     allow_outside: bool = OUTSIDE,
 ) -> None:
-    """Simulate GRAPH for N frames and record it for Rerun (and/or bake it to USD)."""
+    """Simulate GRAPH for N frames and record it for Rerun (and/or bake it to USD).
+    With --web the viewer keeps serving after the run until Ctrl-C."""
     from takifx.runtime.preview import Recorder, has_display, open_command
     from takifx.runtime.simulation import Simulation
 
@@ -87,12 +91,13 @@ def run(
     if spawn and not has_display():
         typer.echo("--spawn needs a display and none was found; use --rrd OUT.rrd", err=True)
         raise typer.Exit(1)
-    if rrd is None and not spawn and connect is None and usd is None:
+    if rrd is None and not spawn and connect is None and usd is None and not web:
         rrd = Path(f"{plan.graph.name}.rrd")
     sim = Simulation(plan, arch=arch, seed=seed)
+    viewer = _web_viewer(bind) if web else None
     sinks = []
-    if rrd is not None or spawn or connect is not None:
-        sinks.append(Recorder(sim, rrd=rrd, spawn=spawn, connect=connect))
+    if rrd is not None or spawn or connect is not None or viewer is not None:
+        sinks.append(Recorder(sim, rrd=rrd, spawn=spawn, connect=connect, web=viewer))
         sinks[0].log_text(f"takifx run {graph} --frames {frames} (arch {sim.arch}, seed {sim.seed})")
     if usd is not None:
         from takifx.runtime.usd import UsdBake
@@ -111,6 +116,8 @@ def run(
     if rrd is not None:
         typer.echo(f"wrote {rrd} ({frames} frames, arch {sim.arch}); open it with:\n"
                    f"  {open_command(rrd)}")
+    if viewer is not None:
+        _serve_until_interrupted(viewer)
 
 
 @app.command()
@@ -123,6 +130,8 @@ def preview(
     spawn: bool = typer.Option(False, "--spawn", help="stream to a new native viewer"),
     connect: Optional[str] = typer.Option(None, "--connect", help="stream to a running viewer"),
     realtime: bool = typer.Option(True, "--realtime/--no-realtime", help="pace at fixed_dt"),
+    web: bool = typer.Option(False, "--web", help="serve a web viewer (prints its URL)"),
+    bind: str = BIND,
     allow_outside: bool = OUTSIDE,
 ) -> None:
     """Run GRAPH live: value edits apply in place, structural edits recompile, bad saves
@@ -135,17 +144,39 @@ def preview(
     if spawn and not has_display():
         typer.echo("--spawn needs a display and none was found; use --rrd OUT.rrd", err=True)
         raise typer.Exit(1)
-    if rrd is None and connect is None and not spawn:
-        if has_display():
-            spawn = True
-        else:
-            rrd = Path(f"{plan.graph.name}.rrd")
-            typer.echo(f"no display: recording to {rrd} (use --connect ADDR for a running viewer)")
+    if rrd is None and connect is None and not spawn and not web:
+        spawn, web = has_display(), not has_display()  # native viewer, else the web one
     sim = Simulation(plan, arch=arch, seed=seed)
-    rec = Recorder(sim, rrd=rrd, spawn=spawn, connect=connect)
+    viewer = _web_viewer(bind) if web else None
+    rec = Recorder(sim, rrd=rrd, spawn=spawn, connect=connect, web=viewer)
     live = Live(graph, sim, rec, say=lambda t: typer.echo(t), allow_outside=allow_outside)
-    live.run(frames=frames, realtime=realtime)
-    rec.close()
+    try:
+        live.run(frames=frames, realtime=realtime)
+    finally:
+        rec.close()
+        if viewer is not None:
+            viewer.close()
+
+
+def _web_viewer(bind: str):
+    from takifx.runtime.preview import WebViewer
+
+    viewer = WebViewer(bind)
+    typer.echo(f"web viewer: {viewer.url}")
+    return viewer
+
+
+def _serve_until_interrupted(viewer) -> None:
+    import time
+
+    typer.echo("serving the web viewer; Ctrl-C stops")
+    try:
+        while viewer.proc.poll() is None:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.close()
 
 
 def _loop(sim, sinks, frames: int) -> None:
