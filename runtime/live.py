@@ -22,21 +22,31 @@ from typing import Callable
 from takifx.graph import GraphError, compile_file
 
 
-def watch(path: Path, events: "queue.Queue[float]", stop: threading.Event) -> threading.Thread:
-    """Put time.perf_counter() on `events` for every change of `path`."""
+def watch(paths: "Callable[[], set[Path]]", events: "queue.Queue[tuple[float, Path]]",
+          stop: threading.Event) -> threading.Thread:
+    """Put (time.perf_counter(), path) on `events` for every change of one of `paths()`
+    (resolved paths; the folders watched are those of the paths at start)."""
     import watchfiles
 
-    target = path.resolve()
+    folders = sorted({p.parent for p in paths()})
 
     def run() -> None:
-        for changes in watchfiles.watch(target.parent, stop_event=stop, debounce=30, step=10,
+        for changes in watchfiles.watch(*folders, stop_event=stop, debounce=30, step=10,
                                         rust_timeout=200, yield_on_timeout=True):
-            if any(Path(p).resolve() == target for _, p in changes):
-                events.put(time.perf_counter())
+            now, wanted = time.perf_counter(), paths()
+            for changed in {Path(p).resolve() for _, p in changes} & wanted:
+                events.put((now, changed))
 
     t = threading.Thread(target=run, name="takifx-watch", daemon=True)
     t.start()
     return t
+
+
+def referenced_files(plan) -> set[Path]:
+    """Files a plan's renderers read (meshes), resolved against the graph's folder."""
+    base = Path(plan.source).resolve().parent if plan.source else Path.cwd()
+    return {(base / r.mesh).resolve() for em in plan.emitters for r in em.spec.renderers
+            if r.type == "mesh"}
 
 
 class Live:
@@ -46,7 +56,7 @@ class Live:
                  allow_outside: bool = False):
         self.path, self.sim, self.rec, self.say = Path(path), sim, recorder, say
         self.allow_outside = allow_outside
-        self.events: queue.Queue[float] = queue.Queue()
+        self.events: queue.Queue[tuple[float, Path]] = queue.Queue()
         self.stop = threading.Event()
         self.reloads: list[dict] = []
         self._pending: tuple[float, dict] | None = None
@@ -57,13 +67,18 @@ class Live:
 
     def poll(self) -> None:
         """Apply the latest change of the graph, if any (several saves: the last one)."""
-        seen = None
+        seen, graph_changed, target = None, False, self.path.resolve()
         while True:
             try:
-                seen = self.events.get_nowait()
+                seen, changed = self.events.get_nowait()
             except queue.Empty:
                 break
-        if seen is None:
+            if changed == target:
+                graph_changed = True
+            else:
+                self.rec.refresh_assets()
+                self._note(f"reload: {changed.name} changed; re-sent to the viewer")
+        if not graph_changed:
             return
         try:
             plan = compile_file(self.path, allow_outside_paths=self.allow_outside)
@@ -103,7 +118,8 @@ class Live:
         self.events.put(seen)
 
     def run(self, frames: int | None = None, realtime: bool = True) -> None:
-        watcher = watch(self.path, self.events, self.stop)
+        watcher = watch(lambda: {self.path.resolve()} | referenced_files(self.sim.plan),
+                        self.events, self.stop)
         dt = self.sim.dt
         start = time.perf_counter()
         n = 0

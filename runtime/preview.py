@@ -200,6 +200,10 @@ class Recorder:
             rec.log(f"{base}/ribbons{suffix}",
                     rr.LineStrips3D(strips, radii=0.5 * r.width, colors=strip_colors))
 
+    def refresh_assets(self) -> None:
+        """Send mesh files again on the next frame (one changed on disk)."""
+        self._meshes.clear()
+
     def _file(self, rel: str) -> str:
         base = Path(self.sim.plan.source).resolve().parent if self.sim.plan.source else Path.cwd()
         return str(base / rel)

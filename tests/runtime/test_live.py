@@ -78,3 +78,40 @@ def test_preview_hot_reload(tmp_path):
     switched = next(f for f in frames if set(colors[f]) == {green})
     assert all(set(colors[f]) == {green} for f in frames if f >= switched)
     assert np.isfinite(switched)
+
+
+def test_a_changed_mesh_is_sent_again(tmp_path):
+    import shutil
+    import threading
+
+    from conftest import ASSETS
+
+    import takifx
+    from takifx.runtime.live import Live, referenced_files, watch
+    from takifx.runtime.preview import Recorder
+
+    shutil.copytree(ASSETS / "meshes", tmp_path / "meshes")
+    graph = tmp_path / "debris.json"
+    shutil.copy(ASSETS / "debris.json", graph)
+    sim = takifx.Simulation.from_file(graph)
+    rec = Recorder(sim, rrd=tmp_path / "d.rrd")
+    said = []
+    live = Live(graph, sim, rec, say=said.append)
+    mesh = (tmp_path / "meshes" / "cube.obj").resolve()
+    assert referenced_files(sim.plan) == {mesh}
+    live.frame()
+    assert rec._meshes
+    stop = threading.Event()
+    t = watch(lambda: {graph.resolve()} | referenced_files(sim.plan), live.events, stop)
+    time.sleep(0.5)
+    mesh.write_text(mesh.read_text() + "\n")
+    end = time.time() + 10
+    while live.events.empty() and time.time() < end:
+        time.sleep(0.05)
+    stop.set()
+    t.join(timeout=2)
+    live.poll()
+    assert not rec._meshes and any("cube.obj changed" in s for s in said)
+    live.frame()
+    assert rec._meshes
+    rec.close()
