@@ -1,33 +1,23 @@
 """Logging cost: Recorder.log_frame (read back + Rerun, to an .rrd) vs Simulation.step.
 
-    python benchmarks/logging.py            # N = 10k, 100k, 1M
-    python benchmarks/logging.py --quick    # N = 10k
+    python benchmarks/logging_cost.py            # N = 10k, 100k, 1M
+    python benchmarks/logging_cost.py --quick    # N = 10k
+
+(Named logging_cost, not logging: a script folder on sys.path would shadow the standard
+library's `logging` for every other benchmark.)
 
 Both measured in the same process on the same frames; prints ms each and the ratio.
 Target: logging <= 10% of the frame at 100k.
 """
 
-import os
+import argparse
+import statistics
 import sys
+import tempfile
+import time
+from pathlib import Path
 
-# This file is named after the issue that asked for it, and `python benchmarks/logging.py`
-# puts benchmarks/ first on sys.path, where it would shadow the standard `logging`.
-_HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
-
-import argparse  # noqa: E402
-import importlib.util  # noqa: E402
-import statistics  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-
-def _pbd_frame():
-    spec = importlib.util.spec_from_file_location("pbd_frame", os.path.join(_HERE, "pbd_frame.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+sys.path.insert(0, str(Path(__file__).parent))
 
 
 def measure(n: int, frames: int) -> tuple[float, float]:
@@ -35,7 +25,9 @@ def measure(n: int, frames: int) -> tuple[float, float]:
     from takifx.runtime.preview import Recorder
     import taichi as ti
 
-    sim = takifx.Simulation.from_dict(_pbd_frame().scaled_graph(n))
+    from pbd_frame import scaled_graph
+
+    sim = takifx.Simulation.from_dict(scaled_graph(n))
     with tempfile.TemporaryDirectory() as d:
         rec = Recorder(sim, rrd=Path(d) / "log.rrd")
         sim.step(3)
