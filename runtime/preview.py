@@ -222,15 +222,12 @@ class WebViewer:
 
     def __init__(self, bind: str = "127.0.0.1", timeout: float = 20.0):
         import subprocess
-        import sys
         import time
         from urllib.parse import quote
 
         grpc, web = _free_port(bind), _free_port(bind)
-        exe = shutil.which("rerun")
-        cmd = [exe] if exe else [sys.executable, "-m", "rerun"]
         self.proc = subprocess.Popen(
-            cmd + ["--serve-web", "--bind", bind, "--port", str(grpc),
+            [rerun_binary(), "--serve-web", "--bind", bind, "--port", str(grpc),
                    "--web-viewer-port", str(web)],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
             preexec_fn=_die_with_parent)
@@ -251,6 +248,15 @@ class WebViewer:
                 self.proc.wait(timeout=5)
             except Exception:
                 self.proc.kill()
+
+
+def rerun_binary() -> str:
+    """The viewer binary itself: the `rerun` script runs it as a child process, which
+    would outlive us (PR_SET_PDEATHSIG reaches only the direct child)."""
+    import rerun_cli
+
+    binary = Path(rerun_cli.__file__).with_name("rerun")
+    return str(binary) if binary.is_file() else (shutil.which("rerun") or "rerun")
 
 
 def _die_with_parent() -> None:

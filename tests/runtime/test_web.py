@@ -94,3 +94,17 @@ def test_web_viewer_renders_particles_in_chromium():
             browser.kill()
         run.kill()
         run.wait(timeout=10)
+    # the viewer server does not outlive takifx, even killed
+    web_port = int(url.split(":")[2].split("/")[0])
+    end = time.time() + 10
+    while time.time() < end and port_open(web_port):
+        time.sleep(0.2)
+    assert not port_open(web_port)
+
+
+def port_open(port):
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return True
+    except OSError:
+        return False
