@@ -3,9 +3,9 @@
     python benchmarks/pbd_frame.py            # N = 10k, 100k, 1M
     python benchmarks/pbd_frame.py --quick    # N = 10k, few frames (CI keeps it alive)
 
-Each (N, side) runs in its own process so peak RSS is its own; cold compile uses an
-empty Taichi offline cache, cached compile a second process on the warm cache.
-Prints ms/frame (median), ratio takifx/baseline, compile times and peak RSS.
+ms/frame: both sides in one process, interleaved frame by frame (medians), so that the
+machine's drift hits both alike. Compile times and peak RSS: each side in its own
+process; cold compile on an empty Taichi offline cache, cached on the warm one.
 """
 
 import argparse
@@ -36,41 +36,53 @@ def scaled_graph(n: int) -> dict:
     return g
 
 
-def worker(side: str, n: int, frames: int, warmup: int) -> dict:
-    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
-    t0 = time.perf_counter()
+def build(side: str, n: int):
+    """A step function for one side; the first frame (compile) already run."""
+    import taichi as ti
+
     if side == "takifx":
         import takifx
 
         sim = takifx.Simulation.from_dict(scaled_graph(n))
         sim.step(1)
-        step = sim.step
-    else:
-        import taichi as ti
-        from baseline_pbd import HandPBD
+        return sim.step
+    from baseline_pbd import HandPBD
 
-        import takifx.runtime.backend as backend
+    import takifx.runtime.backend as backend
 
-        backend.init("cpu")
-        cells = max(4, round(50 * (n / 10_000) ** (1 / 3)))
-        hand = HandPBD(n, cells, 20.0 * cells, spawn_radius=300.0 * (n / 10_000) ** (1 / 3))
-        hand.step()
-        ti.sync()
-        step = hand.step
+    backend.init("cpu")
+    k = (n / 10_000) ** (1 / 3)
+    cells = max(4, round(50 * k))
+    hand = HandPBD(n, cells, 20.0 * cells, spawn_radius=300.0 * k)
+    hand.step()
+    ti.sync()
+    return hand.step
+
+
+def worker(side: str, n: int, frames: int, warmup: int) -> dict:
+    """side: takifx or baseline (compile time and peak RSS of that side alone), or both:
+    the two interleaved frame by frame in one process, so that machine noise hits both."""
+    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    t0 = time.perf_counter()
+    sides = ["takifx", "baseline"] if side == "both" else [side]
+    steps = {s: build(s, n) for s in sides}
     first = time.perf_counter() - t0
     import taichi as ti
 
     for _ in range(warmup):
-        step()
+        for step in steps.values():
+            step()
     ti.sync()
-    times = []
+    times: dict[str, list[float]] = {s: [] for s in sides}
     for _ in range(frames):
-        t = time.perf_counter()
-        step()
-        ti.sync()
-        times.append((time.perf_counter() - t) * 1e3)
+        for s, step in steps.items():
+            t = time.perf_counter()
+            step()
+            ti.sync()
+            times[s].append((time.perf_counter() - t) * 1e3)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return {"ms": statistics.median(times), "first_s": first, "rss_mb": rss}
+    return {"ms": {s: statistics.median(v) for s, v in times.items()}, "first_s": first,
+            "rss_mb": rss}
 
 
 def run_worker(side, n, frames, warmup, cache_dir):
@@ -95,15 +107,15 @@ def main() -> None:
     sizes = a.sizes or ([10_000] if a.quick else [10_000, 100_000, 1_000_000])
     rows = []
     for n in sizes:
-        frames = 5 if a.quick else (30 if n <= 100_000 else 10)
+        frames = 5 if a.quick else (40 if n <= 100_000 else 12)
         warmup = 2 if a.quick else 10
         with tempfile.TemporaryDirectory() as cache:
             cold = run_worker("takifx", n, 1, 0, cache)
-            ours = run_worker("takifx", n, frames, warmup, cache)
-        with tempfile.TemporaryDirectory() as cache:
-            base = run_worker("baseline", n, frames, warmup, cache)
-        rows.append((n, ours["ms"], base["ms"], ours["ms"] / base["ms"], cold["first_s"],
-                     ours["first_s"], ours["rss_mb"], base["rss_mb"]))
+            ours = run_worker("takifx", n, 1, 0, cache)
+            base = run_worker("baseline", n, 1, 0, cache)
+            both = run_worker("both", n, frames, warmup, cache)["ms"]
+        rows.append((n, both["takifx"], both["baseline"], both["takifx"] / both["baseline"],
+                     cold["first_s"], ours["first_s"], ours["rss_mb"], base["rss_mb"]))
     head = ("N", "takifx ms/frame", "hand ms/frame", "ratio", "cold compile s",
             "cached compile s", "takifx RSS MB", "hand RSS MB")
     print(" | ".join(head))
@@ -112,7 +124,8 @@ def main() -> None:
         print(f"{r[0]:,} | {r[1]:.2f} | {r[2]:.2f} | {r[3]:.3f} | {r[4]:.2f} | {r[5]:.2f} | "
               f"{r[6]:.0f} | {r[7]:.0f}")
     print(f"\n(CPU threads: {os.cpu_count()}; compile = graph build + first frame, "
-          "which includes Taichi's JIT; ms/frame = median over frames after warm-up)")
+          "which includes Taichi's JIT; ms/frame = median over interleaved frames after "
+          "warm-up)")
 
 
 if __name__ == "__main__":

@@ -97,7 +97,9 @@ class PbdParticleCollision(Module):
         def gather(k):
             if k < g.start[g.n_cells]:
                 j = g.sorted[k]
-                sx[k], sprev[k] = P[j], Prev[j]
+                sx[k] = P[j]
+                if mus(j) > 0.0 or muk(j) > 0.0:  # only friction reads where j came from
+                    sprev[k] = Prev[j]
                 sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
 
         @ti.func
@@ -107,7 +109,10 @@ class PbdParticleCollision(Module):
             d = delta.norm()
             o = ri + sr[k] - d
             if d > 1e-5 and o > 1e-5:
-                w = mi / (mi + sm[k] * ti.exp(-ks * (xj[2] - xi[2])))
+                mj = sm[k]
+                if ks != 0.0:  # stack mass scaling; skipping it when off keeps the seed's bits
+                    mj *= ti.exp(-ks * (xj[2] - xi[2]))
+                w = mi / (mi + mj)
                 uj = su[k] != 0
                 if uj and not ui:
                     w += (0.0 - w) * pct
@@ -115,14 +120,15 @@ class PbdParticleCollision(Module):
                     w += (1.0 - w) * pct
                 n = delta / d
                 offset += (1.0 - w) * o * n
-                rel = di - (xj - sprev[k])
-                dt_ = rel - rel.dot(n) * n
-                lt = dt_.norm()
-                if lt > 0.0:
-                    if lt < s_mu * o:
-                        offset -= (1.0 - w) * dt_
-                    else:
-                        offset -= (1.0 - w) * dt_ * ti.min(k_mu * o / lt, 1.0)
+                if s_mu > 0.0 or k_mu > 0.0:  # with both 0, friction would subtract 0
+                    rel = di - (xj - sprev[k])
+                    dt_ = rel - rel.dot(n) * n
+                    lt = dt_.norm()
+                    if lt > 0.0:
+                        if lt < s_mu * o:
+                            offset -= (1.0 - w) * dt_
+                        else:
+                            offset -= (1.0 - w) * dt_ * ti.min(k_mu * o / lt, 1.0)
                 count += 1
                 worst = ti.max(worst, o)
             return offset, count, worst

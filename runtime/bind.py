@@ -293,9 +293,11 @@ def _age_piece(em: EmitterFields) -> Piece:
     return Piece(body)
 
 
-def _finite_check(em: EmitterFields) -> Callable:
-    vecs = [em.fields[n] for n, k in em.kinds.items() if k in (VEC3, VEC4)]
-    scalars = [em.fields[n] for n, k in em.kinds.items() if k == FLOAT]
+def _finite_check(em: EmitterFields, names=None) -> Callable:
+    """ti.func(i): is any float attribute of particle i (of `names`, default all) NaN/inf?"""
+    names = set(em.kinds) if names is None else set(names)
+    vecs = [em.fields[n] for n, k in em.kinds.items() if k in (VEC3, VEC4) and n in names]
+    scalars = [em.fields[n] for n, k in em.kinds.items() if k == FLOAT and n in names]
 
     @ti.func
     def bad(i):
@@ -358,7 +360,11 @@ def make_stage_kernel(name: str, pieces: list[Piece], em: EmitterFields, spawn: 
 def make_end_of_frame(em: EmitterFields):
     """(mark, compact): kill aged-out and non-finite particles; stable in-place compaction."""
     dead, nan, out = em.dead, em.nan_count, em.alive_after
-    bad = _finite_check(em)
+    # particle_update's end checked every attribute; since then only the simulation
+    # stages wrote any
+    late = {a for k in em.plan.kernels if k.stage == "simulation_stage" for c in k.calls
+            for a in c.module.write_set()}
+    bad = _finite_check(em, late)
     has_age = em.plan.has_age
     A = em.fields.get("Particles.Age")
     L = em.fields.get("Particles.Lifetime")
