@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 from conftest import load_asset
-from rrd import by_frame
+from rrd import by_frame, chunks_of
 
 
 def save_atomically(path, text):
@@ -69,6 +69,10 @@ def test_preview_hot_reload(tmp_path):
     assert "malformed JSON" in text and "Traceback" not in text
     structural = next(ln for ln in lines if "structural change" in ln)
     assert "emitter builds so far: 2" in structural
+    logged = [t for c in chunks_of(out) if str(c.entity_path) == "/pbd_basic/log"
+              for t in c.to_record_batch().column("TextLog:text").to_pylist()]
+    assert any("malformed JSON" in str(t) and "live.json:" in str(t) for t in logged)
+    assert any("structural change" in str(t) for t in logged)
     colors = colors_by_frame(out, "/pbd_basic/Spheres/particles")
     frames = sorted(colors)
     assert frames[-1] == 420 and frames == list(range(1, 421))  # no frame lost
