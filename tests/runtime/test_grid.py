@@ -26,17 +26,21 @@ def states(seed):
     return rng.uniform([-50, -50, -40], [70, 50, 30], (400, 3)).astype(np.float32)
 
 
-def test_cell_lists_match_brute_force():
-    g, spec = grid_graph()
+def populate(seed, cap=None):
+    """(sim, its cell lists, the numpy reference cell of each particle, cells per axis)."""
+    g, spec = grid_graph(cap)
     sim = takifx.Simulation.from_dict(g)
-    x = states(1)
+    x = states(seed)
     sim.set_particles("E", {"Position": x})
     sim.step(1)
-    cells = sim.grid_cells("E", "G")
     lin = ref.grid_cells(x.astype(np.float64), spec["num_cells"], spec["world_bbox_size"],
                          spec["center"])
+    return sim, sim.grid_cells("E", "G"), lin, int(np.prod(spec["num_cells"]))
+
+
+def test_cell_lists_match_brute_force():
+    sim, cells, lin, n_cells = populate(1)
     assert np.array_equal(cells["cell"], lin)
-    n_cells = int(np.prod(spec["num_cells"]))
     counts = np.bincount(lin[lin >= 0], minlength=n_cells)
     assert np.array_equal(cells["count"], counts)
     for c in range(n_cells):
@@ -48,15 +52,8 @@ def test_cell_lists_match_brute_force():
 
 
 def test_cap_keeps_lowest_ids_and_counts_the_rest():
-    g, spec = grid_graph(cap=3)
-    sim = takifx.Simulation.from_dict(g)
-    x = states(2)
-    sim.set_particles("E", {"Position": x})
-    sim.step(1)
-    cells = sim.grid_cells("E", "G")
-    lin = ref.grid_cells(x.astype(np.float64), spec["num_cells"], spec["world_bbox_size"],
-                         spec["center"])
-    counts = np.bincount(lin[lin >= 0], minlength=int(np.prod(spec["num_cells"])))
+    sim, cells, lin, n_cells = populate(2, cap=3)
+    counts = np.bincount(lin[lin >= 0], minlength=n_cells)
     assert np.array_equal(cells["count"], np.minimum(counts, 3))
     for c in np.flatnonzero(counts):
         kept = cells["sorted"][cells["start"][c]: cells["start"][c] + cells["count"][c]]
