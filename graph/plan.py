@@ -118,7 +118,7 @@ def describe(p: Plan) -> str:
                 lines.append("    [runtime] particle state: Age += dt, NormalizedAge")
             for c in k.calls:
                 m = c.module
-                reads = sorted(set(m.read_set()) | _input_reads(m))
+                reads = sorted(set(m.read_set()) | input_reads(m))
                 lines.append(f"    {m.name}")
                 if reads:
                     lines.append(f"      reads  {', '.join(reads)}")
@@ -131,7 +131,8 @@ def describe(p: Plan) -> str:
     return "\n".join(lines)
 
 
-def _input_reads(m) -> set[str]:
+def input_reads(m) -> set[str]:
+    """The particle attributes a module's inputs read (attribute refs, expressions, curves)."""
     from takifx.modules._inputs import references
 
     names: set[str] = set()

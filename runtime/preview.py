@@ -39,7 +39,7 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]]]:
     A node per module call, edges in stack order, and dataflow: a writer of an attribute
     -> a small node labelled with the attribute -> each later module reading it.
     """
-    from takifx.graph.plan import _input_reads
+    from takifx.graph.plan import input_reads
 
     ids, labels, edges = [], [], []
     for em in plan.emitters:
@@ -55,7 +55,7 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]]]:
                     edges.append((prev, node))
                 prev = node
                 m = call.module
-                reads = set(m.read_set()) | set(m.optional_reads) | _input_reads(m)
+                reads = set(m.read_set()) | set(m.optional_reads) | input_reads(m)
                 for attr in sorted(reads):
                     if attr in writer:
                         via = f"{writer[attr]}->{attr}"
