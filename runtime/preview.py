@@ -136,7 +136,6 @@ class Recorder:
             self.rec.spawn(default_blueprint=bp)
         self._sent_messages = 0
         self._meshes: set[str] = set()
-        self._needs = {em.name: needed_attributes(em) for em in sim.plan.emitters}
         self._log_static()
 
     def _log_static(self) -> None:
@@ -151,7 +150,7 @@ class Recorder:
         rec.set_time("sim_time", duration=sim.time)
         for em in sim.plan.emitters:
             name = em.name
-            p = sim.particles(name, self._needs.get(name))
+            p = sim.particles(name, needed_attributes(em))  # renderers may change live
             # no renderer: default spheres, so an emitter is never invisible by accident
             for k, r in enumerate(em.spec.renderers or [SphereRenderer(type="sphere")]):
                 self._render(f"{self.root}/{name}", k, r, p)
