@@ -2,8 +2,9 @@
 
 Same work as the compiled graph: attraction force + semi-implicit Euler, a
 deterministic counting-sort neighbour grid (cells sorted by index), and 4 Jacobi PBD
-iterations reading a cell-ordered snapshot. What a Taichi programmer would write by
-hand for this one scene; takifx's generated kernels are measured against it.
+iterations reading a cell-ordered snapshot and visiting particles in cell order. What a
+Taichi programmer would write by hand for this one scene; takifx's generated kernels are
+measured against it.
 """
 
 import math
@@ -85,8 +86,12 @@ class HandPBD:
                 if k < start[n_cells]:
                     j = srt[k]
                     sx[k], sp[k], sr[k], sm[k] = self.x[j], self.prev[j], self.r[j], self.m[j]
-            for i in range(n):
-                c = cell[i]
+            for q in range(n):  # in cell order: consecutive particles share neighbours
+                c = -1
+                i = 0
+                if q < start[n_cells]:
+                    i = srt[q]
+                    c = cell[i]
                 if c >= 0:
                     xi, ri, mi = self.x[i], self.r[i], self.m[i]
                     cc = ti.Vector([c % nx, (c // nx) % ny, c // (nx * ny)])

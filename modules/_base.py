@@ -88,6 +88,9 @@ class Piece:
     body: Callable | None = None          # ti.func(i), inlined in the fused particle loop
     pre: list[Block] = field(default_factory=list)
     post: list[Block] = field(default_factory=list)
+    # A permutation of the particle range to visit the fused loop in (a grid's cell order,
+    # so that consecutive particles are neighbours in memory); None: index order.
+    order: Any = None
 
 
 REGISTRY: dict[str, type["Module"]] = {}

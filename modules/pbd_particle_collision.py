@@ -185,4 +185,4 @@ class PbdParticleCollision(Module):
                 if ui and simulate(i):
                     V[i] = ti.Vector([0.0, 0.0, 0.0])
 
-        return Piece(body=solve, pre=[Block(reset, 1), Block(gather)])
+        return Piece(body=solve, pre=[Block(reset, 1), Block(gather)], order=g.sorted)

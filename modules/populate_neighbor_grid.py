@@ -86,8 +86,22 @@ class PopulateNeighborGrid(Module):
                     ti.atomic_add(g.overflow[None], n - cap)
                     g.count[c] = cap
 
+        @ti.func
+        def start_outside(_):
+            g.cursor_out[None] = g.start[n_cells]
+
+        @ti.func
+        def append_outside(i):
+            # After the cells, the particles in none (outside, dead): `sorted` becomes a
+            # permutation of all particles, the order grid readers visit them in. Their
+            # order here may vary between runs; no result depends on it (readers compute
+            # each particle from the snapshot alone).
+            if g.cell[i] < 0:
+                g.sorted[ti.atomic_add(g.cursor_out[None], 1)] = i
+
         return Piece(
             body=bin_particle,
             pre=[Block(clear_cells, n_cells), Block(clear_particle), Block(clear_counters, 1)],
-            post=[Block(prefix_sum, 1), Block(scatter), Block(sort_cell, n_cells)],
+            post=[Block(prefix_sum, 1), Block(scatter), Block(sort_cell, n_cells),
+                  Block(start_outside, 1), Block(append_outside)],
         )

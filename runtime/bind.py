@@ -118,6 +118,7 @@ class ModuleContext:
     def grid(self, name: str) -> NeighborGrid3D:
         return self.em.grids[name]
 
+
     def stat(self, name: str, dtype) -> Any:
         f = ti.field(dtype, ())
         self.em.stat_fields[name] = f
@@ -260,8 +261,13 @@ def _pieces_for(k: KernelPlan, em: EmitterFields, slot0: int) -> list[Piece]:
         pieces.append(_age_piece(em))
     for n, call in enumerate(k.calls):
         pieces.append(call.module.build(ModuleContext(em, call, slot0 + n, k.stage, k.iterations)))
-    if k.stage == "particle_update":
-        pieces.append(_nan_piece(em))
+    if k.stage in ("particle_spawn", "particle_update"):
+        # Check what this stage wrote (simulation stages: at the end of the frame), so that
+        # every attribute is checked once after it changes, before a neighbour reads it.
+        written = {a for c in k.calls for a in c.module.write_set()}
+        if k.stage == "particle_update" and em.plan.has_age:
+            written |= {"Particles.Age", "Particles.NormalizedAge"}
+        pieces.append(_nan_piece(em, written))
     return pieces
 
 
@@ -310,9 +316,9 @@ def _finite_check(em: EmitterFields, names=None) -> Callable:
     return bad
 
 
-def _nan_piece(em: EmitterFields) -> Piece:
-    """A non-finite particle is killed and counted before any neighbour can read it."""
-    bad, dead, nan = _finite_check(em), em.dead, em.nan_count
+def _nan_piece(em: EmitterFields, names) -> Piece:
+    """A particle with a non-finite attribute of `names` is killed and counted."""
+    bad, dead, nan = _finite_check(em, names), em.dead, em.nan_count
 
     @ti.func
     def body(i):
@@ -327,6 +333,8 @@ def make_stage_kernel(name: str, pieces: list[Piece], em: EmitterFields, spawn: 
     post = [b for p in pieces for b in p.post]
     bodies = [p.body for p in pieces if p.body is not None]
     dead, uid, iteration = em.dead, em.fields["Particles.UniqueID"], em.iteration
+    orders = [p.order for p in pieces if p.order is not None]
+    order, ordered = (orders[0], True) if orders else (None, False)
 
     def stage(lo: ti.i32, hi: ti.i32, id0: ti.i32, it: ti.i32):
         iteration[None] = it
@@ -338,7 +346,10 @@ def make_stage_kernel(name: str, pieces: list[Piece], em: EmitterFields, spawn: 
                 for i in range(b.extent):
                     b.func(i)
         if ti.static(len(bodies) > 0):
-            for i in range(lo, hi):
+            for k in range(lo, hi):
+                i = k
+                if ti.static(ordered):
+                    i = order[k]
                 if ti.static(spawn):
                     dead[i] = 0
                     uid[i] = id0 + i - lo
@@ -360,8 +371,8 @@ def make_stage_kernel(name: str, pieces: list[Piece], em: EmitterFields, spawn: 
 def make_end_of_frame(em: EmitterFields):
     """(mark, compact): kill aged-out and non-finite particles; stable in-place compaction."""
     dead, nan, out = em.dead, em.nan_count, em.alive_after
-    # particle_update's end checked every attribute; since then only the simulation
-    # stages wrote any
+    # the spawn and update kernels checked what they wrote; the simulation stages' writes
+    # are checked here
     late = {a for k in em.plan.kernels if k.stage == "simulation_stage" for c in k.calls
             for a in c.module.write_set()}
     bad = _finite_check(em, late)

@@ -27,6 +27,7 @@ class NeighborGrid3D:
         self.cursor = ti.field(ti.i32, self.n_cells)
         self.sorted = ti.field(ti.i32, capacity)         # particle indices in cell order
         self.cell = ti.field(ti.i32, capacity)           # a particle's cell, -1 if none
+        self.cursor_out = ti.field(ti.i32, ())         # next slot after the cells
         self.out_of_grid = ti.field(ti.i32, ())
         self.overflow = ti.field(ti.i32, ())
 
