@@ -102,49 +102,49 @@ class PbdParticleCollision(Module):
                     sprev[k] = Prev[j]
                 sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
 
-        @ti.func
-        def contact(xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, offset, count, worst):
-            xj = sx[k]
-            delta = xi - xj
-            d = delta.norm()
-            o = ri + sr[k] - d
-            if d > 1e-5 and o > 1e-5:
-                mj = sm[k]
-                if ks != 0.0:  # stack mass scaling; skipping it when off keeps the seed's bits
-                    mj *= ti.exp(-ks * (xj[2] - xi[2]))
-                w = mi / (mi + mj)
-                uj = su[k] != 0
-                if uj and not ui:
-                    w += (0.0 - w) * pct
-                elif ui and not uj:
-                    w += (1.0 - w) * pct
-                n = delta / d
-                offset += (1.0 - w) * o * n
-                if s_mu > 0.0 or k_mu > 0.0:  # with both 0, friction would subtract 0
-                    rel = di - (xj - sprev[k])
-                    dt_ = rel - rel.dot(n) * n
-                    lt = dt_.norm()
-                    if lt > 0.0:
-                        if lt < s_mu * o:
-                            offset -= (1.0 - w) * dt_
-                        else:
-                            offset -= (1.0 - w) * dt_ * ti.min(k_mu * o / lt, 1.0)
-                count += 1
-                worst = ti.max(worst, o)
-            return offset, count, worst
+        def make_contact(general: bool):
+            """One neighbour's contribution. `general` compiles friction and stack mass
+            scaling in; the fast copy, used while both are 0, leaves them out (the result
+            is the same: with them 0 they change nothing)."""
 
-        @ti.func
-        def solve(i):
-            if ti.static(capped_speed):
-                if iteration[None] == 0:
-                    acc[i] = ti.Vector([0.0, 0.0, 0.0])
-            c = g.cell[i]
-            if c >= 0:
-                xi, previ = P[i], Prev[i]
-                ri, mi, ui = radius(i), mass(i), unyielding(i) != 0
-                pct, s_mu, k_mu, ks = upct(i), mus(i), muk(i), kstack(i)
-                di = xi - previ
-                cc = g.unlinear(c)
+            @ti.func
+            def contact(xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, offset, count, worst):
+                xj = sx[k]
+                delta = xi - xj
+                d = delta.norm()
+                o = ri + sr[k] - d
+                if d > 1e-5 and o > 1e-5:
+                    mj = sm[k]
+                    if ti.static(general):
+                        if ks != 0.0:
+                            mj *= ti.exp(-ks * (xj[2] - xi[2]))
+                    w = mi / (mi + mj)
+                    uj = su[k] != 0
+                    if uj and not ui:
+                        w += (0.0 - w) * pct
+                    elif ui and not uj:
+                        w += (1.0 - w) * pct
+                    n = delta / d
+                    offset += (1.0 - w) * o * n
+                    if ti.static(general):
+                        rel = di - (xj - sprev[k])
+                        dt_ = rel - rel.dot(n) * n
+                        lt = dt_.norm()
+                        if lt > 0.0:
+                            if lt < s_mu * o:
+                                offset -= (1.0 - w) * dt_
+                            else:
+                                offset -= (1.0 - w) * dt_ * ti.min(k_mu * o / lt, 1.0)
+                    count += 1
+                    worst = ti.max(worst, o)
+                return offset, count, worst
+            return contact
+
+        def make_scan(contact):
+            """Sum `contact` over the 27 cells around cell coordinates cc."""
+
+            @ti.func
+            def scan(cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks):
                 offset = ti.Vector([0.0, 0.0, 0.0])
                 count = 0
                 worst = 0.0
@@ -166,6 +166,32 @@ class PbdParticleCollision(Module):
                                     offset, count, worst = contact(
                                         xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks,
                                         offset, count, worst)
+                return offset, count, worst
+            return scan
+
+        scan_general, scan_fast = make_scan(make_contact(True)), make_scan(make_contact(False))
+
+        @ti.func
+        def solve(i):
+            if ti.static(capped_speed):
+                if iteration[None] == 0:
+                    acc[i] = ti.Vector([0.0, 0.0, 0.0])
+            c = g.cell[i]
+            if c >= 0:
+                xi, previ = P[i], Prev[i]
+                ri, mi, ui = radius(i), mass(i), unyielding(i) != 0
+                pct, s_mu, k_mu, ks = upct(i), mus(i), muk(i), kstack(i)
+                di = xi - previ
+                cc = g.unlinear(c)
+                offset = ti.Vector([0.0, 0.0, 0.0])
+                count = 0
+                worst = 0.0
+                if s_mu > 0.0 or k_mu > 0.0 or ks != 0.0:
+                    offset, count, worst = scan_general(cc, xi, di, ri, mi, ui, pct, s_mu,
+                                                        k_mu, ks)
+                else:
+                    offset, count, worst = scan_fast(cc, xi, di, ri, mi, ui, pct, s_mu,
+                                                     k_mu, ks)
                 if count > 0:
                     ti.atomic_add(contacts[None], count)
                     ti.atomic_max(max_overlap[None], worst)
