@@ -101,7 +101,7 @@ class Module:
 
     `build(ctx)` returns the module's Piece. Every number of the inputs must reach the
     kernel through `ctx.input`/`ctx.param` (never baked into the code), and fields are
-    made with `ctx.scratch`/`ctx.stat`: then a live edit of a value applies in place,
+    made with `ctx.scratch`/`ctx.scalar`/`ctx.stat`: then a live edit of a value applies in place,
     and the runtime can re-run `build` to learn the parameter layout without allocating.
     """
 

@@ -87,11 +87,13 @@ class PbdParticleCollision(Module):
         sx, sprev = ctx.scratch(VEC3), ctx.scratch(VEC3)
         sr, sm, su = ctx.scratch(FLOAT), ctx.scratch(FLOAT), ctx.scratch(INT)
         contacts, max_overlap = ctx.stat("contacts", ti.i32), ctx.stat("max_overlap", ti.f32)
+        any_unyielding = ctx.scalar(ti.i32)
 
         @ti.func
         def reset(_):
             contacts[None] = 0
             max_overlap[None] = 0.0
+            any_unyielding[None] = 0
 
         @ti.func
         def gather(k):
@@ -101,6 +103,8 @@ class PbdParticleCollision(Module):
                 if mus(j) > 0.0 or muk(j) > 0.0:  # only friction reads where j came from
                     sprev[k] = Prev[j]
                 sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
+                if su[k] != 0:
+                    any_unyielding[None] = 1  # every writer writes 1: the value is race-free
 
         def make_contact(general: bool):
             """One neighbour's contribution. `general` compiles friction and stack mass
@@ -119,11 +123,12 @@ class PbdParticleCollision(Module):
                         if ks != 0.0:
                             mj *= ti.exp(-ks * (xj[2] - xi[2]))
                     w = mi / (mi + mj)
-                    uj = su[k] != 0
-                    if uj and not ui:
-                        w += (0.0 - w) * pct
-                    elif ui and not uj:
-                        w += (1.0 - w) * pct
+                    if any_unyielding[None] != 0:  # else no neighbour is: skip the reads
+                        uj = su[k] != 0
+                        if uj and not ui:
+                            w += (0.0 - w) * pct
+                        elif ui and not uj:
+                            w += (1.0 - w) * pct
                     n = delta / d
                     offset += (1.0 - w) * o * n
                     if ti.static(general):

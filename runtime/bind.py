@@ -128,6 +128,10 @@ class ModuleContext:
         """A per-particle field of `kind` owned by the module (capacity long)."""
         return new_field(kind, self.em.capacity)
 
+    def scalar(self, dtype) -> Any:
+        """A 0-d field owned by the module (not reported in stats)."""
+        return ti.field(dtype, ())
+
     # values
     def kind_of(self, name: str) -> str | None:
         return self.em.kind_of(name)
@@ -176,6 +180,9 @@ class LayoutContext(ModuleContext):
         return self.em.stat_fields.get(name)
 
     def scratch(self, kind: str) -> Any:
+        return None
+
+    def scalar(self, dtype) -> Any:
         return None
 
 
