@@ -29,8 +29,9 @@ def has_display() -> bool:
 
 def pack_colors(rgba: np.ndarray) -> np.ndarray:
     """Linear float RGBA (n, 4) -> packed 0xRRGGBBAA uint32, ~3x cheaper to log."""
-    c = (np.clip(rgba, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint32)
-    return (c[:, 0] << 24) | (c[:, 1] << 16) | (c[:, 2] << 8) | c[:, 3]
+    u8 = np.empty(rgba.shape, np.uint8)
+    u8[:] = np.clip(rgba, 0.0, 1.0) * 255.0 + 0.5  # the cast truncates: +0.5 rounds
+    return u8.view(">u4").reshape(-1).astype(np.uint32)  # bytes R,G,B,A -> 0xRRGGBBAA
 
 
 def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]]]:
@@ -91,10 +92,13 @@ def blueprint(plan):
 
 def needed_attributes(em) -> set[str]:
     """The attributes an emitter's renderers read (read back from the device per frame)."""
-    names = {"Particles.UniqueID", "Particles.Position", "Particles.Age",
-             "Particles.CollisionRadius"}
+    names = {"Particles.Position"}
+    if not em.spec.renderers:
+        names.add("Particles.CollisionRadius")  # the default spheres
     for r in em.spec.renderers:
         names |= {getattr(r, key) for key in r.ATTRS if isinstance(getattr(r, key), str)}
+        if r.type == "ribbon":
+            names |= {"Particles.Age", "Particles.UniqueID"}  # age order
     return names
 
 
@@ -166,7 +170,7 @@ class Recorder:
 
     def _render(self, base: str, k: int, r, p: dict) -> None:
         """One renderer of an emitter: the archetype its `type` promises."""
-        rec, n = self.rec, len(p["UniqueID"])
+        rec, n = self.rec, len(p["Position"])
         suffix = f"_{k}" if k else ""
 
         def attr(value, width=1, default=1.0):
