@@ -99,9 +99,7 @@ class PbdParticleCollision(Module):
         def gather(k):
             if k < g.start[g.n_cells]:
                 j = g.sorted[k]
-                sx[k] = P[j]
-                if mus(j) > 0.0 or muk(j) > 0.0:  # only friction reads where j came from
-                    sprev[k] = Prev[j]
+                sx[k], sprev[k] = P[j], Prev[j]
                 sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
                 if su[k] != 0:
                     any_unyielding[None] = 1  # every writer writes 1: the value is race-free

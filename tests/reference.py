@@ -30,9 +30,11 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
     n = len(x)
     new_x, new_v = x.copy(), (v.copy() if v is not None else np.zeros_like(x))
     contacts, worst = 0, 0.0
+    mus_all, muk_all = np.broadcast_to(mus, n), np.broadcast_to(muk, n)  # per particle i
     for i in range(n):
         if not in_grid[i]:
             continue
+        mus, muk = mus_all[i], muk_all[i]
         off, cnt = np.zeros(3), 0
         for j in range(n):
             if not in_grid[j]:

@@ -140,3 +140,19 @@ def test_overlap_shrinks_over_frames():
     r = sim.particles("Spheres")["CollisionRadius"].min()
     assert first > 0.1 * r
     assert max(late[-60:]) < 0.05 * r
+
+
+def test_per_particle_friction_reads_every_neighbours_previous_position():
+    """Friction of i uses where each neighbour j came from, whatever j's own friction."""
+    g = pbd_graph(static_friction={"attribute": "Particles.Grip"}, kinetic_friction=0.0)
+    g["emitters"][0]["particle_spawn"][0]["values"]["Particles.Grip"] = 0.0
+    st = random_state(seed=11)
+    st["Grip"] = np.where(np.arange(len(st["Mass"])) % 2 == 0, 0.8, 0.0)
+    sim = takifx.Simulation.from_dict(g)
+    sim.set_particles("E", st)
+    sim.step(1)
+    x, v, _, _ = reference_frame(st, mus=st["Grip"].astype(np.float32).astype(np.float64))
+    p = sim.particles("E")
+    assert np.abs(p["Position"] - x).max() <= 1e-4
+    assert np.abs(p["Velocity"] - v).max() <= 1e-4 / DT
+
