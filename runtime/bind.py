@@ -87,9 +87,8 @@ def _f32(values):
 class ModuleContext:
     """What a module's `build` sees: its inputs compiled, the emitter's fields."""
 
-    def __init__(self, em: "EmitterFields", call, slot: int, stage: str, iterations: int = 1):
+    def __init__(self, em: "EmitterFields", call, slot: int, stage: str):
         self.em, self.call, self.slot, self.stage = em, call, slot, stage
-        self.iterations = iterations  # how many times a frame step runs this stage
         self._draw = 0
 
     @property
@@ -117,7 +116,6 @@ class ModuleContext:
 
     def grid(self, name: str) -> NeighborGrid3D:
         return self.em.grids[name]
-
 
     def stat(self, name: str, dtype) -> Any:
         f = ti.field(dtype, ())
@@ -164,9 +162,8 @@ class LayoutContext(ModuleContext):
     """Re-runs a module's build against a running emitter to learn its parameter layout
     and values, allocating nothing (the ti.funcs it makes are never compiled)."""
 
-    def __init__(self, em: "EmitterFields", call, slot: int, stage: str, iterations: int,
-                 block: ParamBlock):
-        super().__init__(em, call, slot, stage, iterations)
+    def __init__(self, em: "EmitterFields", call, slot: int, stage: str, block: ParamBlock):
+        super().__init__(em, call, slot, stage)
         self._block = block
 
     @property
@@ -192,7 +189,7 @@ def param_layout(plan: EmitterPlan, em: "EmitterFields", slot0: int) -> ParamBlo
     slot = slot0
     for k in plan.kernels:
         for n, call in enumerate(k.calls):
-            call.module.build(LayoutContext(em, call, slot + n, k.stage, k.iterations, block))
+            call.module.build(LayoutContext(em, call, slot + n, k.stage, block))
         slot += len(k.calls)
     return block
 
@@ -267,11 +264,11 @@ def _pieces_for(k: KernelPlan, em: EmitterFields, slot0: int) -> list[Piece]:
     if k.stage == "particle_update" and em.plan.has_age:
         pieces.append(_age_piece(em))
     for n, call in enumerate(k.calls):
-        pieces.append(call.module.build(ModuleContext(em, call, slot0 + n, k.stage, k.iterations)))
+        pieces.append(call.module.build(ModuleContext(em, call, slot0 + n, k.stage)))
     if k.stage in ("particle_spawn", "particle_update"):
         # Check what this stage wrote (simulation stages: at the end of the frame), so that
         # every attribute is checked once after it changes, before a neighbour reads it.
-        written = {a for c in k.calls for a in c.module.write_set()}
+        written = written_by([k])
         if k.stage == "particle_update" and em.plan.has_age:
             written |= {"Particles.Age", "Particles.NormalizedAge"}
         pieces.append(_nan_piece(em, written))
@@ -306,9 +303,13 @@ def _age_piece(em: EmitterFields) -> Piece:
     return Piece(body)
 
 
-def _finite_check(em: EmitterFields, names=None) -> Callable:
-    """ti.func(i): is any float attribute of particle i (of `names`, default all) NaN/inf?"""
-    names = set(em.kinds) if names is None else set(names)
+def written_by(kernels) -> set[str]:
+    """The attributes the modules of `kernels` write."""
+    return {a for k in kernels for c in k.calls for a in c.module.write_set()}
+
+
+def _finite_check(em: EmitterFields, names: set[str]) -> Callable:
+    """ti.func(i): is any float attribute of `names` of particle i NaN or inf?"""
     vecs = [em.fields[n] for n, k in em.kinds.items() if k in (VEC3, VEC4) and n in names]
     scalars = [em.fields[n] for n, k in em.kinds.items() if k == FLOAT and n in names]
 
@@ -380,9 +381,8 @@ def make_end_of_frame(em: EmitterFields):
     dead, nan, out = em.dead, em.nan_count, em.alive_after
     # the spawn and update kernels checked what they wrote; the simulation stages' writes
     # are checked here
-    late = {a for k in em.plan.kernels if k.stage == "simulation_stage" for c in k.calls
-            for a in c.module.write_set()}
-    bad = _finite_check(em, late)
+    bad = _finite_check(em, written_by(k for k in em.plan.kernels
+                                       if k.stage == "simulation_stage"))
     has_age = em.plan.has_age
     A = em.fields.get("Particles.Age")
     L = em.fields.get("Particles.Lifetime")
