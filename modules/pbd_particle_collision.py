@@ -87,19 +87,27 @@ class PbdParticleCollision(Module):
         sx, sprev = ctx.scratch(VEC3), ctx.scratch(VEC3)
         sr, sm, su = ctx.scratch(FLOAT), ctx.scratch(FLOAT), ctx.scratch(INT)
         contacts, max_overlap = ctx.stat("contacts", ti.i32), ctx.stat("max_overlap", ti.f32)
-        any_unyielding = ctx.scalar(ti.i32)
+        any_unyielding, any_friction = ctx.scalar(ti.i32), ctx.scalar(ti.i32)
 
         @ti.func
         def reset(_):
             contacts[None] = 0
             max_overlap[None] = 0.0
             any_unyielding[None] = 0
+            any_friction[None] = 0
+
+        @ti.func
+        def find_friction(i):
+            if mus(i) > 0.0 or muk(i) > 0.0:
+                any_friction[None] = 1  # every writer writes 1: the value is race-free
 
         @ti.func
         def gather(k):
             if k < g.start[g.n_cells]:
                 j = g.sorted[k]
-                sx[k], sprev[k] = P[j], Prev[j]
+                sx[k] = P[j]
+                if any_friction[None] != 0:  # only friction reads where neighbours came from
+                    sprev[k] = Prev[j]
                 sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
                 if su[k] != 0:
                     any_unyielding[None] = 1  # every writer writes 1: the value is race-free
@@ -214,4 +222,4 @@ class PbdParticleCollision(Module):
                 if ui and simulate(i):
                     V[i] = ti.Vector([0.0, 0.0, 0.0])
 
-        return Piece(body=solve, pre=[Block(reset, 1), Block(gather)], order=g.sorted)
+        return Piece(body=solve, pre=[Block(reset, 1), Block(find_friction), Block(gather)], order=g.sorted)
