@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 def measure(n: int, frames: int) -> tuple[float, float]:
     import takifx  # noqa: I001  (first: it quiets Taichi's banner)
-    from takifx.runtime.preview import Recorder
+    from takifx.runtime.recorder import Recorder
     import taichi as ti
 
     from pbd_frame import scaled_graph

@@ -11,8 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from takifx.modules import ATTRIBUTES, ENGINE, INT
-from takifx.modules._inputs import Lit, UserRef, references
+from takifx.modules.api import ATTRIBUTES, ENGINE, INT, UserRef
 
 from .errors import Problem, did_you_mean, format_path
 from .load import Locator
@@ -53,7 +52,7 @@ def check_path(rel: str, base: Path, allow_outside: bool) -> str | None:
 def check(graph: SystemGraph, emitter_calls: list[dict[str, Any]], where: Locator,
           allow_outside: bool = False) -> list[Problem]:
     problems = check_emitters(list(enumerate(graph.emitters)), emitter_calls, user_kinds(graph),
-                              where, allow_outside)
+                              where, allow_outside, graph.user)
     names = [em.name for em in graph.emitters]
     for e, n in enumerate(names):
         if names.index(n) != e:
@@ -62,14 +61,15 @@ def check(graph: SystemGraph, emitter_calls: list[dict[str, Any]], where: Locato
 
 
 def check_emitters(emitters: list[tuple[int, Any]], emitter_calls: list[dict[str, Any]],
-                   users: dict[str, str], where: Locator, allow_outside: bool = False
-                   ) -> list[Problem]:
+                   users: dict[str, str], where: Locator, allow_outside: bool = False,
+                   user_values: dict[str, Any] | None = None) -> list[Problem]:
     """Check the given (index, Emitter) pairs; also used on the valid parts of a graph
     that failed elsewhere, so that one run reports every problem."""
     problems: list[Problem] = []
     base = graph_folder(where)
     for e, em in emitters:
-        problems += _check_emitter(e, em, emitter_calls[e], users, where, base, allow_outside)
+        problems += _check_emitter(e, em, emitter_calls[e], users, user_values or {}, where, base,
+                                   allow_outside)
     return problems
 
 
@@ -78,7 +78,7 @@ def graph_folder(where: Locator) -> Path:
     return Path(where.file).resolve().parent if where.file else Path.cwd()
 
 
-def _check_emitter(e: int, em, calls, users, where: Locator, base: Path,
+def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: Path,
                    allow_outside: bool) -> list[Problem]:
     out: list[Problem] = []
 
@@ -102,17 +102,23 @@ def _check_emitter(e: int, em, calls, users, where: Locator, base: Path,
     # Emitter scripts run on the host: literals and user parameters only.
     for call in calls["emitter_update"]:
         for sub, kind, dyn in call.module.input_refs():
-            if isinstance(dyn, UserRef):
-                uk = users.get("User." + dyn.name)
-                if uk is None:
-                    report(call.loc + sub, f"unknown user parameter {dyn.name!r}"
-                           + did_you_mean(dyn.name, [u[5:] for u in users]))
-                elif uk != kind and not (kind == INT and uk == "float"):
-                    report(call.loc + sub, f"user parameter {dyn.name} is a {uk}, "
-                           f"this input needs a {kind}")
-            elif not isinstance(dyn, Lit):
+            if not dyn.on_host:
                 report(call.loc + sub, "an emitter_update input takes a literal or "
                        "{\"user\": name}")
+                continue
+            _, errs = dyn.reads(kind, users.get)
+            for msg in errs:
+                if isinstance(dyn, UserRef) and msg.startswith("unknown"):
+                    msg += did_you_mean(dyn.name, [u[5:] for u in users])
+                report(call.loc + sub, msg)
+
+    # Ranges: a user parameter feeding a ranged input is checked against the range too.
+    for call in [*calls["emitter_update"], *all_calls(calls)]:
+        for sub, _kind, rng, dyn in call.module.ranged_inputs(call.module.inputs):
+            if isinstance(dyn, UserRef):
+                problem = rng.first_problem(dyn.user_numbers(user_values))
+                if problem:
+                    report(call.loc + sub, f"user parameter {dyn.name}: {problem}")
 
     # Grids: declared, of the right type, populated in an earlier simulation stage.
     populated: set[str] = set()
@@ -124,7 +130,7 @@ def _check_emitter(e: int, em, calls, users, where: Locator, base: Path,
                     report(call.loc + (inp,), f"no data interface {grid!r} in this emitter"
                            + (did_you_mean(grid, em.data_interfaces)
                               or " (declare it in data_interfaces)"))
-                elif call.module.name == "populate_neighbor_grid":
+                elif grid in call.module.populates():
                     filled_here.add(grid)
                 elif grid not in populated:
                     report(call.loc + (inp,), f"grid {grid!r} is read before it is populated: "
@@ -170,15 +176,21 @@ def _check_emitter(e: int, em, calls, users, where: Locator, base: Path,
                 "Particles.Age" in written and "Particles.Lifetime" in written:
             written["Particles.NormalizedAge"] = ("float", ())
             derived_age = True
+        for sub, msg in m.infer_writes(kind_of):
+            report(call.loc + sub, msg)
         for attr, kind in m.read_set().items():
             if kind_of(attr) is None:
                 explain_missing(call.loc + ("module",), attr)
             elif kind_of(attr) != kind:
                 report(call.loc + ("module",), f"{m.name} reads {attr} as {kind}, "
                        f"but it is a {kind_of(attr)}")
+        for attr, kind in m.optional_reads.items():
+            if kind_of(attr) not in (None, kind):
+                report(call.loc + ("module",), f"{m.name} reads {attr} as {kind}, "
+                       f"but it is a {kind_of(attr)}")
         for sub, kind, dyn in m.input_refs():
             known = (*ATTRIBUTES, *written, *ENGINE, *users)
-            reads, errs = references(dyn, kind, kind_of, known)
+            reads, errs = dyn.reads(kind, kind_of, known)
             missing = [r for r in reads if kind_of(r) is None]
             for r in sorted(missing):
                 explain_missing(call.loc + sub, r)
@@ -186,6 +198,8 @@ def _check_emitter(e: int, em, calls, users, where: Locator, base: Path,
                 for msg in errs:
                     report(call.loc + sub, msg)
         for attr, kind in m.write_set().items():
+            if kind is None:
+                continue  # its type could not be settled: reported above
             have = written.get(attr)
             if have and have[0] != kind:
                 report(call.loc + ("module",), f"writes {attr} as {kind}, but it is a {have[0]}")

@@ -40,7 +40,8 @@ def _check_valid_parts(data: Any, calls, where: Locator) -> list:
         return []
     try:
         stub = {"name": "_", "emitters": [{"name": "_", "capacity": 1}], "user": data.get("user", {})}
-        users = user_kinds(SystemGraph.model_validate(stub))
+        stub_graph = SystemGraph.model_validate(stub)
+        users = user_kinds(stub_graph)
     except ValidationError:
         return []
     ok = []
@@ -49,7 +50,7 @@ def _check_valid_parts(data: Any, calls, where: Locator) -> list:
             ok.append((e, Emitter.model_validate(raw)))
         except ValidationError:
             pass
-    return check_emitters(ok, calls, users, where)
+    return check_emitters(ok, calls, users, where, user_values=stub_graph.user)
 
 
 def compile_file(path: str | Path, allow_outside_paths: bool = False) -> Plan:

@@ -12,7 +12,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from takifx.modules import INT
+from takifx.modules.api import INT, shape_of
 
 from .check import all_calls
 from .model import Emitter, SystemGraph
@@ -51,8 +51,6 @@ class Plan:
 
 def structure(em: EmitterPlan) -> tuple:
     """Everything of an emitter that its compiled kernels depend on (not input values)."""
-    from takifx.modules._inputs import shape_of
-
     def calls(cs):
         return tuple((c.module.name, shape_of(c.module.inputs)) for c in cs)
     return (em.name, em.spec.capacity, em.spec.substeps, tuple(em.attributes.items()),
@@ -133,9 +131,7 @@ def describe(p: Plan) -> str:
 
 def input_reads(m) -> set[str]:
     """The particle attributes a module's inputs read (attribute refs, expressions, curves)."""
-    from takifx.modules._inputs import references
-
     names: set[str] = set()
     for _, kind, dyn in m.input_refs():
-        names |= references(dyn, kind, lambda n, k=kind: k)[0]
+        names |= dyn.reads(kind, lambda n, k=kind: k)[0]
     return {n for n in names if n.startswith("Particles.")}

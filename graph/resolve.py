@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from takifx.modules import REGISTRY, Module
+from takifx.modules.api import PLUGIN_PROBLEMS, REGISTRY, Module, stream_id
 
 from .errors import Problem, did_you_mean, format_path
 from .load import Locator, plain_message
@@ -23,13 +23,16 @@ class Call:
     module: Module
     loc: tuple
     stage: str  # emitter_update | particle_spawn | particle_update | simulation_stage
+    stream: int = 0  # its random stream: emitter, stage, module and occurrence (modules/_rng)
 
     @property
     def path(self) -> str:
         return self.module.path
 
 
-def resolve_call(raw: Any, loc: tuple, stage: str, where: Locator) -> tuple[Call | None, list[Problem]]:
+def resolve_call(raw: Any, loc: tuple, stage: str, where: Locator,
+                 stream: tuple[str, str, dict] = ("", "", {})) -> tuple[Call | None, list[Problem]]:
+    """One call; `stream` is (emitter name, stage key, module name -> calls seen so far)."""
     if not isinstance(raw, dict):
         return None, [where.problem(loc, "a module call is an object {\"module\": name, ...}")]
     name = raw.get("module")
@@ -38,7 +41,12 @@ def resolve_call(raw: Any, loc: tuple, stage: str, where: Locator) -> tuple[Call
     cls = REGISTRY.get(name)
     if cls is None:
         hint = did_you_mean(name, REGISTRY) or " (`takifx modules` lists them)"
+        if PLUGIN_PROBLEMS:
+            hint += f"; {len(PLUGIN_PROBLEMS)} plugin(s) failed to load (`takifx modules`)"
         return None, [where.problem(loc + ("module",), f"unknown module {name!r}{hint}")]
+    emitter, stage_key, seen = stream
+    occurrence = seen.get(name, 0)
+    seen[name] = occurrence + 1
     inputs, errors = cls.parse({k: v for k, v in raw.items() if k != "module"})
     problems = []
     for eloc, msg, kind in errors:
@@ -52,7 +60,8 @@ def resolve_call(raw: Any, loc: tuple, stage: str, where: Locator) -> tuple[Call
         problems.append(where.problem(loc + eloc, msg, at_key))
     if problems:
         return None, problems
-    return Call(cls(inputs, format_path(loc)), loc, stage), []
+    return Call(cls(inputs, format_path(loc)), loc, stage,
+                stream_id(emitter, stage_key, name, occurrence)), []
 
 
 def resolve(data: Any, where: Locator) -> tuple[list[dict[str, Any]], list[Problem]]:
@@ -65,20 +74,22 @@ def resolve(data: Any, where: Locator) -> tuple[list[dict[str, Any]], list[Probl
         if not isinstance(em, dict):
             out.append(calls)
             continue
+        name = str(em.get("name", e))
         for key, stage in STAGE_KIND.items():
-            stack = em.get(key)
+            stack, seen = em.get(key), {}
             for c, raw in enumerate(stack if isinstance(stack, list) else []):
-                call, p = resolve_call(raw, ("emitters", e, key, c), stage, where)
+                call, p = resolve_call(raw, ("emitters", e, key, c), stage, where, (name, key, seen))
                 problems += p
                 if call:
                     calls[key].append(call)
         stages = em.get("simulation_stages")
         for s, st in enumerate(stages if isinstance(stages, list) else []):
-            bound = []
+            bound, seen = [], {}
             mods = st.get("modules") if isinstance(st, dict) else None
+            label = f"simulation_stage:{st.get('name', s) if isinstance(st, dict) else s}"
             for c, raw in enumerate(mods if isinstance(mods, list) else []):
                 call, p = resolve_call(raw, ("emitters", e, "simulation_stages", s, "modules", c),
-                                       "simulation_stage", where)
+                                       "simulation_stage", where, (name, label, seen))
                 problems += p
                 if call:
                     bound.append(call)

@@ -1,11 +1,11 @@
-"""The JSON Schema of the format and the module table, both from the registered modules."""
+"""The JSON Schema of the format, and the module and input-kind tables, all from the
+registries (built-ins and plugins alike)."""
 
 from __future__ import annotations
 
 from typing import Any
 
-from takifx.modules import REGISTRY
-from takifx.modules._inputs import Lit, field_kind
+from takifx.modules.api import INPUT_KINDS, KINDS, PLUGIN_PROBLEMS, REGISTRY, Lit, field_kind, field_range
 
 from .model import SystemGraph
 
@@ -35,7 +35,7 @@ def json_schema() -> dict[str, Any]:
     return schema
 
 
-def _default(v: Any) -> str:
+def default_text(v: Any) -> str:
     if isinstance(v, Lit):
         v = v.value
     if isinstance(v, tuple):
@@ -48,18 +48,43 @@ def _default(v: Any) -> str:
 
 
 def module_table() -> str:
+    """`takifx modules`: every module with its source, stages, inputs and what it writes."""
     lines = []
     for name, cls in sorted(REGISTRY.items()):
-        lines.append(f"{name}  [{', '.join(sorted(cls.stages))}]")
+        lines.append(f"{name}  [{', '.join(sorted(cls.stages))}]  ({cls.source})")
         if cls.summary:
             lines.append(f"    {cls.summary}")
         for fname, f in cls.Inputs.model_fields.items():
             kind = field_kind(cls.Inputs, fname) or "value"
-            default = "required" if f.is_required() else _default(
+            default = "required" if f.is_required() else default_text(
                 f.default_factory() if f.default_factory else f.default)
+            rng = field_range(cls.Inputs, fname)
+            bounds = f" in {rng}" if rng else ""
             doc = f"  {f.description}" if f.description else ""
-            lines.append(f"    {fname:<28} {kind:<6} {default}{doc}")
+            lines.append(f"    {fname:<28} {kind:<6} {default}{bounds}{doc}")
         if cls.writes:
             lines.append(f"    writes: {', '.join(cls.writes)}")
+        if cls.stats:
+            lines.append(f"    stats: {', '.join(cls.stats)}")
         lines.append("")
+    lines += problems_lines()
     return "\n".join(lines).rstrip()
+
+
+def input_table() -> str:
+    """`takifx inputs`: every input kind and helper, what it gives, its own arguments."""
+    lines = ["literal  (a value, not an object)", f"    {Lit.summary}", ""]
+    for key, cls in sorted(INPUT_KINDS.items()):
+        gives = ", ".join(k for k in KINDS if k in cls.gives)
+        lines.append(f"{key}  gives {gives}  ({cls.source})")
+        if cls.summary:
+            lines.append(f"    {cls.summary}")
+        for name, default, doc in cls.arguments():
+            lines.append(f"    {name:<28} {default}{'  ' + doc if doc else ''}")
+        lines.append("")
+    lines += problems_lines()
+    return "\n".join(lines).rstrip()
+
+
+def problems_lines() -> list[str]:
+    return [f"! {p}" for p in PLUGIN_PROBLEMS]

@@ -1,30 +1,20 @@
-"""The module library. Every non-underscore file here defines one module (or helper
-input) and registers it on import; adding a module means adding a file."""
+"""The module library. Every non-underscore file here (but `api`) defines one module and
+registers it on import; input kinds live in `inputs/`. Adding a module means adding a
+file, or installing a distribution with an entry point in the group `takifx.modules`.
+Module authors import only `takifx.modules.api`.
+"""
 
 import importlib
 import pkgutil
 
-from ._base import (
-    ATTRIBUTES,
-    BOOL,
-    ENGINE,
-    FLOAT,
-    INT,
-    REGISTRY,
-    VEC3,
-    VEC4,
-    WIDTH,
-    Attribute,
-    Block,
-    Module,
-    ModuleInputs,
-    Piece,
-)
-from ._inputs import HELPERS
+from . import api
+from ._registry import load_plugins
+
+_INFRASTRUCTURE = {"api", "inputs"}
 
 for _info in pkgutil.iter_modules(__path__):
-    if not _info.name.startswith("_"):
+    if not _info.name.startswith("_") and _info.name not in _INFRASTRUCTURE:
         importlib.import_module(f"{__name__}.{_info.name}")
+load_plugins()
 
-__all__ = ["ATTRIBUTES", "BOOL", "ENGINE", "FLOAT", "HELPERS", "INT", "REGISTRY", "VEC3", "VEC4",
-           "WIDTH", "Attribute", "Block", "Module", "ModuleInputs", "Piece"]
+__all__ = ["api"]

@@ -93,6 +93,20 @@ class Piece:
     order: Any = None
 
 
+@dataclass(frozen=True)
+class Stat:
+    """A per-frame counter a module declares in `stats` and writes through `ctx.stat`.
+
+    `reduce` says how the calls of an emitter combine ("sum" or "max"); `loss` (a
+    sentence) marks a counter of something lost: warned once in the log when non-zero.
+    """
+
+    dtype: str = INT  # "int" or "float"
+    reduce: str = "sum"
+    doc: str = ""
+    loss: str | None = None
+
+
 REGISTRY: dict[str, type["Module"]] = {}
 
 
@@ -101,8 +115,10 @@ class Module:
 
     `build(ctx)` returns the module's Piece. Every number of the inputs must reach the
     kernel through `ctx.input`/`ctx.param` (never baked into the code), and fields are
-    made with `ctx.scratch`/`ctx.scalar`/`ctx.stat`: then a live edit of a value applies in place,
-    and the runtime can re-run `build` to learn the parameter layout without allocating.
+    made with `ctx.scratch`/`ctx.scalar`/`ctx.stat`: then a live edit of a value applies
+    in place, and the runtime can re-run `build` to learn the parameter layout without
+    allocating. `ctx.attr`/`ctx.reader` give only the attributes the module declares
+    (reads, optional_reads, writes) or its inputs reference.
     """
 
     name: ClassVar[str]
@@ -112,22 +128,63 @@ class Module:
     # Read when present; a default stands in when nothing writes them.
     optional_reads: ClassVar[dict[str, str]] = {}
     writes: ClassVar[dict[str, str]] = {}
+    stats: ClassVar[dict[str, Stat]] = {}
     summary: ClassVar[str] = ""
+    source: ClassVar[str] = "built-in"
 
     def __init_subclass__(cls, **kw: Any) -> None:
         super().__init_subclass__(**kw)
         if "name" in cls.__dict__:
-            if cls.name in REGISTRY:
-                raise RuntimeError(f"module {cls.name!r} registered twice")
-            REGISTRY[cls.name] = cls
+            from ._registry import registering
+
+            with registering(REGISTRY, cls.name, cls, "module") as source:
+                cls.source = source
 
     @classmethod
     def parse(cls, raw: dict) -> tuple[ModuleInputs | None, list[tuple[tuple, str, str]]]:
-        """Validate a call's inputs: (inputs, []) or (None, [(loc, message, error type)])."""
+        """Validate a call's inputs: (inputs, []) or (None, [(loc, message, error type)]).
+
+        Every input with a `Range` has its literal numbers checked here — also when other
+        inputs failed, so that one pass reports every problem."""
+        from .inputs import PydanticCustomError, field_kind, field_range, parse
+
+        errors = []
         try:
-            return cls.Inputs.model_validate(raw), []
+            inputs = cls.Inputs.model_validate(raw)
         except ValidationError as e:
-            return None, [(tuple(err["loc"]), err["msg"], err["type"]) for err in e.errors()]
+            inputs, errors = None, [(tuple(err["loc"]), err["msg"], err["type"]) for err in e.errors()]
+        failed = {loc[0] for loc, _, _ in errors if loc}
+        model = cls.Inputs
+        for name in model.model_fields:
+            rng = field_range(model, name)
+            if rng is None or name in failed:
+                continue
+            if inputs is not None:
+                value = getattr(inputs, name)
+            elif isinstance(raw, dict) and raw.get(name) is not None:
+                try:
+                    value = parse(raw[name], field_kind(model, name))
+                except PydanticCustomError:
+                    continue
+            else:
+                continue
+            problem = rng.first_problem(value.numbers()) if value is not None else None
+            if problem:
+                errors.append(((name,), problem, "takifx"))
+        return (None, errors) if errors else (inputs, [])
+
+    @classmethod
+    def ranged_inputs(cls, inputs: ModuleInputs) -> list[tuple[tuple, str, Any, Any]]:
+        """(location, kind, Range, parsed input) of each set input that has a Range."""
+        from .inputs import field_kind, field_range
+
+        model = type(inputs)
+        out = []
+        for name in model.model_fields:
+            rng, value = field_range(model, name), getattr(inputs, name)
+            if rng is not None and value is not None:
+                out.append(((name,), field_kind(model, name), rng, value))
+        return out
 
     def __init__(self, inputs: ModuleInputs, path: str):
         self.inputs = inputs
@@ -140,9 +197,14 @@ class Module:
     def write_set(self) -> dict[str, str]:
         return dict(self.writes)
 
+    def infer_writes(self, kind_of: Callable[[str], str | None]) -> list[tuple[tuple, str]]:
+        """Settle the kinds of written attributes that depend on the graph (a new attribute
+        typed by its input), given what exists before this call. Problems: (loc, message)."""
+        return []
+
     def input_refs(self) -> list[tuple[tuple, str, Any]]:
-        """(location under the call, kind, parsed value) of every set input."""
-        from ._inputs import field_kind
+        """(location under the call, kind, parsed input) of every set input."""
+        from .inputs import field_kind
 
         model = type(self.inputs)
         out = []
@@ -155,6 +217,10 @@ class Module:
     def grids(self) -> dict[str, str]:
         """input name -> data interface name, for inputs that name a grid."""
         return {}
+
+    def populates(self) -> set[str]:
+        """The data interfaces (grids) this call fills; readers must run in a later stage."""
+        return set()
 
     def build(self, ctx: Any) -> Piece:
         raise NotImplementedError

@@ -5,7 +5,8 @@
 
 The text is parsed by a lark grammar into a tree, type-checked, and each node turned
 into a `ti.func` closure. Python's `eval` is never involved: names resolve only to
-attributes (Particles.*, Engine.*, User.*), a `.x/.y/.z/.w` component, and the
+attributes (Particles.*, Engine.*, User.*), a `.x/.y/.z/.w` component of any vector
+(`Particles.Velocity.z`, `(a - b).x`, `vec3(1, 2, 3).y`), and the
 functions of FUNCS. Kinds: float, bool, vec3, vec4 (int attributes read as float).
 """
 
@@ -15,11 +16,11 @@ import difflib
 from dataclasses import dataclass
 from typing import Callable
 
-import taichi as ti
 from lark import Lark, Token, Tree
 from lark.exceptions import UnexpectedInput
 
 from ._base import BOOL, FLOAT, INT, VEC3, VEC4
+from ._ti import func, ti
 
 GRAMMAR = r"""
 ?start: cond
@@ -31,7 +32,8 @@ GRAMMAR = r"""
 ?comparison: sum | sum COMP sum              -> compare
 ?sum: product | sum ADDOP product            -> binop
 ?product: unary | product MULOP unary        -> binop
-?unary: atom | "-" unary                     -> neg
+?unary: postfix | "-" unary                  -> neg
+?postfix: atom | postfix "." COMPONENT       -> member
 ?atom: NUMBER                                -> number
      | "true"                                -> true
      | "false"                               -> false
@@ -41,6 +43,7 @@ GRAMMAR = r"""
 COMP: "<=" | ">=" | "==" | "!=" | "<" | ">"
 ADDOP: "+" | "-"
 MULOP: "*" | "/"
+COMPONENT.2: /[xyzw](?![A-Za-z0-9_])/
 NAME: /[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*/
 NUMBER: /(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?/
 %import common.WS
@@ -69,116 +72,159 @@ def parse(src: str) -> Tree:
 
 # ---- ti.func building blocks ------------------------------------------------------
 
-@ti.func
+@func
 def _add(a, b):
     return a + b
 
 
-@ti.func
+@func
 def _sub(a, b):
     return a - b
 
 
-@ti.func
+@func
 def _mul(a, b):
     return a * b
 
 
-@ti.func
+@func
 def _div(a, b):
     return a / b
 
 
-@ti.func
+@func
 def _lt(a, b):
     return a < b
 
 
-@ti.func
+@func
 def _le(a, b):
     return a <= b
 
 
-@ti.func
+@func
 def _gt(a, b):
     return a > b
 
 
-@ti.func
+@func
 def _ge(a, b):
     return a >= b
 
 
-@ti.func
+@func
 def _eq(a, b):
     return a == b
 
 
-@ti.func
+@func
 def _ne(a, b):
     return a != b
 
 
-@ti.func
+@func
 def _and(a, b):
     return (a != 0) & (b != 0)
 
 
-@ti.func
+@func
 def _or(a, b):
     return (a != 0) | (b != 0)
 
 
-@ti.func
+@func
 def _clamp(x, lo, hi):
     return ti.min(ti.max(x, lo), hi)
 
 
-@ti.func
+@func
 def _lerp(a, b, t):
     return a + (b - a) * t
 
 
-@ti.func
+@func
 def _select(c, a, b):
     return ti.select(c != 0, a, b)
 
 
-@ti.func
+@func
 def _length(v):
     return v.norm()
 
 
-@ti.func
+@func
 def _normalize(v):
     return v.normalized(1e-12)
 
 
-@ti.func
+@func
 def _dot(a, b):
     return a.dot(b)
 
 
-@ti.func
+@func
 def _cross(a, b):
     return a.cross(b)
 
 
-@ti.func
+@func
 def _vec3(x, y, z):
     return ti.Vector([x, y, z], dt=ti.f32)
 
 
-@ti.func
+@func
 def _vec4(x, y, z, w):
     return ti.Vector([x, y, z, w], dt=ti.f32)
 
 
-def _unary(fn):
-    @ti.func
-    def g(a):
-        return fn(a)
-    return g
+@func
+def _sin(a):
+    return ti.sin(a)
+
+
+@func
+def _cos(a):
+    return ti.cos(a)
+
+
+@func
+def _tan(a):
+    return ti.tan(a)
+
+
+@func
+def _sqrt(a):
+    return ti.sqrt(a)
+
+
+@func
+def _abs(a):
+    return ti.abs(a)
+
+
+@func
+def _exp(a):
+    return ti.exp(a)
+
+
+@func
+def _log(a):
+    return ti.log(a)
+
+
+@func
+def _floor(a):
+    return ti.floor(a)
+
+
+@func
+def _min(a, b):
+    return ti.min(a, b)
+
+
+@func
+def _max(a, b):
+    return ti.max(a, b)
 
 
 _BIN = {"+": _add, "-": _sub, "*": _mul, "/": _div, "<": _lt, "<=": _le, ">": _gt,
@@ -195,16 +241,16 @@ def _same_or_scalar(name: str, *kinds: str) -> str:
 
 # name -> (result kind from arg kinds, ti.func)
 FUNCS: dict[str, tuple[Callable[..., str], Callable, int]] = {
-    "sin": (lambda a: _same_or_scalar("sin", a), _unary(ti.sin), 1),
-    "cos": (lambda a: _same_or_scalar("cos", a), _unary(ti.cos), 1),
-    "tan": (lambda a: _same_or_scalar("tan", a), _unary(ti.tan), 1),
-    "sqrt": (lambda a: _same_or_scalar("sqrt", a), _unary(ti.sqrt), 1),
-    "abs": (lambda a: _same_or_scalar("abs", a), _unary(ti.abs), 1),
-    "exp": (lambda a: _same_or_scalar("exp", a), _unary(ti.exp), 1),
-    "log": (lambda a: _same_or_scalar("log", a), _unary(ti.log), 1),
-    "floor": (lambda a: _same_or_scalar("floor", a), _unary(ti.floor), 1),
-    "min": (lambda a, b: _same_or_scalar("min", a, b), ti.min, 2),
-    "max": (lambda a, b: _same_or_scalar("max", a, b), ti.max, 2),
+    "sin": (lambda a: _same_or_scalar("sin", a), _sin, 1),
+    "cos": (lambda a: _same_or_scalar("cos", a), _cos, 1),
+    "tan": (lambda a: _same_or_scalar("tan", a), _tan, 1),
+    "sqrt": (lambda a: _same_or_scalar("sqrt", a), _sqrt, 1),
+    "abs": (lambda a: _same_or_scalar("abs", a), _abs, 1),
+    "exp": (lambda a: _same_or_scalar("exp", a), _exp, 1),
+    "log": (lambda a: _same_or_scalar("log", a), _log, 1),
+    "floor": (lambda a: _same_or_scalar("floor", a), _floor, 1),
+    "min": (lambda a, b: _same_or_scalar("min", a, b), _min, 2),
+    "max": (lambda a, b: _same_or_scalar("max", a, b), _max, 2),
     "clamp": (lambda a, b, c: _same_or_scalar("clamp", a, b, c), _clamp, 3),
     "lerp": (lambda a, b, c: _same_or_scalar("lerp", a, b, c), _lerp, 3),
     "length": (lambda a: _need("length", [a], [(VEC3,), (VEC4,)], FLOAT), _length, 1),
@@ -233,6 +279,12 @@ def _select_kind(c, a, b):
 
 
 _COMPONENTS = {"x": 0, "y": 1, "z": 2, "w": 3}
+
+
+def _component_index(kind: str, comp: str, what: str, column: int | None) -> int:
+    if kind not in (VEC3, VEC4) or _COMPONENTS[comp] >= (3 if kind == VEC3 else 4):
+        raise ExprError(f"{what} is {'an' if kind == INT else 'a'} {kind}: it has no .{comp}", column)
+    return _COMPONENTS[comp]
 
 
 @dataclass
@@ -324,6 +376,9 @@ def compile_tree(tree: Tree, resolve: Resolver, build: bool = True) -> Compiled:
             return BOOL, b
         if d == "name":
             return name(str(t.children[0]), t.children[0])
+        if d == "member":
+            (k, f), comp = walk(t.children[0]), t.children[1]
+            return FLOAT, component(f, _component_index(k, str(comp), "the value", comp.column))
         if d == "neg":
             k, f = walk(t.children[0])
             if k not in _FLOATLIKE:
@@ -385,10 +440,9 @@ def compile_tree(tree: Tree, resolve: Resolver, build: bool = True) -> Compiled:
                     kind, f = resolve(head)
                 except ExprError:
                     raise e from None
-                if kind not in (VEC3, VEC4) or _COMPONENTS[comp] >= (3 if kind == VEC3 else 4):
-                    raise ExprError(f"{head} is a {kind}: it has no .{comp}", tok.column) from None
+                index = _component_index(kind, comp, head, tok.column)
                 names.add(head)
-                return FLOAT, component(f, _COMPONENTS[comp])
+                return FLOAT, component(f, index)
             if e.column is None:
                 e.column = tok.column
             raise
@@ -401,7 +455,7 @@ def compile_tree(tree: Tree, resolve: Resolver, build: bool = True) -> Compiled:
     return Compiled(kind, func, names)
 
 
-@ti.func
+@func
 def _neg(a):
     return -a
 

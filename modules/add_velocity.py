@@ -1,9 +1,6 @@
 """Add Velocity: Velocity += velocity (in spawn: the initial velocity)."""
 
-import taichi as ti
-
-from ._base import PARTICLE_SPAWN, PARTICLE_UPDATE, VEC3, Module, ModuleInputs, Piece
-from ._inputs import Lit, Vec3
+from .api import PARTICLE_SPAWN, PARTICLE_UPDATE, VEC3, Lit, Module, ModuleInputs, Piece, Vec3, ti
 
 
 class AddVelocity(Module):

@@ -1,9 +1,8 @@
 """Box Location: uniform in an axis-aligned box of `size` about `center`."""
 
-import taichi as ti
+from typing import Annotated
 
-from ._base import PARTICLE_SPAWN, VEC3, Module, ModuleInputs, Piece
-from ._inputs import Lit, Vec3
+from .api import PARTICLE_SPAWN, VEC3, Lit, Module, ModuleInputs, Piece, Range, Vec3, ti
 
 
 class BoxLocation(Module):
@@ -13,7 +12,7 @@ class BoxLocation(Module):
     writes = {"Particles.Position": VEC3}
 
     class Inputs(ModuleInputs):
-        size: Vec3 = Lit((100.0, 100.0, 100.0))
+        size: Annotated[Vec3, Range(ge=0)] = Lit((100.0, 100.0, 100.0))
         """edge lengths, cm"""
         center: Vec3 = Lit((0.0, 0.0, 0.0))
         """cm"""

@@ -4,11 +4,9 @@ r = cbrt(3 Mass / (4 pi density)); Scale = 2 r / mesh_dimensions; I = 0.4 Mass r
 """
 
 import math
+from typing import Annotated
 
-import taichi as ti
-
-from ._base import FLOAT, PARTICLE_SPAWN, VEC3, Module, ModuleInputs, Piece
-from ._inputs import Float, Lit, Vec3
+from .api import FLOAT, PARTICLE_SPAWN, VEC3, Float, Lit, Module, ModuleInputs, Piece, Range, Vec3, ti
 
 
 class CalculateSizeAndRotationalInertiaByMass(Module):
@@ -19,9 +17,9 @@ class CalculateSizeAndRotationalInertiaByMass(Module):
     writes = {"Particles.Scale": VEC3, "Particles.RotationalInertia": FLOAT}
 
     class Inputs(ModuleInputs):
-        density: Float = Lit(0.001)
+        density: Annotated[Float, Range(gt=0)] = Lit(0.001)
         """kg/cm^3 (0.001: water)"""
-        mesh_dimensions: Vec3 = Lit((2.0, 2.0, 2.0))
+        mesh_dimensions: Annotated[Vec3, Range(gt=0)] = Lit((2.0, 2.0, 2.0))
         """size of the rendered mesh at scale 1, cm"""
 
     def build(self, ctx) -> Piece:

@@ -13,11 +13,24 @@ In a simulation stage after pbd_particle_collision (same stage), the planes join
 PBD iterations: the ground holds a stack instead of being pushed through between frames.
 """
 
-import taichi as ti
+from typing import Annotated
+
 from pydantic import BaseModel, ConfigDict, Field
 
-from ._base import FLOAT, PARTICLE_UPDATE, SIMULATION_STAGE, VEC3, Module, ModuleInputs, Piece
-from ._inputs import Float, Lit, vec_from
+from .api import (
+    FLOAT,
+    PARTICLE_UPDATE,
+    SIMULATION_STAGE,
+    VEC3,
+    Float,
+    Lit,
+    Module,
+    ModuleInputs,
+    Piece,
+    Range,
+    ti,
+    vec_from,
+)
 
 
 class Plane(BaseModel):
@@ -39,11 +52,11 @@ class Collision(Module):
     class Inputs(ModuleInputs):
         planes: list[Plane] = Field(default_factory=lambda: [Plane()])
         """infinite planes [{normal, point}]"""
-        restitution: Float = Lit(0.0)
+        restitution: Annotated[Float, Range(ge=0, le=1)] = Lit(0.0)
         """0: no bounce, 1: elastic"""
-        static_friction: Float = Lit(0.0)
+        static_friction: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """Coulomb static coefficient"""
-        kinetic_friction: Float = Lit(0.0)
+        kinetic_friction: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """Coulomb kinetic coefficient"""
 
     def build(self, ctx) -> Piece:

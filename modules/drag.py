@@ -1,9 +1,8 @@
 """Drag: PhysicsDrag += drag (1/s); Solve Forces and Velocity applies it."""
 
-import taichi as ti
+from typing import Annotated
 
-from ._base import FLOAT, PARTICLE_UPDATE, Module, ModuleInputs, Piece
-from ._inputs import Float, Lit
+from .api import FLOAT, PARTICLE_UPDATE, Float, Lit, Module, ModuleInputs, Piece, Range, ti
 
 
 class Drag(Module):
@@ -14,7 +13,7 @@ class Drag(Module):
     writes = {"Particles.PhysicsDrag": FLOAT}
 
     class Inputs(ModuleInputs):
-        drag: Float = Lit(0.0)
+        drag: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """1/s; velocity loses drag*dt of itself per step"""
 
     def build(self, ctx) -> Piece:

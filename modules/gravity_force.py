@@ -1,9 +1,6 @@
 """Gravity Force: PhysicsForce += gravity * Mass (an acceleration, cm/s^2)."""
 
-import taichi as ti
-
-from ._base import FLOAT, PARTICLE_UPDATE, VEC3, Module, ModuleInputs, Piece
-from ._inputs import Lit, Vec3
+from .api import FLOAT, PARTICLE_UPDATE, VEC3, Lit, Module, ModuleInputs, Piece, Vec3, ti
 
 
 class GravityForce(Module):

@@ -1,9 +1,22 @@
 """Initialize Particle: mass, lifetime, colour and scale of a newborn; Age starts at 0."""
 
-import taichi as ti
+from typing import Annotated
 
-from ._base import FLOAT, PARTICLE_SPAWN, VEC3, VEC4, Module, ModuleInputs, Piece
-from ._inputs import Float, Lit, Vec3, Vec4
+from .api import (
+    FLOAT,
+    PARTICLE_SPAWN,
+    VEC3,
+    VEC4,
+    Float,
+    Lit,
+    Module,
+    ModuleInputs,
+    Piece,
+    Range,
+    Vec3,
+    Vec4,
+    ti,
+)
 
 
 class InitializeParticle(Module):
@@ -14,9 +27,9 @@ class InitializeParticle(Module):
               "Particles.Scale": VEC3, "Particles.Age": FLOAT}
 
     class Inputs(ModuleInputs):
-        mass: Float = Lit(1.0)
+        mass: Annotated[Float, Range(gt=0)] = Lit(1.0)
         """kg"""
-        lifetime: Float = Lit(5.0)
+        lifetime: Annotated[Float, Range(ge=0)] = Lit(5.0)
         """seconds until the particle dies"""
         color: Vec4 = Lit((1.0, 1.0, 1.0, 1.0))
         """linear RGBA"""

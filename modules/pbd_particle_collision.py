@@ -30,10 +30,25 @@ With `simulate` false contacts are found and counted, nothing moves. Stats: cont
 (touching pairs) and max_overlap (cm), both from the stage's last iteration.
 """
 
-import taichi as ti
+from typing import Annotated
 
-from ._base import BOOL, FLOAT, INT, SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece
-from ._inputs import Bool, Float, Lit
+from .api import (
+    BOOL,
+    FLOAT,
+    INT,
+    SIMULATION_STAGE,
+    VEC3,
+    Block,
+    Bool,
+    Float,
+    Lit,
+    Module,
+    ModuleInputs,
+    Piece,
+    Range,
+    Stat,
+    ti,
+)
 
 
 class PbdParticleCollision(Module):
@@ -44,25 +59,28 @@ class PbdParticleCollision(Module):
              "Particles.CollisionRadius": FLOAT}
     optional_reads = {"Particles.Mass": FLOAT, "Particles.Unyielding": BOOL}
     writes = {"Particles.Position": VEC3, "Particles.Velocity": VEC3}
+    stats = {"contacts": Stat(INT, "sum", "particle-neighbour constraints in the last iteration "
+                              "(a touching pair counts twice)"),
+             "max_overlap": Stat(FLOAT, "max", "deepest overlap in the last iteration, cm")}
 
     class Inputs(ModuleInputs):
         grid: str
         """name of a populated neighbor_grid_3d"""
-        relaxation_amount: Float = Lit(1.0)
+        relaxation_amount: Annotated[Float, Range(gt=0)] = Lit(1.0)
         """divides the averaged correction (>1: softer)"""
         simulate: Bool = Lit(True)
         """false: detect and count contacts only"""
-        unyielding_mass_percentage: Float = Lit(1.0)
+        unyielding_mass_percentage: Annotated[Float, Range(ge=0, le=1)] = Lit(1.0)
         """how far an unyielding neighbour acts as infinite mass (0..1)"""
-        kinetic_friction: Float = Lit(0.0)
+        kinetic_friction: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """Coulomb kinetic coefficient"""
-        static_friction: Float = Lit(0.0)
+        static_friction: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """Coulomb static coefficient"""
-        sor_omega: Float = Lit(1.0)
+        sor_omega: Annotated[Float, Range(gt=0, le=2)] = Lit(1.0)
         """over-relaxation of the averaged correction (1: off)"""
-        max_depenetration_speed: Float | None = None
+        max_depenetration_speed: Annotated[Float, Range(ge=0)] | None = None
         """cm/s; caps the correction per step (none: no cap)"""
-        stack_mass_scaling: Float = Lit(0.0)
+        stack_mass_scaling: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """k in exp(-k * height), 1/cm (0: off)"""
 
     def grids(self) -> dict[str, str]:
@@ -86,7 +104,7 @@ class PbdParticleCollision(Module):
         unyielding, dt = ctx.reader("Particles.Unyielding"), ctx.reader("Engine.DeltaTime")
         sx, sprev = ctx.scratch(VEC3), ctx.scratch(VEC3)
         sr, sm, su = ctx.scratch(FLOAT), ctx.scratch(FLOAT), ctx.scratch(INT)
-        contacts, max_overlap = ctx.stat("contacts", ti.i32), ctx.stat("max_overlap", ti.f32)
+        contacts, max_overlap = ctx.stat("contacts"), ctx.stat("max_overlap")
         any_unyielding, any_friction = ctx.scalar(ti.i32), ctx.scalar(ti.i32)
 
         @ti.func

@@ -3,10 +3,9 @@
 F += strength * (position - x)/d * (1 - d/radius)^falloff_exponent, for 1e-4 < d < radius.
 """
 
-import taichi as ti
+from typing import Annotated
 
-from ._base import PARTICLE_UPDATE, VEC3, Module, ModuleInputs, Piece
-from ._inputs import Float, Lit, Vec3
+from .api import PARTICLE_UPDATE, VEC3, Float, Lit, Module, ModuleInputs, Piece, Range, Vec3, ti
 
 
 class PointAttractionForce(Module):
@@ -22,9 +21,9 @@ class PointAttractionForce(Module):
         """force magnitude (kg cm/s^2)"""
         position: Vec3 = Lit((0.0, 0.0, 0.0))
         """attractor, cm"""
-        radius: Float = Lit(100.0)
+        radius: Annotated[Float, Range(gt=0)] = Lit(100.0)
         """no force beyond this distance, cm"""
-        falloff_exponent: Float = Lit(0.0)
+        falloff_exponent: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """0: constant inside the radius"""
 
     def build(self, ctx) -> Piece:

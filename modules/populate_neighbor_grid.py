@@ -7,10 +7,7 @@ a cell, as in Niagara; the rest are counted as grid_overflow. A particle outside
 box, or not finite, is in no cell and is counted as grid_out_of_grid.
 """
 
-import taichi as ti
-
-from ._base import SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece
-from ._ti import nonfinite_vec
+from .api import SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece, nonfinite_vec, ti
 
 
 class PopulateNeighborGrid(Module):
@@ -25,6 +22,9 @@ class PopulateNeighborGrid(Module):
 
     def grids(self) -> dict[str, str]:
         return {"grid": self.inputs.grid}
+
+    def populates(self) -> set[str]:
+        return {self.inputs.grid}
 
     def build(self, ctx) -> Piece:
         g = ctx.grid(self.inputs.grid)

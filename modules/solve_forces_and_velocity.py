@@ -5,10 +5,9 @@ max(1 - PhysicsDrag * dt, 0); |Velocity| clamped to speed_limit when set;
 Position += Velocity * dt; PhysicsForce = 0, PhysicsDrag = 0.
 """
 
-import taichi as ti
+from typing import Annotated
 
-from ._base import FLOAT, PARTICLE_UPDATE, VEC3, Module, ModuleInputs, Piece
-from ._inputs import Float
+from .api import FLOAT, PARTICLE_UPDATE, VEC3, Float, Module, ModuleInputs, Piece, Range, ti
 
 
 class SolveForcesAndVelocity(Module):
@@ -22,7 +21,7 @@ class SolveForcesAndVelocity(Module):
               "Particles.Position": VEC3}
 
     class Inputs(ModuleInputs):
-        speed_limit: Float | None = None
+        speed_limit: Annotated[Float, Range(ge=0)] | None = None
         """maximum speed, cm/s (none: unlimited)"""
 
     def build(self, ctx) -> Piece:

@@ -1,7 +1,8 @@
 """Spawn Burst Instantaneous: `count` particles once, in the frame containing spawn_time."""
 
-from ._base import EMITTER_UPDATE, Module, ModuleInputs
-from ._inputs import Float, Int, Lit
+from typing import Annotated
+
+from .api import EMITTER_UPDATE, Float, Int, Lit, Module, ModuleInputs, Range
 
 
 class SpawnBurstInstantaneous(Module):
@@ -10,7 +11,7 @@ class SpawnBurstInstantaneous(Module):
     summary = "spawn `count` particles once, in the frame that contains spawn_time"
 
     class Inputs(ModuleInputs):
-        count: Int
+        count: Annotated[Int, Range(ge=0)]
         """particles to spawn"""
         spawn_time: Float = Lit(0.0)
         """emitter time of the burst, s"""

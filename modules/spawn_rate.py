@@ -1,7 +1,8 @@
 """Spawn Rate: `spawn_rate` particles per second; the fraction carries to the next frame."""
 
-from ._base import EMITTER_UPDATE, Module, ModuleInputs
-from ._inputs import Float
+from typing import Annotated
+
+from .api import EMITTER_UPDATE, Float, Module, ModuleInputs, Range
 
 
 class SpawnRate(Module):
@@ -10,7 +11,7 @@ class SpawnRate(Module):
     summary = "spawn particles continuously (fractional counts carry over)"
 
     class Inputs(ModuleInputs):
-        spawn_rate: Float
+        spawn_rate: Annotated[Float, Range(ge=0)]
         """particles per second"""
 
     def spawn_count(self, ctx) -> float:

@@ -1,11 +1,9 @@
 """Sphere Location: uniform in a ball (or on its surface) of `radius` about `center`."""
 
 import math
+from typing import Annotated
 
-import taichi as ti
-
-from ._base import PARTICLE_SPAWN, VEC3, Module, ModuleInputs, Piece
-from ._inputs import Bool, Float, Lit, Vec3
+from .api import PARTICLE_SPAWN, VEC3, Bool, Float, Lit, Module, ModuleInputs, Piece, Range, Vec3, ti
 
 
 class SphereLocation(Module):
@@ -15,7 +13,7 @@ class SphereLocation(Module):
     writes = {"Particles.Position": VEC3}
 
     class Inputs(ModuleInputs):
-        radius: Float = Lit(50.0)
+        radius: Annotated[Float, Range(ge=0)] = Lit(50.0)
         """cm"""
         center: Vec3 = Lit((0.0, 0.0, 0.0))
         """cm"""

@@ -8,15 +8,30 @@ calling each module's ti.func in stack order, then the `post` blocks.
 """
 
 
+import inspect
 from typing import Any, Callable
 
 import taichi as ti
 
 from takifx.graph.plan import EmitterPlan, KernelPlan
-from takifx.modules import ATTRIBUTES, BOOL, ENGINE, FLOAT, INT, VEC3, VEC4, WIDTH, Piece
-from takifx.modules._inputs import ParamBlock, compile_input, field_kind
-from takifx.modules._rng import uniform
-from takifx.modules._ti import nonfinite, nonfinite_vec
+from takifx.modules.api import (
+    ATTRIBUTES,
+    BOOL,
+    ENGINE,
+    FLOAT,
+    INT,
+    VEC3,
+    VEC4,
+    WIDTH,
+    ParamBlock,
+    Piece,
+    draw_id,
+    field_kind,
+    nonfinite,
+    nonfinite_vec,
+    uniform,
+    vec_from,
+)
 
 from .grid import NeighborGrid3D
 
@@ -84,12 +99,26 @@ def _f32(values):
     return np.asarray(values, dtype=np.float32)
 
 
-class ModuleContext:
-    """What a module's `build` sees: its inputs compiled, the emitter's fields."""
+class ModuleError(RuntimeError):
+    """A module's `build` broke the module contract (a bug in the module, not the graph)."""
 
-    def __init__(self, em: "EmitterFields", call, slot: int, stage: str):
-        self.em, self.call, self.slot, self.stage = em, call, slot, stage
+
+class BindContext:
+    """The runtime's ModuleContext (takifx.modules.api): what a module's `build` sees."""
+
+    def __init__(self, em: "ParticleFields", call, stage: str, stat_key: str = ""):
+        self.em, self.call, self.stage, self.stat_key = em, call, stage, stat_key
         self._draw = 0
+        m = call.module
+        self._declared = {"Particles.UniqueID", *m.read_set(), *m.optional_reads, *m.write_set()}
+        for _, kind, dyn in m.input_refs():
+            self._declared |= dyn.reads(kind, em.kind_of)[0]
+
+    def _refuse(self, name: str, how: str) -> None:
+        m = type(self.call.module)
+        where = inspect.getsourcefile(m) or m.__module__
+        raise ModuleError(f"{where}: module {m.name!r} uses {name} through ctx.{how} but does "
+                          "not declare it (add it to reads, optional_reads or writes)")
 
     @property
     def iteration(self):
@@ -106,20 +135,27 @@ class ModuleContext:
         return self.em.params
 
     def param(self, values: list[float], path: str) -> int:
-        return self.em.params.add(values, path)
+        return self.params.add(values, path)
 
     def attr(self, name: str):
+        if name not in self._declared:
+            self._refuse(name, "attr")
         return self.em.fields[name]
 
     def has(self, name: str) -> bool:
         return name in self.em.fields
 
-    def grid(self, name: str) -> NeighborGrid3D:
+    def grid(self, name: str):
         return self.em.grids[name]
 
-    def stat(self, name: str, dtype) -> Any:
-        f = ti.field(dtype, ())
-        self.em.stat_fields[name] = f
+    def stat(self, name: str, dtype: Any = None) -> Any:
+        decl = self.call.module.stats.get(name)
+        if decl is None:
+            m = type(self.call.module)
+            raise ModuleError(f"{inspect.getsourcefile(m) or m.__module__}: module {m.name!r} "
+                              f"asks for stat {name!r}, which its `stats` does not declare")
+        f = ti.field(ti.i32 if decl.dtype == INT else ti.f32, ())
+        self.em.stat_fields[f"{self.stat_key}/{name}"] = (name, decl, f)
         return f
 
     def scratch(self, kind: str) -> Any:
@@ -135,46 +171,53 @@ class ModuleContext:
         return self.em.kind_of(name)
 
     def reader(self, name: str, kind: str | None = None) -> Callable:
+        if name not in self._declared and not name.startswith(("Engine.", "User.")):
+            self._refuse(name, "reader")
         return self.em.reader(name, kind)
 
     def input(self, name: str) -> Callable:
-        model = type(self.call.module.inputs)
-        return compile_input(getattr(self.call.module.inputs, name), field_kind(model, name),
-                             self, f"{self.call.path}.{name}")
+        m = self.call.module
+        return getattr(m.inputs, name).compile(field_kind(type(m.inputs), name), self,
+                                               f"{self.call.path}.{name}")
 
-    # randomness: keyed by (seed, UniqueID, module slot, draw[, frame outside spawn])
+    # randomness: keyed by (seed, the call's stream, draw, UniqueID[, frame outside spawn])
     def next_draw(self) -> int:
         self._draw += 1
         return self._draw - 1
 
-    def uniform(self, draw: int) -> Callable:
-        uid, ei, slot = self.em.fields["Particles.UniqueID"], self.em.system.engine_i, self.slot
+    def uniform(self, draw: int | str) -> Callable:
+        if isinstance(draw, str):  # an input's draw: keyed by its place within the call
+            draw = draw.removeprefix(self.call.path + ".")
+        uid, ei, stream = self.em.fields["Particles.UniqueID"], self.em.system.engine_i, self.call.stream
+        stream, key = _as_i32(stream), _as_i32(draw_id(draw))  # Taichi literals are i32
         per_frame = self.stage != "particle_spawn"
 
         @ti.func
         def u(i):
             frame = ei[0] if ti.static(per_frame) else 0
-            return uniform(ei[1], uid[i], slot, draw, frame)
+            return uniform(ei[1], uid[i], stream, key, frame)
         return u
 
 
-class LayoutContext(ModuleContext):
+def _as_i32(v: int) -> int:
+    """The i32 with the bits of u32 `v` (the kernel casts it back to u32)."""
+    return v - (1 << 32) if v >= 1 << 31 else v
+
+
+class LayoutContext(BindContext):
     """Re-runs a module's build against a running emitter to learn its parameter layout
     and values, allocating nothing (the ti.funcs it makes are never compiled)."""
 
-    def __init__(self, em: "EmitterFields", call, slot: int, stage: str, block: ParamBlock):
-        super().__init__(em, call, slot, stage)
+    def __init__(self, em: "ParticleFields", call, stage: str, block: ParamBlock):
+        super().__init__(em, call, stage)
         self._block = block
 
     @property
     def params(self) -> ParamBlock:
         return self._block
 
-    def param(self, values: list[float], path: str) -> int:
-        return self._block.add(values, path)
-
-    def stat(self, name: str, dtype) -> Any:
-        return self.em.stat_fields.get(name)
+    def stat(self, name: str, dtype: Any = None) -> Any:
+        return None
 
     def scratch(self, kind: str) -> Any:
         return None
@@ -183,18 +226,23 @@ class LayoutContext(ModuleContext):
         return None
 
 
-def param_layout(plan: EmitterPlan, em: "EmitterFields", slot0: int) -> ParamBlock:
+def param_layout(plan: EmitterPlan, em: "ParticleFields") -> ParamBlock:
     """The ParamBlock that binding `plan` would fill, computed against fields `em`."""
     block = ParamBlock()
-    slot = slot0
     for k in plan.kernels:
-        for n, call in enumerate(k.calls):
-            call.module.build(LayoutContext(em, call, slot + n, k.stage, block))
-        slot += len(k.calls)
+        for call in k.calls:
+            call.module.build(LayoutContext(em, call, k.stage, block))
     return block
 
 
-class EmitterFields:
+def stat_keys(k: KernelPlan) -> list[str]:
+    """A name per call of a kernel for its stats: '<stage label>/<module>' (#n if repeated)."""
+    names = [c.module.name for c in k.calls]
+    return [f"{k.label}/{n}" + (f"#{names[:i].count(n)}" if names.count(n) > 1 else "")
+            for i, n in enumerate(names)]
+
+
+class ParticleFields:
     """An emitter's particle storage: one field per attribute, plus bookkeeping."""
 
     def __init__(self, plan: EmitterPlan, system: SystemFields):
@@ -207,7 +255,7 @@ class EmitterFields:
         self.alive_after = ti.field(ti.i32, ())
         self.iteration = ti.field(ti.i32, ())
         self.params = ParamBlock()
-        self.stat_fields: dict[str, Any] = {}
+        self.stat_fields: dict[str, tuple[str, Any, Any]] = {}  # key -> (name, Stat, field)
         self.grids = {name: NeighborGrid3D(name, spec, self.capacity)
                       for name, spec in plan.spec.data_interfaces.items()}
 
@@ -227,8 +275,6 @@ class EmitterFields:
                 return ef[k]
             return engine
         if name.startswith("User."):
-            from takifx.modules._inputs import vec_from
-
             base, n = self.system.user.slots[name]
             get = vec_from(self.system.user, base, n)
             if self.system.user_kinds[name] == BOOL:
@@ -257,14 +303,14 @@ class EmitterFields:
         return read
 
 
-def _pieces_for(k: KernelPlan, em: EmitterFields, slot0: int) -> list[Piece]:
+def _pieces_for(k: KernelPlan, em: ParticleFields) -> list[Piece]:
     pieces = []
     if k.stage == "particle_spawn":
         pieces.append(_newborn_piece(em))
     if k.stage == "particle_update" and em.plan.has_age:
         pieces.append(_age_piece(em))
-    for n, call in enumerate(k.calls):
-        pieces.append(call.module.build(ModuleContext(em, call, slot0 + n, k.stage)))
+    for call, key in zip(k.calls, stat_keys(k)):
+        pieces.append(call.module.build(BindContext(em, call, k.stage, key)))
     if k.stage in ("particle_spawn", "particle_update"):
         # Check what this stage wrote (simulation stages: at the end of the frame), so that
         # every attribute is checked once after it changes, before a neighbour reads it.
@@ -275,7 +321,7 @@ def _pieces_for(k: KernelPlan, em: EmitterFields, slot0: int) -> list[Piece]:
     return pieces
 
 
-def _newborn_piece(em: EmitterFields) -> Piece:
+def _newborn_piece(em: ParticleFields) -> Piece:
     """Every attribute of a newborn at its default; UniqueID from id0 (in `body` via lo)."""
     sets = [(em.fields[n], constant(k, default_of(n, k))) for n, k in em.kinds.items()
             if n != "Particles.UniqueID"]
@@ -290,7 +336,7 @@ def _setter(sets):
     return body
 
 
-def _age_piece(em: EmitterFields) -> Piece:
+def _age_piece(em: ParticleFields) -> Piece:
     """Niagara's Particle State: Age += dt, NormalizedAge = Age / Lifetime."""
     A, L, N = (em.fields[n] for n in ("Particles.Age", "Particles.Lifetime",
                                        "Particles.NormalizedAge"))
@@ -308,7 +354,7 @@ def written_by(kernels) -> set[str]:
     return {a for k in kernels for c in k.calls for a in c.module.write_set()}
 
 
-def _finite_check(em: EmitterFields, names: set[str]) -> Callable:
+def _finite_check(em: ParticleFields, names: set[str]) -> Callable:
     """ti.func(i): is any float attribute of `names` of particle i NaN or inf?"""
     vecs = [em.fields[n] for n, k in em.kinds.items() if k in (VEC3, VEC4) and n in names]
     scalars = [em.fields[n] for n, k in em.kinds.items() if k == FLOAT and n in names]
@@ -324,7 +370,7 @@ def _finite_check(em: EmitterFields, names: set[str]) -> Callable:
     return bad
 
 
-def _nan_piece(em: EmitterFields, names) -> Piece:
+def _nan_piece(em: ParticleFields, names) -> Piece:
     """A particle with a non-finite attribute of `names` is killed and counted."""
     bad, dead, nan = _finite_check(em, names), em.dead, em.nan_count
 
@@ -336,7 +382,7 @@ def _nan_piece(em: EmitterFields, names) -> Piece:
     return Piece(body)
 
 
-def make_stage_kernel(name: str, pieces: list[Piece], em: EmitterFields, spawn: bool):
+def make_stage_kernel(name: str, pieces: list[Piece], em: ParticleFields, spawn: bool):
     pre = [b for p in pieces for b in p.pre]
     post = [b for p in pieces for b in p.post]
     bodies = [p.body for p in pieces if p.body is not None]
@@ -376,7 +422,7 @@ def make_stage_kernel(name: str, pieces: list[Piece], em: EmitterFields, spawn: 
     return ti.kernel(stage)
 
 
-def make_end_of_frame(em: EmitterFields):
+def make_end_of_frame(em: ParticleFields):
     """(mark, compact): kill aged-out and non-finite particles; stable in-place compaction."""
     dead, nan, out = em.dead, em.nan_count, em.alive_after
     # the spawn and update kernels checked what they wrote; the simulation stages' writes
@@ -418,21 +464,17 @@ def make_end_of_frame(em: EmitterFields):
     return mark, compact
 
 
-class BoundEmitter:
+class CompiledEmitter:
     """An emitter ready to step: fields, stage kernels, spawn scripts."""
 
-    def __init__(self, plan: EmitterPlan, system: SystemFields, slot0: int):
+    def __init__(self, plan: EmitterPlan, system: SystemFields):
         self.plan = plan
-        self.slot0 = slot0
-        self.f = EmitterFields(plan, system)
+        self.f = ParticleFields(plan, system)
         self.kernels: list[tuple[KernelPlan, Any]] = []
-        slot = slot0
         for k in plan.kernels:
-            pieces = _pieces_for(k, self.f, slot)
-            slot += len(k.calls)
+            pieces = _pieces_for(k, self.f)
             kern = make_stage_kernel(k.name, pieces, self.f, k.stage == "particle_spawn")
             self.kernels.append((k, kern))
-        self.next_slot = slot
         p = self.f.params
         p.field = ti.field(ti.f32, max(1, len(p.values)))
         if p.values:

@@ -31,6 +31,10 @@ OUTSIDE = typer.Option(False, "--allow-outside-paths",
 
 
 def _plan(graph: Path, allow_outside: bool = False):
+    from takifx.modules.api import PLUGIN_PROBLEMS
+
+    for problem in PLUGIN_PROBLEMS:  # a broken plugin is said, once, and changes nothing else
+        typer.echo(f"warning: {problem}", err=True)
     try:
         return compile_file(graph, allow_outside_paths=allow_outside)
     except GraphError as e:
@@ -69,6 +73,14 @@ def modules() -> None:
 
 
 @app.command()
+def inputs() -> None:
+    """List the input kinds and helpers an input may take, with their own arguments."""
+    from takifx.graph.schema import input_table
+
+    typer.echo(input_table())
+
+
+@app.command()
 def run(
     graph: Path = typer.Argument(..., help="system graph JSON"),
     frames: int = typer.Option(240, "--frames", min=0, help="frames to simulate"),
@@ -84,7 +96,7 @@ def run(
 ) -> None:
     """Simulate GRAPH for N frames and record it for Rerun (and/or bake it to USD).
     With --web the viewer keeps serving after the run until Ctrl-C."""
-    from takifx.runtime.preview import Recorder, has_display, open_command
+    from takifx.runtime.recorder import Recorder, has_display, open_command
     from takifx.runtime.simulation import Simulation
 
     plan = _plan(graph, allow_outside)
@@ -108,9 +120,9 @@ def run(
         sink.close()
     for name in sim.emitter_names:
         s = sim.stats(name)
-        typer.echo(f"{name}: alive={s.get('alive', 0)} contacts={s.get('contacts', 0)} "
-                   f"max_overlap={s.get('max_overlap', 0.0):.4g} cm "
-                   f"out_of_grid={s.get('grid_out_of_grid', 0)} nan={s.get('nan_count', 0)}")
+        shown = [f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()
+                 if k not in ("ms", "spawned", "died") and "/" not in k]
+        typer.echo(f"{name}: " + " ".join(shown))
     if usd is not None:
         typer.echo(f"wrote {usd} ({frames} frames, metersPerUnit 0.01, z up)")
     if rrd is not None:
@@ -136,8 +148,8 @@ def preview(
 ) -> None:
     """Run GRAPH live: value edits apply in place, structural edits recompile, bad saves
     are reported while the last good graph keeps running."""
-    from takifx.runtime.live import Live
-    from takifx.runtime.preview import Recorder, has_display
+    from takifx.runtime.preview import Live
+    from takifx.runtime.recorder import Recorder, has_display
     from takifx.runtime.simulation import Simulation
 
     plan = _plan(graph, allow_outside)
@@ -159,7 +171,7 @@ def preview(
 
 
 def _web_viewer(bind: str):
-    from takifx.runtime.preview import WebViewer
+    from takifx.runtime.web import WebViewer
 
     viewer = WebViewer(bind)
     typer.echo(f"web viewer: {viewer.url}")

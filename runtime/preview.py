@@ -1,296 +1,142 @@
-"""All Rerun logging: a recording of a Simulation (the simulation never imports rerun).
+"""`takifx preview`: run a graph in real time and re-load it on every save.
 
-Entity paths (DESIGN "What the viewer shows"):
-    /<system>/<emitter>/particles   Points3D per frame (positions, radii, packed colours)
-    /<system>/graph                 GraphNodes + GraphEdges of the module stacks (static)
-    /<system>/stats/<emitter>/...   Scalars per frame
-    /<system>/log                   TextLog of validation and runtime messages
-Timelines: `frame` (sequence) and `sim_time` (seconds).
+A watchfiles thread watches the graph's folder (editors save atomically: write a temp
+file, rename it over the graph, which arrives as an *added* event, so the folder is
+watched and events are filtered by name). The simulation thread polls for a change
+between frames:
+- values only (inputs, user parameters): written in place, no recompile, particles kept;
+- a structural change: the emitter is rebound (recompiled) and restarted;
+- an invalid save (bad JSON, a GraphError): its problems go to /<system>/log and the
+  terminal, and the last good graph keeps running.
+Each reload reports how long it took from the event to the first frame with it.
 """
 
 from __future__ import annotations
 
-import os
-import shutil
+import queue
+import threading
+import time
 from pathlib import Path
+from typing import Callable
 
-import numpy as np
-import rerun as rr
-
-from takifx.graph.model import SphereRenderer
-
-STAT_KEYS = ("alive", "spawned", "died", "spawn_dropped", "grid_out_of_grid", "grid_overflow",
-             "contacts", "max_overlap", "nan_count")
+from takifx.graph import GraphError, compile_file
 
 
-def has_display() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+def watch(paths: "Callable[[], set[Path]]", events: "queue.Queue[tuple[float, Path]]",
+          stop: threading.Event) -> threading.Thread:
+    """Put (time.perf_counter(), path) on `events` for every change of one of `paths()`
+    (resolved paths; the folders watched are those of the paths at start)."""
+    import watchfiles
+
+    folders = sorted({p.parent for p in paths()})
+
+    def run() -> None:
+        for changes in watchfiles.watch(*folders, stop_event=stop, debounce=30, step=10,
+                                        rust_timeout=200, yield_on_timeout=True):
+            now, wanted = time.perf_counter(), paths()
+            for changed in {Path(p).resolve() for _, p in changes} & wanted:
+                events.put((now, changed))
+
+    t = threading.Thread(target=run, name="takifx-watch", daemon=True)
+    t.start()
+    return t
 
 
-def pack_colors(rgba: np.ndarray) -> np.ndarray:
-    """Linear float RGBA (n, 4) -> packed 0xRRGGBBAA uint32, ~3x cheaper to log."""
-    u8 = np.empty(rgba.shape, np.uint8)
-    u8[:] = np.clip(rgba, 0.0, 1.0) * 255.0 + 0.5  # the cast truncates: +0.5 rounds
-    return u8.view(">u4").reshape(-1).astype(np.uint32)  # bytes R,G,B,A -> 0xRRGGBBAA
+def referenced_files(plan) -> set[Path]:
+    """Files a plan's renderers read (meshes), resolved against the graph's folder."""
+    base = Path(plan.source).resolve().parent if plan.source else Path.cwd()
+    return {(base / r.mesh).resolve() for em in plan.emitters for r in em.spec.renderers
+            if r.type == "mesh"}
 
 
-def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]]]:
-    """(node ids, labels, edges) of the module stacks.
+class Live:
+    """The preview loop: a Simulation, a Recorder, and the reload logic."""
 
-    A node per module call, edges in stack order, and dataflow: a writer of an attribute
-    -> a small node labelled with the attribute -> each later module reading it.
-    """
-    from takifx.graph.plan import input_reads
+    def __init__(self, path: Path, sim, recorder, say: Callable[[str], None] = print,
+                 allow_outside: bool = False):
+        self.path, self.sim, self.rec, self.say = Path(path), sim, recorder, say
+        self.allow_outside = allow_outside
+        self.events: queue.Queue[tuple[float, Path]] = queue.Queue()
+        self.stop = threading.Event()
+        self.reloads: list[dict] = []
+        self._pending: tuple[float, dict] | None = None
 
-    ids, labels, edges = [], [], []
-    for em in plan.emitters:
-        prev = None
-        writer: dict[str, str] = {}
-        stacks = [("emitter_update", em.spawn_scripts)] + [(k.label, k.calls) for k in em.kernels]
-        for label, calls in stacks:
-            for n, call in enumerate(calls):
-                node = f"{em.name}/{label}/{n}"
-                ids.append(node)
-                labels.append(f"{em.name}: {call.module.name}\n[{label}]")
-                if prev is not None:
-                    edges.append((prev, node))
-                prev = node
-                m = call.module
-                reads = set(m.read_set()) | set(m.optional_reads) | input_reads(m)
-                for attr in sorted(reads):
-                    if attr in writer:
-                        via = f"{writer[attr]}->{attr}"
-                        if via not in ids:
-                            ids.append(via)
-                            labels.append(attr.removeprefix("Particles."))
-                            edges.append((writer[attr], via))
-                        edges.append((via, node))
-                for attr in m.write_set():
-                    writer[attr] = node
-    return ids, labels, edges
+    def _note(self, text: str, level: str = "INFO") -> None:
+        self.say(text)
+        self.rec.log_text(text, level)
 
-
-def blueprint(plan):
-    """The viewer layout sent with every recording and preview."""
-    import rerun.blueprint as rrb
-
-    root = f"/{plan.graph.name}"
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(origin=root, contents=[f"{root}/{e.name}/**" for e in plan.emitters],
-                              name="particles"),
-            rrb.Vertical(
-                rrb.GraphView(origin=f"{root}/graph", name="module stacks"),
-                rrb.TimeSeriesView(origin=f"{root}/stats", name="stats"),
-                rrb.TextLogView(origin=f"{root}/log", name="log"),
-            ),
-            column_shares=[3, 2],
-        ),
-        collapse_panels=True,
-    )
-
-
-def needed_attributes(em) -> set[str]:
-    """The attributes an emitter's renderers read (read back from the device per frame)."""
-    names = {"Particles.Position"}
-    if not em.spec.renderers:
-        names.add("Particles.CollisionRadius")  # the default spheres
-    for r in em.spec.renderers:
-        names |= {getattr(r, key) for key in r.ATTRS if isinstance(getattr(r, key), str)}
-        if r.type == "ribbon":
-            names |= {"Particles.Age", "Particles.UniqueID"}  # age order
-    return names
-
-
-def attribute_or(p: dict, value, n: int, width: int = 1, default=1.0) -> np.ndarray:
-    """A renderer input: the named attribute, else the literal (or `default` when the
-    named attribute is absent), broadcast to n particles."""
-    if isinstance(value, str):
-        key = value.removeprefix("Particles.")
-        if key in p:
-            return p[key]
-        value = default
-    return np.broadcast_to(np.asarray(value, np.float32), (n, width) if width > 1 else (n,))
-
-
-def point_radii(r, p: dict, n: int) -> np.ndarray:
-    """Radii of a sphere (radius) or sprite (size / 2) renderer."""
-    if r.type == "sphere":
-        return attribute_or(p, r.radius, n)
-    return 0.5 * attribute_or(p, r.size, n, default=10.0)
-
-
-class Recorder:
-    """Streams a Simulation to an .rrd file, a spawned viewer or a running one."""
-
-    def __init__(self, sim, rrd: str | Path | None = None, spawn: bool = False,
-                 connect: str | None = None, web: "WebViewer | None" = None):
-        self.sim = sim
-        self.web = web
-        if web is not None:
-            connect = web.grpc_url
-        self.root = f"/{sim.graph.name}"
-        self.rec = rr.RecordingStream("takifx", recording_id=f"{sim.graph.name}-seed{sim.seed}")
-        bp = blueprint(sim.plan)
-        if rrd is not None:
-            self.rec.save(str(rrd), default_blueprint=bp)
-        elif connect is not None:
-            self.rec.connect_grpc(connect, default_blueprint=bp)
-        elif spawn:
-            self.rec.spawn(default_blueprint=bp)
-        self._sent_messages = 0
-        self._meshes: set[str] = set()
-        self._log_static()
-
-    def _log_static(self) -> None:
-        ids, labels, edges = graph_of(self.sim.plan)
-        self.rec.log(f"{self.root}/graph", rr.GraphNodes(ids, labels=labels), static=True)
-        self.rec.log(f"{self.root}/graph", rr.GraphEdges(edges, graph_type="directed"),
-                     static=True)
-
-    def log_frame(self) -> None:
-        sim, rec = self.sim, self.rec
-        rec.set_time("frame", sequence=sim.frame)
-        rec.set_time("sim_time", duration=sim.time)
-        for em in sim.plan.emitters:
-            name = em.name
-            p = sim.particles(name, needed_attributes(em))  # renderers may change live
-            # no renderer: default spheres, so an emitter is never invisible by accident
-            for k, r in enumerate(em.spec.renderers or [SphereRenderer(type="sphere")]):
-                self._render(f"{self.root}/{name}", k, r, p)
-            s = sim.stats(name)
-            for key in STAT_KEYS:
-                rec.log(f"{self.root}/stats/{name}/{key}", rr.Scalars(float(s.get(key, 0))))
-            for stage, ms in s.get("ms", {}).items():
-                rec.log(f"{self.root}/stats/{name}/ms/{rr.escape_entity_path_part(stage)}",
-                        rr.Scalars(ms))
-        for msg in sim.messages[self._sent_messages:]:
-            rec.log(f"{self.root}/log", rr.TextLog(msg, level="WARN"))
-        self._sent_messages = len(sim.messages)
-
-    def _render(self, base: str, k: int, r, p: dict) -> None:
-        """One renderer of an emitter: the archetype its `type` promises."""
-        rec, n = self.rec, len(p["Position"])
-        suffix = f"_{k}" if k else ""
-
-        def attr(value, width=1, default=1.0):
-            return attribute_or(p, value, n, width, default)
-
-        key = r.color.removeprefix("Particles.")
-        colors = pack_colors(p[key]) if key in p else np.full(n, 0xFFFFFFFF, np.uint32)
-        if r.type in ("sphere", "sprite"):
-            radii = point_radii(r, p, n)
-            rec.log(f"{base}/particles{suffix}", rr.Points3D(p["Position"], radii=radii,
-                                                             colors=colors))
-        elif r.type == "mesh":
-            path = f"{base}/mesh{suffix}"
-            if path not in self._meshes:
-                self._meshes.add(path)
-                rec.log(path, rr.Asset3D(path=self._file(r.mesh)), static=True)
-            quats = attr(r.orientation, 4, (0.0, 0.0, 0.0, 1.0))
-            rec.log(path, rr.InstancePoses3D(translations=p["Position"],
-                                             scales=attr(r.scale, 3), quaternions=quats))
-        elif r.type == "ribbon":
-            ids = attr(r.ribbon_id, default=0).astype(np.int64)
-            age = p.get("Age", -p["UniqueID"].astype(np.float32))
-            strips, strip_colors = [], []
-            for rid in np.unique(ids):
-                sel = np.flatnonzero(ids == rid)
-                sel = sel[np.argsort(-age[sel], kind="stable")]  # oldest first
-                if len(sel) >= 2:
-                    strips.append(p["Position"][sel])
-                    strip_colors.append(colors[sel[-1]])
-            rec.log(f"{base}/ribbons{suffix}",
-                    rr.LineStrips3D(strips, radii=0.5 * r.width, colors=strip_colors))
-
-    def refresh_assets(self) -> None:
-        """Send mesh files again on the next frame (one changed on disk)."""
-        self._meshes.clear()
-
-    def _file(self, rel: str) -> str:
-        base = Path(self.sim.plan.source).resolve().parent if self.sim.plan.source else Path.cwd()
-        return str(base / rel)
-
-    def log_text(self, text: str, level: str = "INFO") -> None:
-        self.rec.log(f"{self.root}/log", rr.TextLog(text, level=level))
-
-    def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
-
-
-class WebViewer:
-    """Rerun's web viewer and its gRPC proxy, served by the `rerun` CLI on `bind`
-    (127.0.0.1 unless the user asks otherwise), each on a free port."""
-
-    def __init__(self, bind: str = "127.0.0.1", timeout: float = 20.0):
-        import subprocess
-        import time
-        from urllib.parse import quote
-
-        grpc, web = _free_port(bind), _free_port(bind)
-        self.proc = subprocess.Popen(
-            [rerun_binary(), "--serve-web", "--bind", bind, "--port", str(grpc),
-                   "--web-viewer-port", str(web)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
-            preexec_fn=_die_with_parent)
-        host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
-        self.grpc_url = f"rerun+http://{host}:{grpc}/proxy"
-        self.url = f"http://{host}:{web}/?url={quote(self.grpc_url, safe='')}"
-        end = time.time() + timeout
-        while not (_listening(host, grpc) and _listening(host, web)):
-            if self.proc.poll() is not None or time.time() > end:
-                self.close()
-                raise RuntimeError(f"the Rerun web viewer did not start on {bind}")
-            time.sleep(0.1)
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
+    def poll(self) -> None:
+        """Apply the latest change of the graph, if any (several saves: the last one)."""
+        seen, graph_changed, target = None, False, self.path.resolve()
+        while True:
             try:
-                self.proc.wait(timeout=5)
-            except Exception:
-                self.proc.kill()
+                seen, changed = self.events.get_nowait()
+            except queue.Empty:
+                break
+            if changed == target:
+                graph_changed = True
+            else:
+                self.rec.refresh_assets()
+                self._note(f"reload: {changed.name} changed; re-sent to the viewer")
+        if not graph_changed:
+            return
+        try:
+            plan = compile_file(self.path, allow_outside_paths=self.allow_outside)
+        except GraphError as e:
+            for p in e.problems:
+                self._note(f"reload rejected: {p}", "ERROR")
+            self._note(f"reload: {len(e.problems)} problem(s); the last good graph keeps "
+                       "running", "WARN")
+            return
+        result = self.sim.reload(plan)
+        self._pending = (seen, result)
 
+    def frame(self) -> None:
+        self.poll()
+        self.sim.step()
+        self.rec.log_frame()
+        if self._pending is not None:
+            seen, result = self._pending
+            self._pending = None
+            result["latency_ms"] = (time.perf_counter() - seen) * 1e3
+            result["builds"] = self.sim.builds
+            self.reloads.append(result)
+            if result["kind"] == "values":
+                what = "values applied in place (no recompile, particles kept)"
+            else:
+                what = f"structural change: recompiled and restarted {', '.join(result['restarted'])}"
+            self._note(f"reload: {what}; {result['ms']:.1f} ms to apply, first frame "
+                       f"{result['latency_ms']:.1f} ms after the save was seen "
+                       f"(emitter builds so far: {result['builds']})")
 
-def rerun_binary() -> str:
-    """The viewer binary itself: the `rerun` script runs it as a child process, which
-    would outlive us (PR_SET_PDEATHSIG reaches only the direct child)."""
-    import rerun_cli
+    def _sleep_or_wake(self, seconds: float) -> None:
+        """Pace to real time, but a save ends the wait: its frame comes at once."""
+        try:
+            seen = self.events.get(timeout=seconds)
+        except queue.Empty:
+            return
+        self.events.put(seen)
 
-    binary = Path(rerun_cli.__file__).with_name("rerun")
-    return str(binary) if binary.is_file() else (shutil.which("rerun") or "rerun")
-
-
-def _die_with_parent() -> None:
-    """Linux: the viewer server ends when takifx does, however takifx ends."""
-    import ctypes
-    import signal
-
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
-def _free_port(bind: str) -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET6 if ":" in bind else socket.AF_INET) as s:
-        s.bind((bind, 0))
-        return s.getsockname()[1]
-
-
-def _listening(host: str, port: int) -> bool:
-    import socket
-
-    try:
-        with socket.create_connection((host, port), timeout=0.2):
-            return True
-    except OSError:
-        return False
-
-
-def open_command(rrd: str | Path) -> str:
-    exe = "rerun" if shutil.which("rerun") else "python -m rerun"
-    return f"{exe} {rrd}"
+    def run(self, frames: int | None = None, realtime: bool = True) -> None:
+        watcher = watch(lambda: {self.path.resolve()} | referenced_files(self.sim.plan),
+                        self.events, self.stop)
+        dt = self.sim.dt
+        start = time.perf_counter()
+        n = 0
+        try:
+            while frames is None or n < frames:
+                self.frame()
+                n += 1
+                if n == 1:
+                    self.say(f"preview: running {self.path} (edit and save it; Ctrl-C stops)")
+                if realtime:
+                    late = start + n * dt - time.perf_counter()
+                    if late > 0:
+                        self._sleep_or_wake(late)
+                    elif late < -0.25:  # too slow for real time: do not try to catch up
+                        start = time.perf_counter() - n * dt
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop.set()
+            watcher.join(timeout=2)

@@ -19,11 +19,10 @@ import numpy as np
 
 from takifx.graph import Plan, compile_data, compile_file
 from takifx.graph.load import Locator
-from takifx.modules import BOOL, WIDTH
-from takifx.modules._inputs import Lit, UserRef
+from takifx.modules.api import BOOL, INT, WIDTH
 
 from . import backend
-from .bind import BoundEmitter, SystemFields, default_of, param_layout
+from .bind import CompiledEmitter, SystemFields, default_of, param_layout
 
 log = logging.getLogger("takifx")
 
@@ -42,15 +41,11 @@ class _HostCtx:
         self.graph, self.time, self.dt = graph, t, dt
 
     def host(self, dyn) -> Any:
-        if isinstance(dyn, Lit):
-            return dyn.value
-        if isinstance(dyn, UserRef):
-            return self.graph.user[dyn.name]
-        raise TypeError(dyn)
+        return dyn.host_value(self.graph.user)
 
 
-class _Emitter:
-    def __init__(self, bound: BoundEmitter, t0: float = 0.0):
+class _EmitterRun:
+    def __init__(self, bound: CompiledEmitter, t0: float = 0.0):
         self.b = bound
         self.t0 = t0  # simulation time at which this emitter (re)started
         self.n = 0
@@ -75,6 +70,7 @@ class Simulation:
         self.time = 0.0
         self.messages: list[str] = []
         self._warned: set[tuple[str, str]] = set()
+        self._losses = dict(LOSSES)  # stat -> what was lost; modules' declared losses join
         self.builds = 0  # emitters bound (each binding compiles its kernels once)
         t0 = time.perf_counter()
         self._bind_all(plan)
@@ -95,13 +91,11 @@ class Simulation:
 
     def _bind_all(self, plan: Plan) -> None:
         self.system = SystemFields(plan.graph, self.seed)
-        self._emitters: dict[str, _Emitter] = {}
-        slot = 0
+        self._emitters: dict[str, _EmitterRun] = {}
         for ep in plan.emitters:
-            b = BoundEmitter(ep, self.system, slot)
+            b = CompiledEmitter(ep, self.system)
             self.builds += 1
-            slot = b.next_slot
-            self._emitters[ep.name] = _Emitter(b, self.time)
+            self._emitters[ep.name] = _EmitterRun(b, self.time)
 
     def reload(self, plan: Plan) -> dict[str, Any]:
         """Apply an edited graph to the running simulation.
@@ -136,16 +130,16 @@ class Simulation:
         for ep in plan.emitters:
             e = self._emitters[ep.name]
             if structure(ep) == structure(e.b.plan):
-                block = param_layout(ep, e.b.f, e.b.slot0)
+                block = param_layout(ep, e.b.f)
                 if block.slots == e.b.f.params.slots:
                     if block.values:
                         e.b.f.params.values = block.values
                         e.b.f.params.field.from_numpy(np.asarray(block.values, np.float32))
                     e.b.plan = ep
                     continue
-            b = BoundEmitter(ep, self.system, e.b.slot0)
+            b = CompiledEmitter(ep, self.system)
             self.builds += 1
-            self._emitters[ep.name] = _Emitter(b, self.time)
+            self._emitters[ep.name] = _EmitterRun(b, self.time)
             restarted.append(ep.name)
         self.plan, self.graph = plan, plan.graph
         return {"kind": "structural" if restarted else "values", "restarted": restarted,
@@ -174,7 +168,7 @@ class Simulation:
         self.time += self.dt
         self.frame += 1
 
-    def _emitter_frame(self, e: _Emitter, host: _HostCtx) -> None:
+    def _emitter_frame(self, e: _EmitterRun, host: _HostCtx) -> None:
         b, cap = e.b, e.b.plan.spec.capacity
         ms: dict[str, float] = {}
         want = 0
@@ -217,21 +211,27 @@ class Simulation:
         ms["end_of_frame"] = (time.perf_counter() - t0) * 1e3
         s: dict[str, Any] = {"alive": e.n, "spawned": born, "died": died,
                              "spawn_dropped": dropped, "nan_count": int(b.f.nan_count[None]),
-                             "grid_out_of_grid": 0, "grid_overflow": 0, "contacts": 0,
-                             "max_overlap": 0.0}
+                             "grid_out_of_grid": 0, "grid_overflow": 0}
         for g in b.f.grids.values():
             for key, v in g.counters().items():
                 s[key] += v
-        for key, f in b.f.stat_fields.items():
-            s[key] = f[None] if key != "contacts" else int(f[None])
-        s["max_overlap"] = float(s["max_overlap"])
+        # Module stats: per call ("<stage>/<module>/<stat>") and combined per name.
+        for key, (name, decl, f) in b.f.stat_fields.items():
+            v = int(f[None]) if decl.dtype == INT else float(f[None])
+            s[key] = v
+            if name not in s:
+                s[name] = v
+            else:
+                s[name] = s[name] + v if decl.reduce == "sum" else max(s[name], v)
+            if decl.loss:
+                self._losses.setdefault(name, decl.loss)
         s["ms"] = ms
         e.frame_stats = s
         self._warn_losses(b.plan.name, s, cap)
 
     def _warn_losses(self, name: str, s: dict, capacity: int) -> None:
-        for key, text in LOSSES.items():
-            if s[key] and (name, key) not in self._warned:
+        for key, text in self._losses.items():
+            if s.get(key) and (name, key) not in self._warned:
                 self._warned.add((name, key))
                 msg = (f"{name}: {s[key]} {key} at frame {self.frame}: "
                        f"{text.format(capacity=capacity)} (warned once; see stats)")
@@ -239,7 +239,7 @@ class Simulation:
                 self.messages.append(msg)
 
     # ---- reading --------------------------------------------------------------------
-    def _get(self, name: str) -> _Emitter:
+    def _get(self, name: str) -> _EmitterRun:
         try:
             return self._emitters[name]
         except KeyError:

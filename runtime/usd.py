@@ -54,7 +54,7 @@ class UsdBake:
 
 def radius_of(em, p: dict, n: int) -> np.ndarray:
     """Radii from the emitter's first sphere or sprite renderer (CollisionRadius, else 1 cm)."""
-    from .preview import attribute_or, point_radii
+    from .recorder import attribute_or, point_radii
 
     for r in em.spec.renderers:
         if r.type in ("sphere", "sprite"):

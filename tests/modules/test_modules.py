@@ -8,7 +8,7 @@ import reference as ref
 from conftest import system
 
 import takifx
-from takifx.modules._rng import np_uniform
+from takifx.modules.api import np_uniform, stream_id
 
 DT = 1.0 / 60.0
 SEED = 7
@@ -28,14 +28,17 @@ def run(graph, frames=1, state=None):
     return sim, sim.particles("E")
 
 
-def u(slot, draw, n, frame=0):
-    return np_uniform(SEED, np.arange(n), slot, draw, frame).astype(np.float64)
+def u(module, draw, n, frame=0, stage="particle_spawn", occurrence=0):
+    """The numpy twin's draws of emitter E's call of `module` (draw: a module's own
+    draw number, or an input's key such as "mass#0")."""
+    stream = stream_id("E", stage, module, occurrence)
+    return np_uniform(SEED, np.arange(n), stream, draw, frame).astype(np.float64)
 
 
 def test_uniform_twin_matches_taichi():
     _, p = run(spawn_graph([{"module": "set_parameters", "values": {
         "Particles.Mass": {"random_range": [0.0, 1.0]}}}], n=50))
-    assert np.array_equal(p["Mass"], u(0, 0, 50).astype(np.float32))
+    assert np.array_equal(p["Mass"], u("set_parameters", "values.Particles.Mass#0", 50).astype(np.float32))
     assert len(np.unique(p["Mass"])) == 50
 
 
@@ -43,7 +46,7 @@ def test_initialize_particle():
     sim, p = run(spawn_graph([{"module": "initialize_particle", "mass": {"random_range": [1, 3]},
                                "lifetime": 2.5, "color": [0.1, 0.2, 0.3, 0.4],
                                "scale": [1, 2, 3]}]))
-    assert np.allclose(p["Mass"], 1 + 2 * u(0, 0, 20), atol=1e-6)
+    assert np.allclose(p["Mass"], 1 + 2 * u("initialize_particle", "mass#0", 20), atol=1e-6)
     assert np.all(p["Lifetime"] == np.float32(2.5))
     assert np.allclose(p["Color"], [0.1, 0.2, 0.3, 0.4])
     assert np.allclose(p["Scale"], [1, 2, 3])
@@ -55,17 +58,18 @@ def test_sphere_location_volume_and_surface():
     for surface in (False, True):
         _, p = run(spawn_graph([{"module": "sphere_location", "radius": 30.0,
                                  "center": [1, 2, 3], "surface_only": surface}], n=200))
-        z = 1 - 2 * u(0, 0, 200)
-        phi = 2 * math.pi * u(0, 1, 200)
+        z = 1 - 2 * u("sphere_location", 0, 200)
+        phi = 2 * math.pi * u("sphere_location", 1, 200)
         s = np.sqrt(1 - z * z)
-        r = np.full(200, 30.0) if surface else 30.0 * np.cbrt(u(0, 2, 200))
+        r = np.full(200, 30.0) if surface else 30.0 * np.cbrt(u("sphere_location", 2, 200))
         want = np.array([1, 2, 3]) + r[:, None] * np.stack([s * np.cos(phi), s * np.sin(phi), z], 1)
         assert np.abs(p["Position"] - want).max() < 1e-3
 
 
 def test_box_location():
     _, p = run(spawn_graph([{"module": "box_location", "size": [10, 20, 30], "center": [5, 0, 0]}]))
-    want = np.array([5, 0, 0]) + (np.stack([u(0, k, 20) for k in range(3)], 1) - 0.5) * [10, 20, 30]
+    draws = np.stack([u("box_location", k, 20) for k in range(3)], 1)
+    want = np.array([5, 0, 0]) + (draws - 0.5) * [10, 20, 30]
     assert np.abs(p["Position"] - want).max() < 1e-4
 
 
@@ -213,9 +217,11 @@ def test_random_chance_and_update_stage_randomness():
         update=[{"module": "set_parameters", "values": {
             "Particles.Mass": {"random_range": [0.0, 1.0]}}}], n=400)
     sim, p = run(g, frames=2)
-    assert np.array_equal(p["Unyielding"], u(0, 0, 400) < np.float32(0.3))
+    chance = u("set_parameters", "values.Particles.Unyielding#0", 400)
+    assert np.array_equal(p["Unyielding"], chance < np.float32(0.3))
     # update-stage draws change every frame (frame 1 was the second frame)
-    assert np.array_equal(p["Mass"], u(1, 0, 400, frame=1).astype(np.float32))
+    assert np.array_equal(p["Mass"], u("set_parameters", "values.Particles.Mass#0", 400, frame=1,
+                                     stage="particle_update").astype(np.float32))
 
 
 def test_random_cone():
@@ -224,6 +230,7 @@ def test_random_cone():
     _, p = run(g)
     v = p["Velocity"].astype(np.float64)
     s = np.linalg.norm(v, axis=1)
-    assert np.allclose(s, 100 + 100 * u(0, 2, 300), rtol=1e-4)
+    assert np.allclose(s, 100 + 100 * u("add_velocity", "velocity#2", 300), rtol=1e-4)
     cos = v[:, 2] / s
-    assert np.allclose(cos, 1 - u(0, 0, 300) * (1 - math.cos(math.radians(20))), atol=1e-5)
+    cap = 1 - math.cos(math.radians(20))
+    assert np.allclose(cos, 1 - u("add_velocity", "velocity#0", 300) * cap, atol=1e-5)

@@ -128,18 +128,18 @@ def test_unyielding_particles_do_not_move_and_have_zero_velocity():
 
 
 def test_overlap_shrinks_over_frames():
-    # Spawned overlapping: the first frame's last iteration still sees deep overlaps;
-    # once drawn together and settled, what is left is a small fraction of a radius.
+    # The spheres fall in on the attractor and collide: the early frames see deep
+    # overlaps; once settled, what is left is a small fraction of a radius (the median:
+    # a sphere slung out and falling back may briefly overlap more).
     sim = takifx.Simulation.from_file("assets/pbd_basic.json")
-    sim.step(1)
-    first = sim.stats("Spheres")["max_overlap"]
-    late = []
-    for _ in range(239):
+    overlaps = []
+    for _ in range(240):
         sim.step(1)
-        late.append(sim.stats("Spheres")["max_overlap"])
+        overlaps.append(sim.stats("Spheres")["max_overlap"])
     r = sim.particles("Spheres")["CollisionRadius"].min()
-    assert first > 0.1 * r
-    assert max(late[-60:]) < 0.05 * r
+    late = float(np.median(overlaps[-60:]))
+    assert late < 0.02 * r
+    assert max(overlaps[:60]) > 10 * late
 
 
 def test_per_particle_friction_reads_every_neighbours_previous_position():

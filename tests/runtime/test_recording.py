@@ -9,7 +9,7 @@ from conftest import ASSETS
 from rrd import entities, last_positions
 
 import takifx
-from takifx.runtime.preview import Recorder
+from takifx.runtime.recorder import Recorder
 
 
 def test_recording_last_frame_equals_sim_particles(tmp_path):
@@ -24,8 +24,10 @@ def test_recording_last_frame_equals_sim_particles(tmp_path):
     assert frame == 90
     assert np.array_equal(pos, sim.particles("Drops")["Position"])
     ents = entities(out)
-    assert {"/fountain/graph", "/fountain/stats/Drops/alive", "/fountain/stats/Drops/max_overlap",
-            "/fountain/stats/Drops/grid_overflow", "/fountain/stats/Drops/contacts"} <= ents
+    assert {"/fountain/graph", "/fountain/stats/Drops/alive", "/fountain/stats/Drops/nan_count",
+            "/fountain/stats/Drops/grid_overflow"} <= ents
+    # module stats come from the modules that declare them: the fountain has no PBD
+    assert not any(e.endswith("/contacts") for e in ents)
 
 
 def test_cli_run_writes_rrd_and_says_how_to_open_it(tmp_path):
@@ -65,7 +67,7 @@ def test_cli_arch_gpu_falls_back_to_cpu_with_one_warning(tmp_path):
 def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
     from rerun.chunk import RrdReader
 
-    from takifx.runtime.preview import graph_of
+    from takifx.runtime.recorder import graph_of
 
     out = tmp_path / "bp.rrd"
     sim = takifx.Simulation.from_file(ASSETS / "pbd_basic.json")

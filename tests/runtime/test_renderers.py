@@ -9,7 +9,7 @@ from rrd import by_frame, chunks_of
 
 import takifx
 from takifx.graph import GraphError, compile_file
-from takifx.runtime.preview import Recorder
+from takifx.runtime.recorder import Recorder
 
 
 def record(asset, tmp_path, frames=30):

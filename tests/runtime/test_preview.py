@@ -91,8 +91,8 @@ def test_a_changed_mesh_is_sent_again(tmp_path):
     from conftest import ASSETS
 
     import takifx
-    from takifx.runtime.live import Live, referenced_files, watch
-    from takifx.runtime.preview import Recorder
+    from takifx.runtime.preview import Live, referenced_files, watch
+    from takifx.runtime.recorder import Recorder
 
     shutil.copytree(ASSETS / "meshes", tmp_path / "meshes")
     graph = tmp_path / "debris.json"

@@ -6,13 +6,14 @@ radius = 0.5 * reduce(Scale * mesh_dimensions), reduce = min, max or mean over t
 (Niagara's "Calculate Particle Radius" dynamic input).
 """
 
+from dataclasses import dataclass
 from typing import Literal
 
-import taichi as ti
 from pydantic import BaseModel, ConfigDict
 
-from ._base import FLOAT, VEC3
-from ._inputs import Helper, vec_from
+from .._base import FLOAT, VEC3
+from .._ti import ti
+from . import Helper, vec_from
 
 
 class _Args(BaseModel):
@@ -21,27 +22,31 @@ class _Args(BaseModel):
     mesh_dimensions: tuple[float, float, float] = (2.0, 2.0, 2.0)
 
 
+@dataclass(frozen=True)
 class CalculateParticleRadius(Helper):
-    name = "calculate_particle_radius"
-    kind = FLOAT
+    args: dict
+
+    key = "calculate_particle_radius"
+    gives = frozenset({FLOAT})
+    summary = "a collision radius from Scale and the mesh's dimensions"
+    needs = {"Particles.Scale": VEC3}
 
     Args = _Args
 
-    def normalize(self, a) -> dict:
+    @classmethod
+    def normalize(cls, a) -> dict:
         return {"method": a.method, "mesh_dimensions": tuple(a.mesh_dimensions)}
 
-    def reads(self, args) -> dict[str, str]:
-        return {"Particles.Scale": VEC3}
-
-    def compile(self, args, ctx, path):
+    def compile(self, kind, ctx, path):
+        args = self.args
         base = ctx.param(list(args["mesh_dimensions"]), path + ".mesh_dimensions")
         dims = vec_from(ctx.params, base, 3)
-        S = ctx.attr("Particles.Scale")
+        S = ctx.reader("Particles.Scale")
         method = args["method"]
 
         @ti.func
         def radius(i):
-            e = S[i] * dims()
+            e = S(i) * dims()
             r = 0.0
             if ti.static(method == "minimum_axis"):
                 r = ti.min(e[0], e[1], e[2])

@@ -7,13 +7,14 @@ Directions are uniform over the spherical cap of half-angle `angle` degrees abou
 """
 
 import math
+from dataclasses import dataclass
 
-import taichi as ti
 from pydantic import BaseModel, ConfigDict, Field
 from pydantic_core import PydanticCustomError
 
-from ._base import VEC3
-from ._inputs import Helper, vec_from
+from .._base import VEC3
+from .._ti import ti
+from . import Helper, vec_from
 
 
 class _Args(BaseModel):
@@ -23,13 +24,18 @@ class _Args(BaseModel):
     speed: tuple[float, float] | float = 100.0
 
 
+@dataclass(frozen=True)
 class RandomCone(Helper):
-    name = "random_cone"
-    kind = VEC3
+    args: dict
+
+    key = "random_cone"
+    gives = frozenset({VEC3})
+    summary = "a random vector in a cone (sprays, fountains)"
 
     Args = _Args
 
-    def normalize(self, a) -> dict:
+    @classmethod
+    def normalize(cls, a) -> dict:
         n = math.sqrt(sum(x * x for x in a.axis))
         if n < 1e-9:
             raise PydanticCustomError("takifx", "random_cone.axis: must not be zero")
@@ -37,10 +43,11 @@ class RandomCone(Helper):
         return {"axis": tuple(x / n for x in a.axis), "angle": float(a.angle),
                 "speed": tuple(map(float, speed))}
 
-    def compile(self, args, ctx, path):
+    def compile(self, kind, ctx, path):
+        args = self.args
         base = ctx.param([*args["axis"], args["angle"], *args["speed"]], path)
         axis, block = vec_from(ctx.params, base, 3), ctx.params
-        u0, u1, u2 = (ctx.uniform(ctx.next_draw()) for _ in range(3))
+        u0, u1, u2 = (ctx.uniform(f"{path}#{k}") for k in range(3))
 
         @ti.func
         def cone(i):

@@ -1,0 +1,156 @@
+"""takifx.modules.api: the one public API a module (or input kind) is written against.
+
+A module is one file with one `Module` subclass:
+
+    from takifx.modules.api import (PARTICLE_UPDATE, VEC3, Float, Lit, Module,
+                                    ModuleInputs, Piece, Range, Vec3, ti)
+
+    class Wind(Module):
+        name = "wind_force"                      # the public tag saved graphs use
+        stages = frozenset({PARTICLE_UPDATE})
+        summary = "a uniform wind"
+        writes = {"Particles.PhysicsForce": VEC3}
+        optional_reads = {"Particles.PhysicsForce": VEC3}
+
+        class Inputs(ModuleInputs):
+            velocity: Vec3 = Lit((100.0, 0.0, 0.0))
+            # wind velocity, cm/s (a docstring here becomes the tooltip)
+
+        def build(self, ctx: ModuleContext) -> Piece:
+            ...
+
+Everything a module needs is here; the underscore files behind it may change. The
+guide with a worked example is docs/modules.md.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Protocol
+
+from ._base import (
+    ATTRIBUTES,
+    BOOL,
+    EMITTER_UPDATE,
+    ENGINE,
+    FLOAT,
+    INT,
+    KINDS,
+    PARTICLE_SPAWN,
+    PARTICLE_STAGES,
+    PARTICLE_UPDATE,
+    REGISTRY,
+    SIMULATION_STAGE,
+    VEC3,
+    VEC4,
+    WIDTH,
+    Attribute,
+    Block,
+    Module,
+    ModuleInputs,
+    Piece,
+    Stat,
+)
+from ._registry import PLUGIN_PROBLEMS, did_you_mean
+from ._rng import draw_id, np_uniform, stream_id, uniform
+from ._ti import func, nonfinite, nonfinite_vec, ti
+from .inputs import (
+    INPUT_KINDS,
+    KIND_WORDS,
+    Bool,
+    Float,
+    Helper,
+    InputKind,
+    Int,
+    ParamBlock,
+    Range,
+    Vec3,
+    Vec4,
+    fail,
+    field_kind,
+    field_range,
+    flat,
+    literal,
+    parse,
+    shape_of,
+    vec_from,
+)
+from .inputs.lit import Lit
+from .inputs.user import UserRef
+
+ReadFunc = Callable[[Any], Any]
+"""A ti.func(i) -> the value for particle i."""
+
+
+class ModuleContext(Protocol):
+    """What `Module.build(ctx)` sees (the runtime's implementation is runtime/bind.py)."""
+
+    stage: str
+    """the stage being built: PARTICLE_SPAWN, PARTICLE_UPDATE or SIMULATION_STAGE"""
+    capacity: int
+    """particles the emitter holds at most (the length of every per-particle field)"""
+    iteration: Any
+    """0-d i32 field: the running iteration of the stage (0 .. iterations - 1)"""
+    params: ParamBlock
+    """the emitter's parameter block (read it through `vec_from`)"""
+
+    def input(self, name: str) -> ReadFunc:
+        """Input `name` of the module compiled to a ti.func(i) of its kind."""
+
+    def attr(self, name: str) -> Any:
+        """The per-particle Taichi field of attribute `name` (declared by the module)."""
+
+    def has(self, name: str) -> bool:
+        """Does the emitter have attribute `name` (some module writes it)?"""
+
+    def reader(self, name: str, kind: str | None = None) -> ReadFunc:
+        """A ti.func(i) reading attribute, Engine.* or User.* `name` (an absent optional
+        read gives its default); an int read as `kind` FLOAT is cast."""
+
+    def kind_of(self, name: str) -> str | None:
+        """The kind of a readable name, None when the emitter has none."""
+
+    def param(self, values: list[float], path: str) -> int:
+        """Put numbers in the parameter block (live-editable); returns their base index."""
+
+    def scratch(self, kind: str) -> Any:
+        """A per-particle field of `kind` owned by the module."""
+
+    def scalar(self, dtype: Any) -> Any:
+        """A 0-d field owned by the module (not reported)."""
+
+    def stat(self, name: str, dtype: Any = None) -> Any:
+        """The 0-d field of declared stat `name` (the runtime reports it each frame)."""
+
+    def grid(self, name: str) -> Any:
+        """The data interface (a neighbour grid) named by the module's input."""
+
+    def next_draw(self) -> int:
+        """The module's next own random draw number (0, 1, ...)."""
+
+    def uniform(self, draw: int | str) -> ReadFunc:
+        """A ti.func(i) -> float in [0, 1): deterministic in (seed, the call's stream,
+        draw, UniqueID, and the frame outside particle_spawn)."""
+
+
+class HostContext(Protocol):
+    """What `Module.spawn_count(ctx)` (emitter_update, on the host) sees."""
+
+    time: float
+    """seconds since the emitter (re)started"""
+    dt: float
+    """seconds this frame"""
+
+    def host(self, value: InputKind) -> Any:
+        """The value of an input (a literal or a user parameter) now."""
+
+
+__all__ = [
+    "ATTRIBUTES", "BOOL", "EMITTER_UPDATE", "ENGINE", "FLOAT", "INPUT_KINDS", "INT", "KINDS",
+    "KIND_WORDS", "PARTICLE_SPAWN", "PARTICLE_STAGES", "PARTICLE_UPDATE", "PLUGIN_PROBLEMS",
+    "REGISTRY", "SIMULATION_STAGE", "VEC3", "VEC4", "WIDTH", "Attribute", "Block", "Bool",
+    "Float", "Helper", "HostContext", "InputKind", "Int", "Lit", "Module", "ModuleContext",
+    "ModuleInputs", "ParamBlock", "Piece", "Range", "ReadFunc", "Stat", "UserRef", "Vec3",
+    "Vec4", "did_you_mean", "draw_id", "fail", "field_kind", "field_range", "flat", "func",
+    "literal", "nonfinite", "nonfinite_vec", "np_uniform", "parse", "shape_of", "stream_id",
+    "ti", "uniform", "vec_from",
+]

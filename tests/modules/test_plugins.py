@@ -1,0 +1,213 @@
+"""Third-party modules and input kinds as real installed distributions.
+
+Each test builds a tiny distribution in a temp folder, `pip install`s it into a
+target folder, and runs takifx in a subprocess that has it on its path — the way a
+user's plugin reaches takifx, with no change to takifx.
+"""
+
+import json
+import os
+import re
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+OSCILLATE = '''
+"""{"oscillate": {"amplitude": a, "frequency": f, "offset": c}}: c + a sin(2 pi f t)."""
+import math
+from dataclasses import dataclass
+
+from pydantic import BaseModel, ConfigDict
+
+from takifx.modules.api import FLOAT, Helper, ti, vec_from
+
+
+class Args(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    amplitude: float = 1.0
+    frequency: float = 1.0
+    offset: float = 0.0
+
+
+@dataclass(frozen=True)
+class Oscillate(Helper):
+    args: dict
+
+    key = "oscillate"
+    gives = frozenset({FLOAT})
+    summary = "a sine of Engine.Time"
+    Args = Args
+
+    def compile(self, kind, ctx, path):
+        a = self.args
+        base = ctx.param([a["amplitude"], a["frequency"], a["offset"]], path)
+        amp, freq, off = (vec_from(ctx.params, base + k, 1) for k in range(3))
+        t = ctx.reader("Engine.Time")
+
+        @ti.func
+        def value(i):
+            return off() + amp() * ti.sin(2.0 * math.pi * freq() * t(i))
+        return value
+'''
+
+
+def wind_source() -> str:
+    """The wind module exactly as docs/modules.md prints it."""
+    text = (ROOT / "docs" / "modules.md").read_text()
+    return re.search(r"```python\n(.*?)```", text, re.S).group(1)
+
+
+def install(tmp: Path, dist: str, files: dict[str, str], entry_points: dict[str, dict]) -> Path:
+    """Build distribution `dist` from `files` (package-relative) and pip-install it into
+    a target folder, which is returned (put it on PYTHONPATH)."""
+    src = tmp / f"src-{dist}"
+    pkg = dist.replace("-", "_")
+    (src / pkg).mkdir(parents=True)
+    (src / pkg / "__init__.py").write_text("")
+    for name, text in files.items():
+        (src / pkg / name).write_text(text)
+    eps = "".join(f'\n[project.entry-points."{g}"]\n' + "".join(
+        f'{k} = "{v}"\n' for k, v in group.items()) for g, group in entry_points.items())
+    (src / "pyproject.toml").write_text(textwrap.dedent(f"""\
+        [build-system]
+        requires = ["setuptools>=70.1"]
+        build-backend = "setuptools.build_meta"
+
+        [project]
+        name = "{dist}"
+        version = "0.1.0"
+
+        [tool.setuptools]
+        packages = ["{pkg}"]
+        """) + eps)
+    target = tmp / "site"
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
+                        "--no-build-isolation", "--no-index", "--target", str(target), str(src)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert list(target.glob(f"{pkg}-0.1.0.dist-info/entry_points.txt"))
+    return target
+
+
+def takifx(target: Path, *args: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(target)}
+    return subprocess.run([sys.executable, "-m", "takifx.runtime.cli", *args], capture_output=True,
+                          text=True, env=env, cwd=cwd, timeout=300)
+
+
+def python(target: Path, code: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(target)}
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                          cwd=cwd, timeout=300)
+
+
+GRAPH = {
+    "name": "windy", "seed": 3, "fixed_dt": 0.02, "user": {"Gust": 2.0},
+    "emitters": [{
+        "name": "Leaves", "capacity": 16,
+        "emitter_update": [{"module": "spawn_burst_instantaneous", "count": 8}],
+        "particle_spawn": [{"module": "initialize_particle", "mass": {"random_range": [1, 2]},
+                            "lifetime": 100},
+                           {"module": "box_location", "size": [10, 10, 10]}],
+        "particle_update": [
+            {"module": "wind_force", "wind_velocity": [0, 500, 0],
+             "air_resistance": {"user": "Gust"}},
+            {"module": "set_parameters", "values": {
+                "Particles.Flutter": {"oscillate": {"amplitude": 2, "frequency": 0.5}}}},
+            {"module": "solve_forces_and_velocity"}],
+    }],
+}
+
+
+def test_module_and_input_kind_from_a_distribution(tmp_path):
+    target = install(tmp_path, "takifx-wind", {"wind_force.py": wind_source(),
+                                               "oscillate.py": OSCILLATE},
+                     {"takifx.modules": {"wind_force": "takifx_wind.wind_force:WindForce"},
+                      "takifx.inputs": {"oscillate": "takifx_wind.oscillate:Oscillate"}})
+    graph = tmp_path / "windy.json"
+    graph.write_text(json.dumps(GRAPH))
+
+    r = takifx(target, "modules", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert re.search(r"wind_force  \[particle_update\]  \(takifx-wind 0\.1\.0\)", r.stdout)
+    assert "air_resistance" in r.stdout and "in [0, inf)" in r.stdout
+    assert "drag  [particle_update]  (built-in)" in r.stdout
+    r = takifx(target, "inputs", cwd=tmp_path)
+    assert "oscillate  gives float  (takifx-wind 0.1.0)" in r.stdout, r.stdout
+    assert "amplitude" in r.stdout
+    r = takifx(target, "schema", cwd=tmp_path)
+    schema = json.loads(r.stdout)
+    assert "module.wind_force" in schema["$defs"]
+    assert "oscillate" in json.dumps(schema["$defs"]["module.drag"])
+    assert takifx(target, "validate", str(graph), cwd=tmp_path).returncode == 0
+
+    bad = json.loads(json.dumps(GRAPH))
+    bad["emitters"][0]["particle_update"][0]["air_resistance"] = -1.0
+    bad["emitters"][0]["particle_update"][0]["wind_velocty"] = [0, 0, 0]
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    r = takifx(target, "validate", str(tmp_path / "bad.json"), cwd=tmp_path)
+    assert r.returncode == 2
+    assert "particle_update[0].air_resistance: must be >= 0, got -1" in r.stdout + r.stderr
+    assert "did you mean 'wind_velocity'" in r.stdout + r.stderr
+
+    # The Python API runs it; compare with a numpy reference of both plugin pieces.
+    r = python(target, textwrap.dedent(f"""
+        import json, numpy as np, takifx
+        sim = takifx.Simulation.from_file({str(graph)!r})
+        sim.step(10)
+        p = sim.particles("Leaves")
+        np.savez({str(tmp_path / "out.npz")!r}, **p)
+        """), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    p = np.load(tmp_path / "out.npz")
+    m, dt, k = p["Mass"].astype(np.float64), 0.02, 2.0
+    v = np.zeros((8, 3))
+    for _ in range(10):  # wind force, then semi-implicit Euler
+        v = v + k * (np.array([0, 500, 0]) - v) / m[:, None] * dt
+    assert np.allclose(p["Velocity"], v, rtol=1e-4, atol=1e-3)
+    t_last = 9 * dt  # Engine.Time during the last frame
+    assert np.allclose(p["Flutter"], 2 * np.sin(2 * np.pi * 0.5 * t_last), atol=1e-5)
+
+
+def test_broken_and_clashing_plugins_are_reported_and_harmless(tmp_path):
+    clash = wind_source().replace('name = "wind_force"', 'name = "drag"')
+    target = install(tmp_path, "takifx-bad", {
+        "broken.py": "raise ImportError('this plugin needs numpy 99')\n", "clash.py": clash},
+        {"takifx.modules": {"broken": "takifx_bad.broken:Broken",
+                            "drag": "takifx_bad.clash:WindForce"}})
+    r = takifx(target, "modules", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "plugin takifx-bad 0.1.0 (takifx.modules: broken = takifx_bad.broken:Broken) not " \
+           "loaded: ImportError: this plugin needs numpy 99" in out
+    assert "module 'drag' from takifx-bad 0.1.0 (takifx_bad.clash.WindForce) clashes with " \
+           "'drag' from built-in (takifx.modules.drag.Drag)" in out
+    assert "drag  [particle_update]  (built-in)" in out
+    r = takifx(target, "run", str(ROOT / "assets" / "pbd_basic.json"), "--frames", "3",
+               "--rrd", str(tmp_path / "x.rrd"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "not loaded" in r.stderr  # the run says so once, and goes on
+
+
+@pytest.mark.parametrize("where", ["attr", "reader"])
+def test_undeclared_attribute_is_refused_naming_the_file(tmp_path, where):
+    src = wind_source().replace('velocity = ctx.reader("Particles.Velocity")',
+                                f'velocity = ctx.{where}("Particles.Mass")')
+    if where == "attr":
+        src = src.replace("velocity(i))", "velocity[i])")
+    target = install(tmp_path, "takifx-sloppy", {"wind_force.py": src},
+                     {"takifx.modules": {"wind_force": "takifx_sloppy.wind_force:WindForce"}})
+    graph = tmp_path / "windy.json"
+    g = json.loads(json.dumps(GRAPH))
+    del g["emitters"][0]["particle_update"][1]
+    graph.write_text(json.dumps(g))
+    r = python(target, f"import takifx; takifx.Simulation.from_file({str(graph)!r})", tmp_path)
+    assert r.returncode != 0
+    assert re.search(r"takifx_sloppy/wind_force\.py: module 'wind_force' uses Particles\.Mass "
+                     rf"through ctx\.{where} but does not declare it", r.stderr), r.stderr[-2000:]
