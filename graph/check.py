@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from takifx.modules.api import ATTRIBUTES, ENGINE, INT, UserRef
+from takifx.modules.api import ATTRIBUTES, ENGINE, UserRef
 
 from .errors import Problem, did_you_mean, format_path
 from .load import Locator
@@ -31,11 +31,11 @@ def user_kinds(graph: SystemGraph) -> dict[str, str]:
 
 
 def all_calls(calls: dict[str, Any]) -> list:
-    """Particle calls in execution order."""
+    """Particle calls in execution order (the built-ins included)."""
     out = list(calls["particle_spawn"]) + list(calls["particle_update"])
     for stage in calls["simulation_stages"]:
         out += stage
-    return out
+    return out + list(calls.get("end_of_frame", ()))
 
 
 def check_path(rel: str, base: Path, allow_outside: bool) -> str | None:
@@ -125,7 +125,7 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
     for stage in calls["simulation_stages"]:
         filled_here = set()
         for call in stage:
-            for inp, grid in call.module.grids().items():
+            for inp, grid in call.module.interfaces().items():
                 if grid not in em.data_interfaces:
                     report(call.loc + (inp,), f"no data interface {grid!r} in this emitter"
                            + (did_you_mean(grid, em.data_interfaces)
@@ -133,18 +133,20 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
                 elif grid in call.module.populates():
                     filled_here.add(grid)
                 elif grid not in populated:
+                    fillers = sorted({c.module.name for st in calls["simulation_stages"]
+                                      for c in st if grid in c.module.populates()})
+                    how = " or ".join(fillers) or "the module that populates it"
                     report(call.loc + (inp,), f"grid {grid!r} is read before it is populated: "
-                           "put populate_neighbor_grid in an earlier simulation stage")
+                           f"put {how} in an earlier simulation stage")
         populated |= filled_here
 
     # Dataflow in execution order.
-    written: dict[str, tuple[str, tuple]] = {"Particles.UniqueID": (INT, ())}
+    written: dict[str, tuple[str, tuple]] = {}
     later: dict[str, tuple] = {}
     seq = all_calls(calls)
     for call in seq:
         for attr in call.module.write_set():
             later.setdefault(attr, call.loc)
-    derived_age = False
 
     def kind_of(name: str) -> str | None:
         if name in ENGINE:
@@ -155,10 +157,14 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
             return written[name][0]
         return None
 
+    unresolved = calls.get("unresolved", set())  # what calls in error might write (None: any)
+
     def explain_missing(loc, name):
         if name.startswith("User."):
             report(loc, f"unknown user parameter {name[5:]!r}"
                    + did_you_mean(name[5:], [u[5:] for u in users]))
+        elif name in (unresolved if unresolved is not None else ATTRIBUTES):
+            pass  # a call in error might write it: that call's problem is what to fix
         elif name in later and later[name] != loc[:len(later[name])]:
             report(loc, f"reads {name} before any module writes it (first written at "
                    f"{format_path(later[name])})")
@@ -168,14 +174,12 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
             report(loc, f"reads {name}, which no module of this emitter writes")
         else:
             known = list(ATTRIBUTES) + list(written) + list(ENGINE) + list(users)
-            report(loc, f"unknown attribute {name!r}" + did_you_mean(name, known))
+            hint = did_you_mean(name, known)
+            if unresolved is not None or hint:  # an unknown call cannot explain a typo
+                report(loc, f"unknown attribute {name!r}" + hint)
 
     for call in seq:
         m = call.module
-        if call.stage == "particle_update" and not derived_age and \
-                "Particles.Age" in written and "Particles.Lifetime" in written:
-            written["Particles.NormalizedAge"] = ("float", ())
-            derived_age = True
         for sub, msg in m.infer_writes(kind_of):
             report(call.loc + sub, msg)
         for attr, kind in m.read_set().items():
@@ -214,8 +218,8 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
                 explain_missing(loc, v)
             elif kind_of(v) != want:
                 report(loc, f"{v} is a {kind_of(v)}, a {ren.type} renderer's {key} needs a {want}")
-        if ren.type == "mesh":
-            problem = check_path(ren.mesh, base, allow_outside)
+        for key, rel in ren.files():
+            problem = check_path(rel, base, allow_outside)
             if problem:
-                report(("emitters", e, "renderers", r, "mesh"), problem)
+                report(("emitters", e, "renderers", r, key), problem)
     return out

@@ -24,17 +24,18 @@ def compile_data(data: Any, where: Locator | None = None, allow_outside_paths: b
         graph, problems = None, list(e.problems)
     calls, resolve_problems = resolve(data, where)
     problems += resolve_problems
-    if graph is None and not resolve_problems:
-        problems += _check_valid_parts(data, calls, where)
-    if problems:
-        raise GraphError(problems)
-    problems = check(graph, calls, where, allow_outside_paths)
+    # Dataflow too, on what validated: every problem of the file in one run (reads that a
+    # call in error would have written are not reported).
+    if graph is None:
+        problems += _check_valid_parts(data, calls, where, allow_outside_paths)
+    else:
+        problems += check(graph, calls, where, allow_outside_paths)
     if problems:
         raise GraphError(problems)
     return plan(graph, calls, where.file)
 
 
-def _check_valid_parts(data: Any, calls, where: Locator) -> list:
+def _check_valid_parts(data: Any, calls, where: Locator, allow_outside_paths: bool) -> list:
     """Dataflow problems of the emitters that validate on their own."""
     if not isinstance(data, dict) or not isinstance(data.get("emitters"), list):
         return []
@@ -44,13 +45,31 @@ def _check_valid_parts(data: Any, calls, where: Locator) -> list:
         users = user_kinds(stub_graph)
     except ValidationError:
         return []
-    ok = []
-    for e, raw in enumerate(data["emitters"]):
+    ok = [(e, em) for e, em in ((e, _repaired(raw)) for e, raw in enumerate(data["emitters"]))
+          if em is not None]
+    return check_emitters(ok, calls, users, where, allow_outside_paths, stub_graph.user)
+
+
+def _repaired(raw: Any) -> Emitter | None:
+    """An emitter that failed validation with its bad keys set aside (required ones given
+    placeholders), so that its module calls are still checked; None if that fails."""
+    for _ in range(4):
+        if not isinstance(raw, dict):
+            return None
         try:
-            ok.append((e, Emitter.model_validate(raw)))
-        except ValidationError:
-            pass
-    return check_emitters(ok, calls, users, where, user_values=stub_graph.user)
+            return Emitter.model_validate(raw)
+        except ValidationError as e:
+            raw = dict(raw)
+            for err in e.errors():
+                key = err["loc"][0] if err["loc"] else None
+                if key in PLACEHOLDERS:
+                    raw[key] = PLACEHOLDERS[key]
+                else:
+                    raw.pop(key, None)
+    return None
+
+
+PLACEHOLDERS = {"name": "_", "capacity": 1}
 
 
 def compile_file(path: str | Path, allow_outside_paths: bool = False) -> Plan:

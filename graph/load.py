@@ -116,6 +116,12 @@ def plain_message(root: type, loc: tuple, msg: str, kind: str, ctx: dict | None 
         return f"expected {ctx['expected']}", False
     if kind == "takifx":
         return msg, False
+    if kind in ("union_tag_invalid", "union_tag_not_found") and ctx:
+        tags = [t.strip(" '") for t in str(ctx.get("expected_tags", "")).split(",") if t.strip()]
+        if kind == "union_tag_not_found":
+            return f"missing key {loc[-1]!r} (one of: {', '.join(tags)})", False
+        hint = did_you_mean(ctx.get("tag"), tags) or f" (known: {', '.join(tags)})"
+        return f"unknown {loc[-1]} {ctx.get('tag')!r}{hint}", False
     return _PLAIN.get(kind, msg[0].lower() + msg[1:] if msg else msg), False
 
 
@@ -123,7 +129,10 @@ def pydantic_problems(e: ValidationError, root: type, where: Locator, prefix: tu
     out = []
     for err in e.errors():
         loc = tuple(err["loc"])
-        msg, at_key = plain_message(root, loc, err["msg"], err["type"], err.get("ctx"))
+        ctx = err.get("ctx") or {}
+        if err["type"] in ("union_tag_invalid", "union_tag_not_found"):  # {"type": ...} unions
+            loc += (ctx.get("discriminator", "'type'").strip("'"),)
+        msg, at_key = plain_message(root, loc, err["msg"], err["type"], ctx)
         out.append(where.problem(prefix + loc, msg, at_key))
     # "unknown key 'emiters'; did you mean 'emitters'?" already says what is missing.
     suggested = {(p.path.rsplit(".", 1)[0] if "." in p.path else "", p.message.split("'")[-2])

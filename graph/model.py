@@ -1,15 +1,18 @@
 """The JSON format as pydantic models (DESIGN.md, "JSON format").
 
 Module calls stay raw dicts here: each is validated against its module's own input
-model by `load`, which knows the registry and reports per-call problems with places.
+model by `resolve`, which reports per-call problems with places. Data interfaces and
+renderers are the registered models (modules/data_interfaces/, modules/renderers/).
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, Union
 
 from pydantic import BaseModel, ConfigDict, Field, PlainValidator, WithJsonSchema
 from pydantic_core import PydanticCustomError
+
+from takifx.modules.api import DATA_INTERFACES, RENDERERS
 
 Vec3 = tuple[float, float, float]
 PosInt = Annotated[int, Field(ge=1)]
@@ -31,75 +34,16 @@ class SimulationStage(_Strict):
     modules: list[ModuleCall] = []
 
 
-class NeighborGrid3D(_Strict):
-    type: Literal["neighbor_grid_3d"]
-    num_cells: tuple[PosInt, PosInt, PosInt]
-    """cells per axis"""
-    world_bbox_size: tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)],
-                           Annotated[float, Field(gt=0)]]
-    """size of the covered box, cm; a cell should be at least the largest contact distance"""
-    center: Vec3 = (0.0, 0.0, 0.0)
-    """centre of the box, cm"""
-    max_neighbors_per_cell: PosInt | None = None
-    """Niagara-style cap; particles beyond it are left out of the cell and counted"""
+def _union(table: dict) -> Any:
+    """A pydantic union of the registered models of `table`, told apart by `type`."""
+    models = tuple(table[k] for k in sorted(table))
+    if len(models) == 1:
+        return models[0]
+    return Annotated[Union[models], Field(discriminator="type")]  # noqa: UP007
 
 
-DataInterface = NeighborGrid3D
-
-
-class _Renderer(_Strict):
-    color: str = "Particles.Color"
-    """an RGBA attribute (white where the emitter has none)"""
-
-    # attribute-valued fields: name -> (kind wanted, default attribute that may be absent)
-    ATTRS: ClassVar[dict[str, tuple[str, str | None]]] = {"color": ("vec4", "Particles.Color")}
-
-
-class SphereRenderer(_Renderer):
-    """Spheres (Points3D) of a radius attribute or a literal radius."""
-
-    type: Literal["sphere"]
-    radius: str | float = "Particles.CollisionRadius"
-    """an attribute name or a radius in cm"""
-    ATTRS: ClassVar = {**_Renderer.ATTRS, "radius": ("float", None)}
-
-
-class SpriteRenderer(_Renderer):
-    """Camera-facing discs (Points3D) of a size attribute (diameter, cm) or a literal size."""
-
-    type: Literal["sprite"]
-    size: str | float = "Particles.SpriteSize"
-    """an attribute name or a diameter in cm"""
-    ATTRS: ClassVar = {**_Renderer.ATTRS, "size": ("float", None)}
-
-
-class MeshRenderer(_Renderer):
-    """Instances of a mesh file (glTF/GLB/OBJ/STL, via Rerun's Asset3D), posed per particle."""
-
-    type: Literal["mesh"]
-    mesh: str
-    """path of the mesh file, relative to the graph file"""
-    scale: str = "Particles.Scale"
-    """a vec3 attribute (1 where absent)"""
-    orientation: str = "Particles.MeshOrientation"
-    """a quaternion attribute [x, y, z, w] (identity where absent)"""
-    ATTRS: ClassVar = {**_Renderer.ATTRS, "scale": ("vec3", "Particles.Scale"),
-                       "orientation": ("vec4", "Particles.MeshOrientation")}
-
-
-class RibbonRenderer(_Renderer):
-    """Line strips joining the particles of each RibbonID, oldest to newest."""
-
-    type: Literal["ribbon"]
-    ribbon_id: str = "Particles.RibbonID"
-    """an int attribute (one ribbon where absent)"""
-    width: Annotated[float, Field(gt=0)] = 1.0
-    """ribbon width, cm"""
-    ATTRS: ClassVar = {**_Renderer.ATTRS, "ribbon_id": ("int", "Particles.RibbonID")}
-
-
-Renderer = Annotated[SphereRenderer | SpriteRenderer | MeshRenderer | RibbonRenderer,
-                     Field(discriminator="type")]
+DataInterface = _union(DATA_INTERFACES)
+Renderer = _union(RENDERERS)
 
 
 class Emitter(_Strict):

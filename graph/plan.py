@@ -1,7 +1,8 @@
 """layout and fuse: the compiled plan, plain frozen data that `bind` turns into kernels.
 
-layout: an emitter's attribute set (every attribute some module writes, plus the
-runtime's own) -> one SoA field each, sized to capacity.
+layout: an emitter's attribute set (every attribute some module writes, the built-ins
+included) -> one SoA field each, sized to capacity; and the parameter layout (every
+number the kernels read from the parameter field, by slot path).
 fuse: one kernel per stage, its modules in stack order inside one particle loop;
 emitter_update calls stay on the host as spawn scripts.
 """
@@ -12,7 +13,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from takifx.modules.api import INT, shape_of
+from takifx.modules.api import shape_of
 
 from .check import all_calls
 from .model import Emitter, SystemGraph
@@ -35,7 +36,9 @@ class EmitterPlan:
     attributes: dict[str, str]     # name -> kind, in first-write order
     spawn_scripts: tuple[Call, ...]
     kernels: tuple[KernelPlan, ...]
-    has_age: bool                  # Age and Lifetime exist: the runtime ages and kills
+    # the parameter layout: (slot path, values) of every number the kernels read from the
+    # emitter's parameter field, in call order
+    params: tuple[tuple[str, tuple[float, ...]], ...] = ()
 
     @property
     def name(self) -> str:
@@ -54,18 +57,23 @@ def structure(em: EmitterPlan) -> tuple:
     def calls(cs):
         return tuple((c.module.name, shape_of(c.module.inputs)) for c in cs)
     return (em.name, em.spec.capacity, em.spec.substeps, tuple(em.attributes.items()),
-            em.has_age, calls(em.spawn_scripts),
+            calls(em.spawn_scripts),
             tuple((k.name, k.stage, k.iterations, calls(k.calls)) for k in em.kernels),
             tuple((n, d.model_dump_json()) for n, d in em.spec.data_interfaces.items()))
 
 
+def same_kernels(a: EmitterPlan, b: EmitterPlan) -> bool:
+    """Would `a` compile to the kernels `b` compiled to? Then an edit from b to a is only
+    new numbers for the parameter field (the same slots, other values)."""
+    return structure(a) == structure(b) and \
+        [(p, len(v)) for p, v in a.params] == [(p, len(v)) for p, v in b.params]
+
+
 def layout(calls: dict[str, Any]) -> dict[str, str]:
-    attrs = {"Particles.UniqueID": INT}
+    attrs: dict[str, str] = {}
     for call in all_calls(calls):
         for name, kind in call.module.write_set().items():
             attrs.setdefault(name, kind)
-    if "Particles.Age" in attrs and "Particles.Lifetime" in attrs:
-        attrs.setdefault("Particles.NormalizedAge", "float")
     return attrs
 
 
@@ -80,8 +88,16 @@ def fuse(e: int, em: Emitter, calls: dict[str, Any], attrs: dict[str, str]) -> E
     for spec, stage_calls in zip(em.simulation_stages, calls["simulation_stages"]):
         kernels.append(KernelPlan(f"{em.name}.{_ident(spec.name)}", "simulation_stage", spec.name,
                                   spec.iterations, tuple(stage_calls)))
-    has_age = "Particles.Age" in attrs and "Particles.Lifetime" in attrs
-    return EmitterPlan(e, em, attrs, tuple(calls["emitter_update"]), tuple(kernels), has_age)
+    kernels.append(KernelPlan(f"{em.name}.end_of_frame", "end_of_frame", "end_of_frame", 1,
+                              tuple(calls["end_of_frame"])))
+    return EmitterPlan(e, em, attrs, tuple(calls["emitter_update"]), tuple(kernels),
+                       param_layout(kernels))
+
+
+def param_layout(kernels) -> tuple[tuple[str, tuple[float, ...]], ...]:
+    """The parameter layout pass: every module call's numbers (Module.params), in order."""
+    return tuple((path, tuple(float(v) for v in values)) for k in kernels for c in k.calls
+                 for path, values in c.module.params())
 
 
 def plan(graph: SystemGraph, emitter_calls: list[dict[str, Any]], source: str | None) -> Plan:
@@ -107,25 +123,25 @@ def describe(p: Plan) -> str:
             for c in em.spawn_scripts:
                 lines.append(f"    {c.module.name}")
         for k in em.kernels:
-            if not k.calls and k.stage == "particle_spawn":
-                continue
             it = f" x{k.iterations}" if k.iterations > 1 else ""
             lines.append(f"  kernel {k.name}{it}  ({k.stage}"
                          + (f" '{k.label}'" if k.stage == "simulation_stage" else "") + ")")
-            if k.stage == "particle_update" and em.has_age:
-                lines.append("    [runtime] particle state: Age += dt, NormalizedAge")
             for c in k.calls:
                 m = c.module
                 reads = sorted(set(m.read_set()) | input_reads(m))
-                lines.append(f"    {m.name}")
+                lines.append(f"    {m.name}" + ("  (built-in)" if m.builtin else ""))
                 if reads:
                     lines.append(f"      reads  {', '.join(reads)}")
+                if m.sees_every_attribute:
+                    what = getattr(m.inputs, "attributes", None)
+                    lines.append("      sees   " + (", ".join(what) if what is not None
+                                                    else "every attribute"))
                 if m.write_set():
                     lines.append(f"      writes {', '.join(m.write_set())}")
-                if m.grids():
-                    lines.append(f"      grids  {', '.join(m.grids().values())}")
-        lines.append("  end of frame: kill Age >= Lifetime and non-finite particles, "
-                     "stable compaction")
+                if m.interfaces():
+                    lines.append(f"      uses   {', '.join(m.interfaces().values())}")
+            if k.stage == "end_of_frame":
+                lines.append("    then the removed particles go; the rest keep UniqueID order")
     return "\n".join(lines)
 
 

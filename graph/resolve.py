@@ -39,6 +39,9 @@ def resolve_call(raw: Any, loc: tuple, stage: str, where: Locator,
     if not isinstance(name, str):
         return None, [where.problem(loc, "missing key 'module' (the module's name)")]
     cls = REGISTRY.get(name)
+    if cls is not None and cls.builtin:
+        return None, [where.problem(loc + ("module",), f"{name} is a built-in that takifx inserts "
+                                    "by itself (see `takifx explain`); remove it")]
     if cls is None:
         hint = did_you_mean(name, REGISTRY) or " (`takifx modules` lists them)"
         if PLUGIN_PROBLEMS:
@@ -70,11 +73,13 @@ def resolve(data: Any, where: Locator) -> tuple[list[dict[str, Any]], list[Probl
     emitters = data.get("emitters") if isinstance(data, dict) else None
     for e, em in enumerate(emitters if isinstance(emitters, list) else []):
         calls: dict[str, Any] = {k: [] for k in STAGE_KIND}
-        calls["simulation_stages"] = []
+        calls["simulation_stages"], calls["end_of_frame"] = [], []
         if not isinstance(em, dict):
             out.append(calls)
             continue
         name = str(em.get("name", e))
+        failed: set[str] | None = set()
+        n_failed = 0
         for key, stage in STAGE_KIND.items():
             stack, seen = em.get(key), {}
             for c, raw in enumerate(stack if isinstance(stack, list) else []):
@@ -82,6 +87,9 @@ def resolve(data: Any, where: Locator) -> tuple[list[dict[str, Any]], list[Probl
                 problems += p
                 if call:
                     calls[key].append(call)
+                else:
+                    n_failed += 1
+                    failed = _would_write(failed, raw)
         stages = em.get("simulation_stages")
         for s, st in enumerate(stages if isinstance(stages, list) else []):
             bound, seen = [], {}
@@ -93,6 +101,45 @@ def resolve(data: Any, where: Locator) -> tuple[list[dict[str, Any]], list[Probl
                 problems += p
                 if call:
                     bound.append(call)
+                else:
+                    n_failed += 1
+                    failed = _would_write(failed, raw)
             calls["simulation_stages"].append(bound)
+        insert_builtins(calls, e)
+        # What calls in error might have written (None: anything); the check pass does not
+        # report those as unwritten, so one run gives every problem without false alarms.
+        if failed is not None and n_failed:
+            failed |= {a for c in REGISTRY.values() if c.builtin for a in c.writes}
+        calls["unresolved"] = failed
         out.append(calls)
     return out, problems
+
+
+def _would_write(failed: set[str] | None, raw: Any) -> set[str] | None:
+    cls = REGISTRY.get(raw.get("module")) if isinstance(raw, dict) else None
+    if failed is None or cls is None:
+        return None
+    return failed | cls.writes_of_raw(raw)
+
+
+def insert_builtins(calls: dict[str, Any], e: int) -> None:
+    """Put the built-in modules where they declare they run (`builtin_at`): e.g. the
+    particle defaults first in particle_spawn, a finite guard last in each stack and
+    first at the end of the frame. Those that go first are placed before those that go
+    last, so a last one covers them too."""
+    sim = [c.module for stage in calls["simulation_stages"] for c in stage]
+    written = {a for key in ("particle_spawn", "particle_update") for c in calls[key]
+               for a in c.module.write_set()} | {a for m in sim for a in m.write_set()}
+    builtins = sorted((n, c) for n, c in REGISTRY.items() if c.builtin)
+    for stage in ("particle_spawn", "particle_update", "end_of_frame"):
+        loc = ("emitters", e) + ((stage,) if stage != "end_of_frame" else ())
+        for where in ("first", "last"):
+            covered = sim if stage == "end_of_frame" else [c.module for c in calls[stage]]
+            placed = []
+            for name, cls in builtins:
+                if (stage, where) in cls.builtin_at:
+                    inputs = cls.builtin_inputs(stage, covered, written)
+                    if inputs is not None:
+                        module = cls(cls.Inputs(**inputs), f"{format_path(loc)}.<{name}>")
+                        placed.append(Call(module, loc, stage, stream_id("", stage, name, 0)))
+            calls[stage] = placed + calls[stage] if where == "first" else calls[stage] + placed

@@ -22,6 +22,7 @@ PARTICLE_SPAWN = "particle_spawn"
 PARTICLE_UPDATE = "particle_update"
 SIMULATION_STAGE = "simulation_stage"
 PARTICLE_STAGES = frozenset({PARTICLE_SPAWN, PARTICLE_UPDATE, SIMULATION_STAGE})
+END_OF_FRAME = "end_of_frame"  # the built-ins' last stage: removals, then compaction
 
 
 @dataclass(frozen=True)
@@ -58,9 +59,15 @@ ATTRIBUTES: dict[str, Attribute] = dict([
     _a("Particles.MeshOrientation", VEC4, (0.0, 0.0, 0.0, 1.0), "quaternion [x, y, z, w]"),
 ])
 
-# Written by the runtime itself, readable by every module.
-INTRINSIC = {"Particles.UniqueID"}
 ENGINE = {"Engine.DeltaTime": FLOAT, "Engine.Time": FLOAT}
+
+
+def default_of(name: str, kind: str) -> Any:
+    """A new particle's value of attribute `name`: the table's default, else zero."""
+    a = ATTRIBUTES.get(name)
+    if a is not None:
+        return a.default
+    return {FLOAT: 0.0, INT: 0, BOOL: False, VEC3: (0.0,) * 3, VEC4: (0.0,) * 4}[kind]
 
 
 class ModuleInputs(BaseModel):
@@ -99,12 +106,14 @@ class Stat:
 
     `reduce` says how the calls of an emitter combine ("sum" or "max"); `loss` (a
     sentence) marks a counter of something lost: warned once in the log when non-zero.
+    `reset`: "module" (the module zeroes it, e.g. once per iteration) or "frame".
     """
 
     dtype: str = INT  # "int" or "float"
     reduce: str = "sum"
     doc: str = ""
     loss: str | None = None
+    reset: str = "module"  # "frame": the runtime zeroes it before each frame (it accumulates)
 
 
 REGISTRY: dict[str, type["Module"]] = {}
@@ -131,6 +140,12 @@ class Module:
     stats: ClassVar[dict[str, Stat]] = {}
     summary: ClassVar[str] = ""
     source: ClassVar[str] = "built-in"
+    # Inserted by takifx itself (never written in a graph), shown in explain and the viewer.
+    builtin: ClassVar[bool] = False
+    # May use every attribute of the emitter (built-ins acting on all of them).
+    sees_every_attribute: ClassVar[bool] = False
+    # A built-in's places: (stage, "first" or "last") — END_OF_FRAME included.
+    builtin_at: ClassVar[tuple[tuple[str, str], ...]] = ()
 
     def __init_subclass__(cls, **kw: Any) -> None:
         super().__init_subclass__(**kw)
@@ -186,6 +201,12 @@ class Module:
                 out.append(((name,), field_kind(model, name), rng, value))
         return out
 
+    @classmethod
+    def writes_of_raw(cls, raw: dict) -> set[str]:
+        """What a call would write, from its JSON alone (for a call whose inputs failed:
+        the rest of the graph is still checked without false alarms)."""
+        return set(cls.writes)
+
     def __init__(self, inputs: ModuleInputs, path: str):
         self.inputs = inputs
         self.path = path
@@ -214,13 +235,32 @@ class Module:
                 out.append(((name,), kind, value))
         return out
 
-    def grids(self) -> dict[str, str]:
-        """input name -> data interface name, for inputs that name a grid."""
+    def params(self) -> list[tuple[str, list[float]]]:
+        """Every number the module keeps in the emitter's parameter field, as (slot path,
+        values): its inputs' (InputKind.params) plus any it adds with `ctx.param` itself
+        (override to add those). The parameter layout pass is made of these."""
+        out = []
+        for loc, _kind, dyn in self.input_refs():
+            out += dyn.params(self.path + "".join(f".{x}" for x in loc))
+        return out
+
+    def interfaces(self) -> dict[str, str]:
+        """input name -> data interface name, for inputs that name one (a grid)."""
         return {}
 
     def populates(self) -> set[str]:
         """The data interfaces (grids) this call fills; readers must run in a later stage."""
         return set()
+
+    # A built-in is inserted only where the emitter writes all of these.
+    builtin_needs: ClassVar[frozenset[str]] = frozenset()
+
+    @classmethod
+    def builtin_inputs(cls, stage: str, covered: list["Module"], written: set[str]) -> dict | None:
+        """A built-in's inputs at `stage`, or None where it is not needed. `covered` are the
+        modules it follows (its stage's; for END_OF_FRAME, the simulation stages'),
+        `written` every attribute the emitter's modules write."""
+        return {} if cls.builtin_needs <= written else None
 
     def build(self, ctx: Any) -> Piece:
         raise NotImplementedError

@@ -1,7 +1,7 @@
 """The registries of modules and input kinds, and the plugins that add to them.
 
 Built-ins register when their file is imported. Third-party ones come from entry points
-in the groups `takifx.inputs` and `takifx.modules` (value `package.module:ClassName`),
+in the groups of GROUPS (value `package.module:ClassName`),
 loaded once, after the built-ins. A plugin that fails to import, or whose name is
 taken, is reported in `PLUGIN_PROBLEMS` (with its distribution) and changes nothing.
 """
@@ -14,7 +14,7 @@ from contextvars import ContextVar
 from importlib.metadata import entry_points
 from typing import Iterable, Iterator
 
-GROUPS = ("takifx.inputs", "takifx.modules")
+GROUPS = ("takifx.inputs", "takifx.renderers", "takifx.data_interfaces", "takifx.modules")
 BUILTIN = "built-in"
 
 _loading: ContextVar[str] = ContextVar("takifx_loading", default=BUILTIN)

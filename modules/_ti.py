@@ -50,6 +50,23 @@ class func:
         return self._get().func
 
 
+def constant(kind: str, value: Any) -> Callable:
+    """A ti.func(i) returning a compile-time constant of `kind` (defaults, absent reads)."""
+    if kind in ("vec3", "vec4"):
+        vals = tuple(float(x) for x in value)
+
+        @ti.func
+        def vec(i):
+            return ti.Vector(vals, dt=ti.f32)
+        return vec
+    v = int(value) if kind in ("int", "bool") else float(value)
+
+    @ti.func
+    def scalar(i):
+        return v
+    return scalar
+
+
 _EXP = 0x7F800000
 
 

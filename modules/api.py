@@ -31,6 +31,7 @@ from ._base import (
     ATTRIBUTES,
     BOOL,
     EMITTER_UPDATE,
+    END_OF_FRAME,
     ENGINE,
     FLOAT,
     INT,
@@ -49,10 +50,12 @@ from ._base import (
     ModuleInputs,
     Piece,
     Stat,
+    default_of,
 )
 from ._registry import PLUGIN_PROBLEMS, did_you_mean
 from ._rng import draw_id, np_uniform, stream_id, uniform
-from ._ti import func, nonfinite, nonfinite_vec, ti
+from ._ti import constant, func, nonfinite, nonfinite_vec, ti
+from .data_interfaces import DATA_INTERFACES, DataInterface
 from .inputs import (
     INPUT_KINDS,
     KIND_WORDS,
@@ -70,12 +73,14 @@ from .inputs import (
     field_range,
     flat,
     literal,
+    param_reader,
     parse,
     shape_of,
     vec_from,
 )
 from .inputs.lit import Lit
 from .inputs.user import UserRef
+from .renderers import RENDERERS, Renderer, RenderOut, attribute_or
 
 ReadFunc = Callable[[Any], Any]
 """A ti.func(i) -> the value for particle i."""
@@ -121,8 +126,20 @@ class ModuleContext(Protocol):
     def stat(self, name: str, dtype: Any = None) -> Any:
         """The 0-d field of declared stat `name` (the runtime reports it each frame)."""
 
+    def interface(self, name: str) -> Any:
+        """The runtime storage of data interface `name`, which `interfaces()` names."""
+
     def grid(self, name: str) -> Any:
-        """The data interface (a neighbour grid) named by the module's input."""
+        """Alias of `interface`, for the neighbour-grid modules."""
+
+    attributes: dict[str, str]
+    """the emitter's attributes: name -> kind"""
+
+    def kill(self, i: Any) -> None:
+        """ti.func: remove particle i at the end of the frame (survivors keep their order)."""
+
+    def newborn_id(self, i: Any) -> Any:
+        """ti.func (particle_spawn): the UniqueID the newborn in slot i gets."""
 
     def next_draw(self) -> int:
         """The module's next own random draw number (0, 1, ...)."""
@@ -145,12 +162,14 @@ class HostContext(Protocol):
 
 
 __all__ = [
-    "ATTRIBUTES", "BOOL", "EMITTER_UPDATE", "ENGINE", "FLOAT", "INPUT_KINDS", "INT", "KINDS",
-    "KIND_WORDS", "PARTICLE_SPAWN", "PARTICLE_STAGES", "PARTICLE_UPDATE", "PLUGIN_PROBLEMS",
-    "REGISTRY", "SIMULATION_STAGE", "VEC3", "VEC4", "WIDTH", "Attribute", "Block", "Bool",
-    "Float", "Helper", "HostContext", "InputKind", "Int", "Lit", "Module", "ModuleContext",
-    "ModuleInputs", "ParamBlock", "Piece", "Range", "ReadFunc", "Stat", "UserRef", "Vec3",
-    "Vec4", "did_you_mean", "draw_id", "fail", "field_kind", "field_range", "flat", "func",
-    "literal", "nonfinite", "nonfinite_vec", "np_uniform", "parse", "shape_of", "stream_id",
-    "ti", "uniform", "vec_from",
+    "ATTRIBUTES", "Attribute", "BOOL", "Block", "Bool", "DATA_INTERFACES", "DataInterface",
+    "EMITTER_UPDATE", "END_OF_FRAME", "ENGINE", "FLOAT", "Float", "Helper", "HostContext",
+    "INPUT_KINDS", "INT", "InputKind", "Int", "KINDS", "KIND_WORDS", "Lit", "Module",
+    "ModuleContext", "ModuleInputs", "PARTICLE_SPAWN", "PARTICLE_STAGES", "PARTICLE_UPDATE",
+    "PLUGIN_PROBLEMS", "ParamBlock", "Piece", "REGISTRY", "RENDERERS", "Range", "ReadFunc",
+    "RenderOut", "Renderer", "SIMULATION_STAGE", "Stat", "UserRef", "VEC3", "VEC4", "Vec3",
+    "Vec4", "WIDTH", "attribute_or", "constant", "default_of", "did_you_mean", "draw_id",
+    "fail", "field_kind", "field_range", "flat", "func", "literal", "nonfinite",
+    "nonfinite_vec", "np_uniform", "param_reader", "parse", "shape_of", "stream_id", "ti",
+    "uniform", "vec_from",
 ]

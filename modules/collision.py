@@ -59,13 +59,23 @@ class Collision(Module):
         kinetic_friction: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """Coulomb kinetic coefficient"""
 
+    def planes(self) -> list[list[float]]:
+        """Unit normal and point of each plane: 6 numbers each."""
+        out = []
+        for pl in self.inputs.planes:
+            norm = sum(x * x for x in pl.normal) ** 0.5 or 1.0
+            out.append([x / norm for x in pl.normal] + list(pl.point))
+        return out
+
+    def params(self):
+        return super().params() + [(f"{self.path}.planes[{k}]", v)
+                                   for k, v in enumerate(self.planes())]
+
     def build(self, ctx) -> Piece:
         e, mus, muk = (ctx.input(n) for n in ("restitution", "static_friction", "kinetic_friction"))
         planes = []
-        for k, pl in enumerate(self.inputs.planes):
-            norm = sum(x * x for x in pl.normal) ** 0.5 or 1.0
-            base = ctx.param([x / norm for x in pl.normal] + list(pl.point),
-                             f"{self.path}.planes[{k}]")
+        for k, values in enumerate(self.planes()):
+            base = ctx.param(values, f"{self.path}.planes[{k}]")
             planes.append((vec_from(ctx.params, base, 3), vec_from(ctx.params, base + 3, 3)))
         P, V = ctx.attr("Particles.Position"), ctx.attr("Particles.Velocity")
         radius, dt = ctx.reader("Particles.CollisionRadius"), ctx.reader("Engine.DeltaTime")

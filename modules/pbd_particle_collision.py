@@ -83,7 +83,7 @@ class PbdParticleCollision(Module):
         stack_mass_scaling: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """k in exp(-k * height), 1/cm (0: off)"""
 
-    def grids(self) -> dict[str, str]:
+    def interfaces(self) -> dict[str, str]:
         return {"grid": self.inputs.grid}
 
     def build(self, ctx) -> Piece:

@@ -20,7 +20,7 @@ class PopulateNeighborGrid(Module):
         grid: str
         """name of a neighbor_grid_3d in the emitter's data_interfaces"""
 
-    def grids(self) -> dict[str, str]:
+    def interfaces(self) -> dict[str, str]:
         return {"grid": self.inputs.grid}
 
     def populates(self) -> set[str]:

@@ -82,6 +82,11 @@ class SetParameters(Module):
         inputs.values = parsed
         return inputs, []
 
+    @classmethod
+    def writes_of_raw(cls, raw: dict) -> set[str]:
+        values = raw.get("values")
+        return set(values) if isinstance(values, dict) else set()
+
     def read_set(self) -> dict[str, str]:
         return {}
 

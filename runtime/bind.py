@@ -25,45 +25,18 @@ from takifx.modules.api import (
     WIDTH,
     ParamBlock,
     Piece,
+    constant,
     draw_id,
     field_kind,
-    nonfinite,
-    nonfinite_vec,
+    param_reader,
     uniform,
-    vec_from,
 )
-
-from .grid import NeighborGrid3D
 
 
 def new_field(kind: str, n: int):
     if kind in (VEC3, VEC4):
         return ti.Vector.field(WIDTH[kind], ti.f32, n)
     return ti.field(ti.i32 if kind in (INT, BOOL) else ti.f32, n)
-
-
-def default_of(name: str, kind: str) -> Any:
-    a = ATTRIBUTES.get(name)
-    if a is not None:
-        return a.default
-    return {FLOAT: 0.0, INT: 0, BOOL: False, VEC3: (0.0,) * 3, VEC4: (0.0,) * 4}[kind]
-
-
-def constant(kind: str, value: Any) -> Callable:
-    """A ti.func(i) returning a compile-time constant (absent optional attributes)."""
-    if kind in (VEC3, VEC4):
-        vals = tuple(float(x) for x in value)
-
-        @ti.func
-        def vec(i):
-            return ti.Vector(vals, dt=ti.f32)
-        return vec
-    v = int(value) if kind in (INT, BOOL) else float(value)
-
-    @ti.func
-    def scalar(i):
-        return v
-    return scalar
 
 
 class SystemFields:
@@ -111,6 +84,8 @@ class BindContext:
         self._draw = 0
         m = call.module
         self._declared = {"Particles.UniqueID", *m.read_set(), *m.optional_reads, *m.write_set()}
+        if m.sees_every_attribute:
+            self._declared |= set(em.kinds)
         for _, kind, dyn in m.input_refs():
             self._declared |= dyn.reads(kind, em.kind_of)[0]
 
@@ -135,7 +110,14 @@ class BindContext:
         return self.em.params
 
     def param(self, values: list[float], path: str) -> int:
-        return self.params.add(values, path)
+        """The base index of slot `path` of the parameter layout (Module.params)."""
+        slot = self.params.slots.get(path)
+        if slot is None or slot[1] != len(values):
+            m = type(self.call.module)
+            raise ModuleError(f"{inspect.getsourcefile(m) or m.__module__}: module {m.name!r} "
+                              f"asks for parameter {path!r} ({len(values)} values), which its "
+                              "params() does not declare so (declare every number it keeps)")
+        return slot[0]
 
     def attr(self, name: str):
         if name not in self._declared:
@@ -145,8 +127,37 @@ class BindContext:
     def has(self, name: str) -> bool:
         return name in self.em.fields
 
-    def grid(self, name: str):
-        return self.em.grids[name]
+    @property
+    def attributes(self) -> dict[str, str]:
+        return dict(self.em.kinds)
+
+    @property
+    def kill(self) -> Callable:
+        dead = self.em.dead
+
+        @ti.func
+        def kill(i):
+            dead[i] = 1
+        return kill
+
+    @property
+    def newborn_id(self) -> Callable:
+        base = self.em.id_base
+
+        @ti.func
+        def newborn_id(i):
+            return base[None] + i
+        return newborn_id
+
+    def interface(self, name: str):
+        """The runtime storage of data interface `name` (declared by `interfaces()`)."""
+        if name not in self.call.module.interfaces().values():
+            m = type(self.call.module)
+            raise ModuleError(f"{inspect.getsourcefile(m) or m.__module__}: module {m.name!r} "
+                              f"uses data interface {name!r} that no input of its interfaces() names")
+        return self.em.interfaces[name]
+
+    grid = interface  # the neighbour-grid modules read better with it
 
     def stat(self, name: str, dtype: Any = None) -> Any:
         decl = self.call.module.stats.get(name)
@@ -204,37 +215,6 @@ def _as_i32(v: int) -> int:
     return v - (1 << 32) if v >= 1 << 31 else v
 
 
-class LayoutContext(BindContext):
-    """Re-runs a module's build against a running emitter to learn its parameter layout
-    and values, allocating nothing (the ti.funcs it makes are never compiled)."""
-
-    def __init__(self, em: "ParticleFields", call, stage: str, block: ParamBlock):
-        super().__init__(em, call, stage)
-        self._block = block
-
-    @property
-    def params(self) -> ParamBlock:
-        return self._block
-
-    def stat(self, name: str, dtype: Any = None) -> Any:
-        return None
-
-    def scratch(self, kind: str) -> Any:
-        return None
-
-    def scalar(self, dtype) -> Any:
-        return None
-
-
-def param_layout(plan: EmitterPlan, em: "ParticleFields") -> ParamBlock:
-    """The ParamBlock that binding `plan` would fill, computed against fields `em`."""
-    block = ParamBlock()
-    for k in plan.kernels:
-        for call in k.calls:
-            call.module.build(LayoutContext(em, call, k.stage, block))
-    return block
-
-
 def stat_keys(k: KernelPlan) -> list[str]:
     """A name per call of a kernel for its stats: '<stage label>/<module>' (#n if repeated)."""
     names = [c.module.name for c in k.calls]
@@ -251,12 +231,14 @@ class ParticleFields:
         self.kinds = dict(plan.attributes)
         self.fields = {n: new_field(k, self.capacity) for n, k in self.kinds.items()}
         self.dead = ti.field(ti.i32, self.capacity)
-        self.nan_count = ti.field(ti.i32, ())
+        self.id_base = ti.field(ti.i32, ())
         self.alive_after = ti.field(ti.i32, ())
         self.iteration = ti.field(ti.i32, ())
         self.params = ParamBlock()
+        for path, values in plan.params:  # the layout pass's; ctx.param looks slots up
+            self.params.add(list(values), path)
         self.stat_fields: dict[str, tuple[str, Any, Any]] = {}  # key -> (name, Stat, field)
-        self.grids = {name: NeighborGrid3D(name, spec, self.capacity)
+        self.interfaces = {name: spec.create(name, self.capacity)
                       for name, spec in plan.spec.data_interfaces.items()}
 
     def kind_of(self, name: str) -> str | None:
@@ -275,18 +257,8 @@ class ParticleFields:
                 return ef[k]
             return engine
         if name.startswith("User."):
-            base, n = self.system.user.slots[name]
-            get = vec_from(self.system.user, base, n)
-            if self.system.user_kinds[name] == BOOL:
-                @ti.func
-                def user_b(i):
-                    return get() != 0.0
-                return user_b
-
-            @ti.func
-            def user(i):
-                return get()
-            return user
+            base, _ = self.system.user.slots[name]
+            return param_reader(self.system.user, base, self.system.user_kinds[name])
         f = self.fields.get(name)
         if f is None:  # an optional read nobody writes: its default
             a = ATTRIBUTES[name]
@@ -304,94 +276,22 @@ class ParticleFields:
 
 
 def _pieces_for(k: KernelPlan, em: ParticleFields) -> list[Piece]:
-    pieces = []
-    if k.stage == "particle_spawn":
-        pieces.append(_newborn_piece(em))
-    if k.stage == "particle_update" and em.plan.has_age:
-        pieces.append(_age_piece(em))
-    for call, key in zip(k.calls, stat_keys(k)):
-        pieces.append(call.module.build(BindContext(em, call, k.stage, key)))
-    if k.stage in ("particle_spawn", "particle_update"):
-        # Check what this stage wrote (simulation stages: at the end of the frame), so that
-        # every attribute is checked once after it changes, before a neighbour reads it.
-        written = written_by([k])
-        if k.stage == "particle_update" and em.plan.has_age:
-            written |= {"Particles.Age", "Particles.NormalizedAge"}
-        pieces.append(_nan_piece(em, written))
-    return pieces
-
-
-def _newborn_piece(em: ParticleFields) -> Piece:
-    """Every attribute of a newborn at its default; UniqueID from id0 (in `body` via lo)."""
-    sets = [(em.fields[n], constant(k, default_of(n, k))) for n, k in em.kinds.items()
-            if n != "Particles.UniqueID"]
-    return Piece(body=_setter(sets))
-
-
-def _setter(sets):
-    @ti.func
-    def body(i):
-        for s in ti.static(range(len(sets))):
-            sets[s][0][i] = sets[s][1](i)
-    return body
-
-
-def _age_piece(em: ParticleFields) -> Piece:
-    """Niagara's Particle State: Age += dt, NormalizedAge = Age / Lifetime."""
-    A, L, N = (em.fields[n] for n in ("Particles.Age", "Particles.Lifetime",
-                                       "Particles.NormalizedAge"))
-    ef = em.system.engine_f
-
-    @ti.func
-    def body(i):
-        A[i] += ef[1]
-        N[i] = A[i] / ti.max(L[i], 1e-30)
-    return Piece(body)
-
-
-def written_by(kernels) -> set[str]:
-    """The attributes the modules of `kernels` write."""
-    return {a for k in kernels for c in k.calls for a in c.module.write_set()}
-
-
-def _finite_check(em: ParticleFields, names: set[str]) -> Callable:
-    """ti.func(i): is any float attribute of `names` of particle i NaN or inf?"""
-    vecs = [em.fields[n] for n, k in em.kinds.items() if k in (VEC3, VEC4) and n in names]
-    scalars = [em.fields[n] for n, k in em.kinds.items() if k == FLOAT and n in names]
-
-    @ti.func
-    def bad(i):
-        b = False
-        for s in ti.static(range(len(vecs))):
-            b = b | nonfinite_vec(vecs[s][i])
-        for s in ti.static(range(len(scalars))):
-            b = b | nonfinite(scalars[s][i])
-        return b
-    return bad
-
-
-def _nan_piece(em: ParticleFields, names) -> Piece:
-    """A particle with a non-finite attribute of `names` is killed and counted."""
-    bad, dead, nan = _finite_check(em, names), em.dead, em.nan_count
-
-    @ti.func
-    def body(i):
-        if bad(i):
-            dead[i] = 1
-            ti.atomic_add(nan[None], 1)
-    return Piece(body)
+    return [call.module.build(BindContext(em, call, k.stage, key))
+            for call, key in zip(k.calls, stat_keys(k))]
 
 
 def make_stage_kernel(name: str, pieces: list[Piece], em: ParticleFields, spawn: bool):
     pre = [b for p in pieces for b in p.pre]
     post = [b for p in pieces for b in p.post]
     bodies = [p.body for p in pieces if p.body is not None]
-    dead, uid, iteration = em.dead, em.fields["Particles.UniqueID"], em.iteration
+    dead, id_base, iteration = em.dead, em.id_base, em.iteration
     orders = [p.order for p in pieces if p.order is not None]
     order, ordered = (orders[0], True) if orders else (None, False)
 
     def stage(lo: ti.i32, hi: ti.i32, id0: ti.i32, it: ti.i32):
         iteration[None] = it
+        if ti.static(spawn):
+            id_base[None] = id0 - lo  # the newborn in slot i gets UniqueID id_base + i
         for b in ti.static(pre):
             if ti.static(b.extent == "particles"):
                 for i in range(lo, hi):
@@ -406,7 +306,6 @@ def make_stage_kernel(name: str, pieces: list[Piece], em: ParticleFields, spawn:
                     i = order[k]
                 if ti.static(spawn):
                     dead[i] = 0
-                    uid[i] = id0 + i - lo
                 if dead[i] == 0:
                     for f in ti.static(bodies):
                         f(i)
@@ -422,28 +321,16 @@ def make_stage_kernel(name: str, pieces: list[Piece], em: ParticleFields, spawn:
     return ti.kernel(stage)
 
 
-def make_end_of_frame(em: ParticleFields):
-    """(mark, compact): kill aged-out and non-finite particles; stable in-place compaction."""
-    dead, nan, out = em.dead, em.nan_count, em.alive_after
-    # the spawn and update kernels checked what they wrote; the simulation stages' writes
-    # are checked here
-    bad = _finite_check(em, written_by(k for k in em.plan.kernels
-                                       if k.stage == "simulation_stage"))
-    has_age = em.plan.has_age
-    A = em.fields.get("Particles.Age")
-    L = em.fields.get("Particles.Lifetime")
+def make_compaction(em: ParticleFields):
+    """(count_dead, compact): how many the stages removed; a stable in-place compaction
+    of the survivors (UniqueID order is kept)."""
+    dead, out = em.dead, em.alive_after
     fields = list(em.fields.values())
 
     @ti.kernel
-    def mark(n: ti.i32) -> ti.i32:
+    def count_dead(n: ti.i32) -> ti.i32:
         died = 0
         for i in range(n):
-            if dead[i] == 0 and bad(i):
-                dead[i] = 1
-                ti.atomic_add(nan[None], 1)
-            if ti.static(has_age):
-                if A[i] >= L[i]:
-                    dead[i] = 1
             died += dead[i]
         return died
 
@@ -461,7 +348,7 @@ def make_end_of_frame(em: ParticleFields):
         for i in range(n):
             dead[i] = 0
 
-    return mark, compact
+    return count_dead, compact
 
 
 class CompiledEmitter:
@@ -479,5 +366,5 @@ class CompiledEmitter:
         p.field = ti.field(ti.f32, max(1, len(p.values)))
         if p.values:
             p.field.from_numpy(_f32(p.values))
-        self.mark, self.compact = make_end_of_frame(self.f)
+        self.count_dead, self.compact = make_compaction(self.f)
 

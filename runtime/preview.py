@@ -45,8 +45,8 @@ def watch(paths: "Callable[[], set[Path]]", events: "queue.Queue[tuple[float, Pa
 def referenced_files(plan) -> set[Path]:
     """Files a plan's renderers read (meshes), resolved against the graph's folder."""
     base = Path(plan.source).resolve().parent if plan.source else Path.cwd()
-    return {(base / r.mesh).resolve() for em in plan.emitters for r in em.spec.renderers
-            if r.type == "mesh"}
+    return {(base / rel).resolve() for em in plan.emitters for r in em.spec.renderers
+            for _, rel in r.files()}
 
 
 class Live:

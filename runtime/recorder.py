@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from takifx.graph.model import SphereRenderer
+from takifx.modules.api import RENDERERS, RenderOut
 
 from .web import WebViewer
 
@@ -50,7 +50,8 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]]]:
             for n, call in enumerate(calls):
                 node = f"{em.name}/{label}/{n}"
                 ids.append(node)
-                labels.append(f"{em.name}: {call.module.name}\n[{label}]")
+                builtin = " (built-in)" if call.module.builtin else ""
+                labels.append(f"{em.name}: {call.module.name}{builtin}\n[{label}]")
                 if prev is not None:
                     edges.append((prev, node))
                 prev = node
@@ -91,32 +92,13 @@ def blueprint(plan):
 
 def needed_attributes(em) -> set[str]:
     """The attributes an emitter's renderers read (read back from the device per frame)."""
-    names = {"Particles.Position"}
-    if not em.spec.renderers:
-        names.add("Particles.CollisionRadius")  # the default spheres
-    for r in em.spec.renderers:
-        names |= {getattr(r, key) for key in r.ATTRS if isinstance(getattr(r, key), str)}
-        if r.type == "ribbon":
-            names |= {"Particles.Age", "Particles.UniqueID"}  # age order
-    return names
+    return set().union(*(r.attributes() for r in renderers_of(em)))
 
 
-def attribute_or(p: dict, value, n: int, width: int = 1, default=1.0) -> np.ndarray:
-    """A renderer input: the named attribute, else the literal (or `default` when the
-    named attribute is absent), broadcast to n particles."""
-    if isinstance(value, str):
-        key = value.removeprefix("Particles.")
-        if key in p:
-            return p[key]
-        value = default
-    return np.broadcast_to(np.asarray(value, np.float32), (n, width) if width > 1 else (n,))
-
-
-def point_radii(r, p: dict, n: int) -> np.ndarray:
-    """Radii of a sphere (radius) or sprite (size / 2) renderer."""
-    if r.type == "sphere":
-        return attribute_or(p, r.radius, n)
-    return 0.5 * attribute_or(p, r.size, n, default=10.0)
+def renderers_of(em) -> list:
+    """An emitter's renderers; none: spheres of its CollisionRadius, so that an emitter
+    is never invisible by accident."""
+    return list(em.spec.renderers) or [RENDERERS["sphere"](type="sphere")]
 
 
 class Recorder:
@@ -154,9 +136,12 @@ class Recorder:
         for em in sim.plan.emitters:
             name = em.name
             p = sim.particles(name, needed_attributes(em))  # renderers may change live
-            # no renderer: default spheres, so an emitter is never invisible by accident
-            for k, r in enumerate(em.spec.renderers or [SphereRenderer(type="sphere")]):
-                self._render(f"{self.root}/{name}", k, r, p)
+            n = len(p["Position"])
+            for k, r in enumerate(renderers_of(em)):
+                key = r.color.removeprefix("Particles.")
+                colors = pack_colors(p[key]) if key in p else np.full(n, 0xFFFFFFFF, np.uint32)
+                r.log(RenderOut(rr, rec, f"{self.root}/{name}", f"_{k}" if k else "", p, n,
+                                colors, self._file, self._first))
             s = sim.stats(name)
             for key, v in s.items():  # the runtime's counters, then modules' ("<stage>/<module>/<stat>")
                 if key != "ms":
@@ -169,40 +154,12 @@ class Recorder:
             rec.log(f"{self.root}/log", rr.TextLog(msg, level="WARN"))
         self._sent_messages = len(sim.messages)
 
-    def _render(self, base: str, k: int, r, p: dict) -> None:
-        """One renderer of an emitter: the archetype its `type` promises."""
-        rec, n = self.rec, len(p["Position"])
-        suffix = f"_{k}" if k else ""
-
-        def attr(value, width=1, default=1.0):
-            return attribute_or(p, value, n, width, default)
-
-        key = r.color.removeprefix("Particles.")
-        colors = pack_colors(p[key]) if key in p else np.full(n, 0xFFFFFFFF, np.uint32)
-        if r.type in ("sphere", "sprite"):
-            radii = point_radii(r, p, n)
-            rec.log(f"{base}/particles{suffix}", rr.Points3D(p["Position"], radii=radii,
-                                                             colors=colors))
-        elif r.type == "mesh":
-            path = f"{base}/mesh{suffix}"
-            if path not in self._meshes:
-                self._meshes.add(path)
-                rec.log(path, rr.Asset3D(path=self._file(r.mesh)), static=True)
-            quats = attr(r.orientation, 4, (0.0, 0.0, 0.0, 1.0))
-            rec.log(path, rr.InstancePoses3D(translations=p["Position"],
-                                             scales=attr(r.scale, 3), quaternions=quats))
-        elif r.type == "ribbon":
-            ids = attr(r.ribbon_id, default=0).astype(np.int64)
-            age = p.get("Age", -p["UniqueID"].astype(np.float32))
-            strips, strip_colors = [], []
-            for rid in np.unique(ids):
-                sel = np.flatnonzero(ids == rid)
-                sel = sel[np.argsort(-age[sel], kind="stable")]  # oldest first
-                if len(sel) >= 2:
-                    strips.append(p["Position"][sel])
-                    strip_colors.append(colors[sel[-1]])
-            rec.log(f"{base}/ribbons{suffix}",
-                    rr.LineStrips3D(strips, radii=0.5 * r.width, colors=strip_colors))
+    def _first(self, entity: str) -> bool:
+        """True the first time (since refresh_assets) a renderer asks about `entity`."""
+        if entity in self._meshes:
+            return False
+        self._meshes.add(entity)
+        return True
 
     def refresh_assets(self) -> None:
         """Send mesh files again on the next frame (one changed on disk)."""

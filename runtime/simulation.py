@@ -3,8 +3,8 @@
 One frame (DESIGN "Stage order"): engine values; per emitter: spawn scripts decide the
 newborn count (clipped to capacity, the rest counted as spawn_dropped), the spawn
 kernel runs on the newborn range, particle_update on all, each simulation stage its
-`iterations` times, then the end of frame kills aged-out and non-finite particles and
-compacts the rest in UniqueID order.
+`iterations` times, then the end-of-frame kernel (built-ins: finite guard, lifetime
+kill) marks what goes and a stable compaction keeps the rest in UniqueID order.
 """
 
 from __future__ import annotations
@@ -19,18 +19,15 @@ import numpy as np
 
 from takifx.graph import Plan, compile_data, compile_file
 from takifx.graph.load import Locator
-from takifx.modules.api import BOOL, INT, WIDTH
+from takifx.modules.api import BOOL, INT, WIDTH, default_of
 
 from . import backend
-from .bind import CompiledEmitter, SystemFields, default_of, param_layout
+from .bind import CompiledEmitter, SystemFields
 
 log = logging.getLogger("takifx")
 
-LOSSES = {
+LOSSES = {  # the runtime's own; modules and data interfaces declare theirs (Stat.loss)
     "spawn_dropped": "spawns beyond capacity {capacity} were dropped",
-    "grid_out_of_grid": "particles outside the neighbour grid collide with nothing",
-    "grid_overflow": "grid cells over max_neighbors_per_cell left particles out",
-    "nan_count": "particles became NaN/inf and were killed",
 }
 
 
@@ -106,7 +103,7 @@ class Simulation:
         rebinds and restarts that emitter; a change of the user parameters' names or
         kinds, or of the emitter list, restarts them all. Returns what was done.
         """
-        from takifx.graph.plan import structure
+        from takifx.graph.plan import same_kernels
 
         t0 = time.perf_counter()
         old = self.plan
@@ -129,14 +126,13 @@ class Simulation:
         restarted = []
         for ep in plan.emitters:
             e = self._emitters[ep.name]
-            if structure(ep) == structure(e.b.plan):
-                block = param_layout(ep, e.b.f)
-                if block.slots == e.b.f.params.slots:
-                    if block.values:
-                        e.b.f.params.values = block.values
-                        e.b.f.params.field.from_numpy(np.asarray(block.values, np.float32))
-                    e.b.plan = ep
-                    continue
+            if same_kernels(ep, e.b.plan):  # the same code: only the numbers may differ
+                values = [v for _, vals in ep.params for v in vals]
+                if values:
+                    e.b.f.params.values = values
+                    e.b.f.params.field.from_numpy(np.asarray(values, np.float32))
+                e.b.plan = ep
+                continue
             b = CompiledEmitter(ep, self.system)
             self.builds += 1
             self._emitters[ep.name] = _EmitterRun(b, self.time)
@@ -179,8 +175,10 @@ class Simulation:
             want += int(whole)
         born = min(want, cap - e.n)
         dropped = want - born
-        b.f.nan_count[None] = 0
-        spawn, *steps = b.kernels
+        for _, decl, f in b.f.stat_fields.values():
+            if decl.reset == "frame":  # counters that accumulate over the frame's stages
+                f[None] = 0
+        spawn, *steps, end = b.kernels
         t0 = time.perf_counter()
         if born > 0:
             spawn[1](e.n, e.n + born, e.next_id, 0)
@@ -204,30 +202,34 @@ class Simulation:
         if n_sub > 1:  # the next emitter sees this frame's engine values again
             self.system.set_engine(self.time, self.dt, self.frame, self.seed & 0x7FFFFFFF)
         t0 = time.perf_counter()
-        died = int(b.mark(e.n)) if e.n else 0
+        died = 0
+        if e.n:
+            end[1](0, e.n, 0, 0)  # the end-of-frame built-ins mark what goes
+            died = int(b.count_dead(e.n))
         if died:
             b.compact(e.n)
             e.n = int(b.f.alive_after[None])
-        ms["end_of_frame"] = (time.perf_counter() - t0) * 1e3
+        ms[end[0].label] = (time.perf_counter() - t0) * 1e3
         s: dict[str, Any] = {"alive": e.n, "spawned": born, "died": died,
-                             "spawn_dropped": dropped, "nan_count": int(b.f.nan_count[None]),
-                             "grid_out_of_grid": 0, "grid_overflow": 0}
-        for g in b.f.grids.values():
-            for key, v in g.counters().items():
-                s[key] += v
-        # Module stats: per call ("<stage>/<module>/<stat>") and combined per name.
+                             "spawn_dropped": dropped}
+        # Data interfaces' and modules' stats: per source ("<grid>/<stat>",
+        # "<stage>/<module>/<stat>") and combined per name.
+        for gname, g in b.f.interfaces.items():
+            decls = type(b.plan.spec.data_interfaces[gname]).stats
+            for name, v in g.counters().items():
+                self._stat(s, f"{gname}/{name}", name, decls[name], v)
         for key, (name, decl, f) in b.f.stat_fields.items():
-            v = int(f[None]) if decl.dtype == INT else float(f[None])
-            s[key] = v
-            if name not in s:
-                s[name] = v
-            else:
-                s[name] = s[name] + v if decl.reduce == "sum" else max(s[name], v)
-            if decl.loss:
-                self._losses.setdefault(name, decl.loss)
+            self._stat(s, key, name, decl, int(f[None]) if decl.dtype == INT else float(f[None]))
         s["ms"] = ms
         e.frame_stats = s
         self._warn_losses(b.plan.name, s, cap)
+
+    def _stat(self, s: dict, key: str, name: str, decl, v) -> None:
+        """Report stat `name` of one source under `key`, and combined under `name`."""
+        s[key] = v
+        s[name] = v if name not in s else s[name] + v if decl.reduce == "sum" else max(s[name], v)
+        if decl.loss:
+            self._losses.setdefault(name, decl.loss)
 
     def _warn_losses(self, name: str, s: dict, capacity: int) -> None:
         for key, text in self._losses.items():
@@ -299,7 +301,7 @@ class Simulation:
     def grid_cells(self, name: str, grid: str) -> dict[str, np.ndarray]:
         """The cell lists of data interface `grid` as last populated: `cell` (per particle,
         -1 if none), `start`/`count` (per cell) and `sorted` (particle indices)."""
-        g = self._get(name).b.f.grids[grid]
+        g = self._get(name).b.f.interfaces[grid]
         n = self._get(name).n
         start = g.start.to_numpy()
         return {"cell": g.cell.to_numpy()[:n], "start": start[:-1], "count": g.count.to_numpy(),

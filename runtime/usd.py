@@ -54,11 +54,12 @@ class UsdBake:
 
 def radius_of(em, p: dict, n: int) -> np.ndarray:
     """Radii from the emitter's first sphere or sprite renderer (CollisionRadius, else 1 cm)."""
-    from .recorder import attribute_or, point_radii
+    from takifx.modules.api import attribute_or
 
     for r in em.spec.renderers:
-        if r.type in ("sphere", "sprite"):
-            return point_radii(r, p, n)
+        radii = r.radii(p, n)
+        if radii is not None:
+            return radii
     return attribute_or(p, "Particles.CollisionRadius", n)
 
 

@@ -69,10 +69,13 @@ class InputKind:
         """The parsed input from its JSON object (call `fail(msg)` on a problem)."""
         raise NotImplementedError
 
+    value_schema: ClassVar[dict] = {}  # the JSON Schema of the value under `key`
+
     @classmethod
     def schema(cls, kind: str) -> dict:
         """JSON Schema of this kind's object for an input of `kind`."""
-        return {"type": "object", "properties": {cls.key: {}}, "required": [cls.key]}
+        return {"type": "object", "properties": {cls.key: cls.value_schema}, "required": [cls.key],
+                "additionalProperties": False}
 
     @classmethod
     def arguments(cls) -> list[tuple[str, str, str]]:
@@ -91,6 +94,12 @@ class InputKind:
 
     def numbers(self) -> list[float]:
         """The literal numbers of the input, checked against the input's Range."""
+        return []
+
+    def params(self, path: str) -> list[tuple[str, list[float]]]:
+        """The numbers it keeps in the parameter field, as (slot path, values); `compile`
+        asks for each with `ctx.param(values, path)`. An edit that changes only these is
+        applied live, without a recompile."""
         return []
 
     # ---- code -----------------------------------------------------------------------
@@ -375,6 +384,22 @@ def vec_from(block: ParamBlock, base: int, n: int):
     def v():
         return ti.Vector([block.field[base + k] for k in ti.static(range(n))], dt=ti.f32)
     return v
+
+
+def param_reader(block: ParamBlock, base: int, kind: str) -> Callable:
+    """A ti.func(i) giving the value of `kind` stored at block.field[base:] (a bool is
+    stored as 0/1)."""
+    get = vec_from(block, base, WIDTH[kind])
+    if kind == BOOL:
+        @ti.func
+        def as_bool(i):
+            return get() != 0.0
+        return as_bool
+
+    @ti.func
+    def value(i):
+        return get()
+    return value
 
 
 def shape_of(v: Any) -> Any:

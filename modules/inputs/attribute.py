@@ -14,6 +14,7 @@ class AttrRef(InputKind):
     name: str
 
     key = "attribute"
+    value_schema = {"type": "string"}
     summary = "the value of a particle attribute"
 
     @classmethod
@@ -22,11 +23,6 @@ class AttrRef(InputKind):
         if not isinstance(val, str) or not val:
             fail("attribute takes a name")
         return cls(val)
-
-    @classmethod
-    def schema(cls, kind: str) -> dict:
-        return {"type": "object", "properties": {cls.key: {"type": "string"}},
-                "required": [cls.key], "additionalProperties": False}
 
     def reads(self, kind: str, kind_of, known=()) -> tuple[set[str], list[str]]:
         k = kind_of(self.name)

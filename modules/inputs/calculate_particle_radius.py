@@ -37,6 +37,9 @@ class CalculateParticleRadius(Helper):
     def normalize(cls, a) -> dict:
         return {"method": a.method, "mesh_dimensions": tuple(a.mesh_dimensions)}
 
+    def params(self, path):
+        return [(path + ".mesh_dimensions", list(self.args["mesh_dimensions"]))]
+
     def compile(self, kind, ctx, path):
         args = self.args
         base = ctx.param(list(args["mesh_dimensions"]), path + ".mesh_dimensions")

@@ -62,6 +62,10 @@ class Curve(InputKind):
     def numbers(self) -> list[float]:
         return [x for _, v in self.keys for x in flat(v)]
 
+    def params(self, path: str) -> list[tuple[str, list[float]]]:
+        return [(path + ".t", [t for t, _ in self.keys]),
+                (path + ".v", [x for _, v in self.keys for x in flat(v)])]
+
     def compile(self, kind: str, ctx: Any, path: str) -> Callable:
         n, w = len(self.keys), WIDTH[kind]
         times = ctx.param([t for t, _ in self.keys], path + ".t")

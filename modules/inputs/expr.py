@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from .. import _expr
-from .._base import FLOAT, INT
+from .._base import ATTRIBUTES, FLOAT, INT
 from .._ti import ti
 from . import InputKind, fail
 
@@ -19,6 +19,7 @@ class Expr(InputKind):
     tree: Any
 
     key = "expr"
+    value_schema = {"type": "string"}
     summary = "an expression of attributes, Engine.*, User.* (see the README)"
 
     @classmethod
@@ -31,24 +32,25 @@ class Expr(InputKind):
         except _expr.ExprError as e:
             fail(f"expr: {e}")
 
-    @classmethod
-    def schema(cls, kind: str) -> dict:
-        return {"type": "object", "properties": {cls.key: {"type": "string"}},
-                "required": [cls.key], "additionalProperties": False}
-
-    def _typed(self, kind_of, known=()) -> _expr.Compiled:
+    def _typed(self, kind_of, known=(), missing: set | None = None) -> _expr.Compiled:
         def resolve(name):
             k = kind_of(name)
+            if k is None and missing is not None and name in ATTRIBUTES:
+                missing.add(name)  # a table attribute nothing writes: the caller says so
+                return ATTRIBUTES[name].kind, None
             if k is None:
                 raise _expr.unknown_name(name, known)
             return k, None
         return _expr.compile_tree(self.tree, resolve, build=False)
 
     def reads(self, kind: str, kind_of, known=()) -> tuple[set[str], list[str]]:
+        missing: set[str] = set()
         try:
-            c = self._typed(kind_of, known)
+            c = self._typed(kind_of, known, missing)
         except _expr.ExprError as e:
-            return set(), [f"expr: {e}"]
+            return missing, [f"expr: {e}"]
+        if missing:
+            return c.names | missing, []
         if c.kind != kind and {c.kind, kind} != {INT, FLOAT}:
             return c.names, [f"expr gives a {c.kind}, this input needs a {kind}"]
         return c.names, []

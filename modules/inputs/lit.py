@@ -9,9 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from .._base import BOOL, WIDTH
-from .._ti import ti
-from . import KIND_WORDS, InputKind, fail, finite, flat, kinds_for, literal, show, vec_from
+from .._base import BOOL
+from . import KIND_WORDS, InputKind, fail, finite, flat, kinds_for, literal, param_reader, show
 
 
 @dataclass(frozen=True)
@@ -43,19 +42,11 @@ class Lit(InputKind):
     def numbers(self) -> list[float]:
         return [] if isinstance(self.value, bool) else flat(self.value)
 
-    def compile(self, kind: str, ctx: Any, path: str) -> Callable:
-        base = ctx.param(flat(self.value), path)
-        get = vec_from(ctx.params, base, WIDTH[kind])
-        if kind == BOOL:
-            @ti.func
-            def lit_b(i):
-                return get() != 0.0
-            return lit_b
+    def params(self, path: str) -> list[tuple[str, list[float]]]:
+        return [(path, flat(self.value))]
 
-        @ti.func
-        def lit(i):
-            return get()
-        return lit
+    def compile(self, kind: str, ctx: Any, path: str) -> Callable:
+        return param_reader(ctx.params, ctx.param(flat(self.value), path), kind)
 
     def host_value(self, user: dict[str, Any]) -> Any:
         return self.value

@@ -16,6 +16,7 @@ class RandomChance(InputKind):
 
     key = "random_chance"
     gives = frozenset({BOOL})
+    value_schema = {"type": "number", "minimum": 0, "maximum": 1}
     summary = "true with probability p, per particle"
 
     @classmethod
@@ -25,13 +26,11 @@ class RandomChance(InputKind):
             fail("random_chance takes a probability between 0 and 1")
         return cls(float(val))
 
-    @classmethod
-    def schema(cls, kind: str) -> dict:
-        return {"type": "object", "properties": {cls.key: {"type": "number", "minimum": 0,
-                "maximum": 1}}, "required": [cls.key], "additionalProperties": False}
-
     def kind_given(self, kind_of) -> str | None:
         return BOOL
+
+    def params(self, path: str) -> list[tuple[str, list[float]]]:
+        return [(path, [self.p])]
 
     def compile(self, kind: str, ctx: Any, path: str) -> Callable:
         p = vec_from(ctx.params, ctx.param([self.p], path), 1)

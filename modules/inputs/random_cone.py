@@ -43,6 +43,10 @@ class RandomCone(Helper):
         return {"axis": tuple(x / n for x in a.axis), "angle": float(a.angle),
                 "speed": tuple(map(float, speed))}
 
+    def params(self, path):
+        a = self.args
+        return [(path, [*a["axis"], a["angle"], *a["speed"]])]
+
     def compile(self, kind, ctx, path):
         args = self.args
         base = ctx.param([*args["axis"], args["angle"], *args["speed"]], path)

@@ -47,6 +47,9 @@ class RandomRange(InputKind):
     def numbers(self) -> list[float]:
         return flat(self.lo) + flat(self.hi)
 
+    def params(self, path: str) -> list[tuple[str, list[float]]]:
+        return [(path, flat(self.lo) + flat(self.hi))]
+
     def compile(self, kind: str, ctx: Any, path: str) -> Callable:
         n = WIDTH[kind]
         base = ctx.param(flat(self.lo) + flat(self.hi), path)

@@ -18,6 +18,7 @@ class UserRef(InputKind):
 
     key = "user"
     on_host = True
+    value_schema = {"type": "string"}
     summary = "a user parameter of the system"
 
     @classmethod
@@ -26,11 +27,6 @@ class UserRef(InputKind):
         if not isinstance(val, str) or not val:
             fail("user takes a name")
         return cls(val.removeprefix("User."))
-
-    @classmethod
-    def schema(cls, kind: str) -> dict:
-        return {"type": "object", "properties": {cls.key: {"type": "string"}},
-                "required": [cls.key], "additionalProperties": False}
 
     def reads(self, kind: str, kind_of, known=()) -> tuple[set[str], list[str]]:
         full = "User." + self.name

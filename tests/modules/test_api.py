@@ -244,8 +244,11 @@ def test_readme_module_table_matches_the_registry():
             break
         name, stages, inputs, _ = (c.strip() for c in line.strip("|").split("|"))
         rows[name] = (stages, re.findall(r"(?:^|, )([a-z_]+)", inputs))
-    builtin = {n: c for n, c in REGISTRY.items() if c.source == "built-in"}
+    builtin = {n: c for n, c in REGISTRY.items() if c.source == "built-in" and not c.builtin}
     assert set(rows) == set(builtin)
+    inserted = text[text.index("| built-in | where | what it does |"):].split("\n\n")[0]
+    assert {n for n, c in REGISTRY.items() if c.builtin} == set(
+        re.findall(r"^\| ([a-z_]+) \|", inserted, re.M)) - {"built"}
     for name, cls in builtin.items():
         stages, inputs = rows[name]
         want = "any particle stage" if len(cls.stages) == 3 else ", ".join(
@@ -260,3 +263,29 @@ def test_expr_inputs_in_json_schema_are_valid_json():
     from takifx.graph.schema import json_schema
 
     json.dumps(json_schema())
+
+
+def test_builtins_are_modules_in_the_plan():
+    from takifx.graph import describe
+
+    plan = compile_data(system({
+        "emitter_update": [{"module": "spawn_burst_instantaneous", "count": 3}],
+        "particle_spawn": [{"module": "initialize_particle", "lifetime": 0.05}],
+        "particle_update": [{"module": "add_velocity", "velocity": [1, 0, 0]}]}))
+    kernels = {k.stage: [c.module.name for c in k.calls] for k in plan.emitters[0].kernels}
+    assert kernels == {
+        "particle_spawn": ["particle_defaults", "initialize_particle", "finite_guard"],
+        "particle_update": ["particle_state", "add_velocity", "finite_guard"],
+        "end_of_frame": ["finite_guard", "lifetime_kill"]}
+    text = describe(plan)
+    assert "particle_state  (built-in)" in text and "[runtime]" not in text
+    sim = takifx.Simulation(plan)
+    sim.step(3)  # Age 1/60, 2/60, 3/60 >= 0.05: all three die at the end of frame 3
+    assert sim.stats("E")["died"] == 3 and sim.alive("E") == 0
+    # Without Age and Lifetime there is nothing to age or kill.
+    bare = compile_data(system({"particle_update": [{"module": "add_velocity"}]}))
+    names = [c.module.name for k in bare.emitters[0].kernels for c in k.calls]
+    assert "particle_state" not in names and "lifetime_kill" not in names
+    with pytest.raises(GraphError) as e:
+        compile_data(system({"particle_update": [{"module": "particle_state"}]}))
+    assert "particle_update[0].module: particle_state is a built-in that takifx inserts" in str(e.value)

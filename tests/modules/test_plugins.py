@@ -44,9 +44,12 @@ class Oscillate(Helper):
     summary = "a sine of Engine.Time"
     Args = Args
 
-    def compile(self, kind, ctx, path):
+    def params(self, path):
         a = self.args
-        base = ctx.param([a["amplitude"], a["frequency"], a["offset"]], path)
+        return [(path, [a["amplitude"], a["frequency"], a["offset"]])]
+
+    def compile(self, kind, ctx, path):
+        base = ctx.param(self.params(path)[0][1], path)
         amp, freq, off = (vec_from(ctx.params, base + k, 1) for k in range(3))
         t = ctx.reader("Engine.Time")
 
@@ -211,3 +214,113 @@ def test_undeclared_attribute_is_refused_naming_the_file(tmp_path, where):
     assert r.returncode != 0
     assert re.search(r"takifx_sloppy/wind_force\.py: module 'wind_force' uses Particles\.Mass "
                      rf"through ctx\.{where} but does not declare it", r.stderr), r.stderr[-2000:]
+
+
+ARROWS = '''
+"""Arrows (Rerun Arrows3D) from each particle along a vec3 attribute."""
+from typing import Literal
+
+from takifx.modules.api import Renderer
+
+
+class ArrowRenderer(Renderer):
+    type: Literal["arrows"]
+    vector: str = "Particles.Velocity"
+    """a vec3 attribute"""
+    scale: float = 0.1
+    """arrow length per unit of the vector"""
+    ATTRS = {**Renderer.ATTRS, "vector": ("vec3", None)}
+
+    def log(self, out):
+        out.rec.log(f"{out.base}/arrows{out.suffix}", out.rr.Arrows3D(
+            origins=out.p["Position"], vectors=self.scale * out.attr(self.vector, 3),
+            colors=out.colors))
+'''
+
+TALLY = '''
+"""A data interface that counts, and a module that counts particles into it."""
+from typing import Literal
+
+from takifx.modules.api import (INT, PARTICLE_UPDATE, Block, DataInterface, Module,
+                                ModuleInputs, Piece, Stat, ti)
+
+
+class Tally(DataInterface):
+    type: Literal["tally"]
+    stats = {"tallied": Stat(INT, "sum", "particles counted this frame")}
+
+    def create(self, name, capacity):
+        return TallyFields()
+
+
+class TallyFields:
+    def __init__(self):
+        self.count = ti.field(ti.i32, ())
+
+    def counters(self):
+        return {"tallied": int(self.count[None])}
+
+
+class CountParticles(Module):
+    name = "count_particles"
+    stages = frozenset({PARTICLE_UPDATE})
+    summary = "count the particles into a tally"
+
+    class Inputs(ModuleInputs):
+        tally: str
+
+    def interfaces(self):
+        return {"tally": self.inputs.tally}
+
+    def build(self, ctx):
+        t = ctx.interface(self.inputs.tally)
+
+        @ti.func
+        def reset(_):
+            t.count[None] = 0
+
+        @ti.func
+        def body(i):
+            ti.atomic_add(t.count[None], 1)
+        return Piece(body, pre=[Block(reset, 1)])
+'''
+
+
+def test_renderer_and_data_interface_from_a_distribution(tmp_path):
+    target = install(tmp_path, "takifx-extras", {"arrows.py": ARROWS, "tally.py": TALLY},
+                     {"takifx.renderers": {"arrows": "takifx_extras.arrows:ArrowRenderer"},
+                      "takifx.data_interfaces": {"tally": "takifx_extras.tally:Tally"},
+                      "takifx.modules": {"count_particles": "takifx_extras.tally:CountParticles"}})
+    g = json.loads(json.dumps(GRAPH))
+    em = g["emitters"][0]
+    em["particle_update"] = [{"module": "count_particles", "tally": "Count"},
+                             {"module": "solve_forces_and_velocity"}]
+    em["particle_spawn"].append({"module": "add_velocity", "velocity": [10, 0, 0]})
+    em["data_interfaces"] = {"Count": {"type": "tally"}}
+    em["renderers"] = [{"type": "arrows", "scale": 0.5}]
+    graph = tmp_path / "extras.json"
+    graph.write_text(json.dumps(g))
+    r = takifx(target, "run", str(graph), "--frames", "4", "--rrd", str(tmp_path / "x.rrd"),
+               cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "tallied=8" in r.stdout  # the data interface's stat, reported like any other
+    r = python(target, textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(ROOT / "tests")!r})
+        import numpy as np
+        from rrd import by_frame
+        v = by_frame({str(tmp_path / "x.rrd")!r}, "/windy/Leaves/arrows", "Arrows3D:vectors")
+        assert np.allclose(np.array(v[4]), [[5.0, 0.0, 0.0]] * 8, atol=1e-3), v
+        n = by_frame({str(tmp_path / "x.rrd")!r}, "/windy/stats/Leaves/Count/tallied",
+                     "Scalars:scalars")
+        assert n[4] == [8.0], n
+        """), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    bad = json.loads(json.dumps(g))
+    bad["emitters"][0]["renderers"] = [{"type": "arrows", "vector": "Particles.Mass"}]
+    bad["emitters"][0]["data_interfaces"] = {"Count": {"type": "taly"}}
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    r = takifx(target, "validate", str(tmp_path / "bad.json"), cwd=tmp_path)
+    assert r.returncode == 2
+    assert "data_interfaces.Count.type: unknown type 'taly'; did you mean 'tally'?" in r.stderr, \
+        r.stderr

@@ -25,9 +25,9 @@ def test_recording_last_frame_equals_sim_particles(tmp_path):
     assert np.array_equal(pos, sim.particles("Drops")["Position"])
     ents = entities(out)
     assert {"/fountain/graph", "/fountain/stats/Drops/alive", "/fountain/stats/Drops/nan_count",
-            "/fountain/stats/Drops/grid_overflow"} <= ents
-    # module stats come from the modules that declare them: the fountain has no PBD
-    assert not any(e.endswith("/contacts") for e in ents)
+            "/fountain/stats/Drops/spawn_dropped"} <= ents
+    # module and grid stats come from what declares them: the fountain has no PBD, no grid
+    assert not any(e.endswith(("/contacts", "/grid_overflow")) for e in ents)
 
 
 def test_cli_run_writes_rrd_and_says_how_to_open_it(tmp_path):
@@ -83,6 +83,9 @@ def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
     via = f"{solve}->Particles.Previous.Position"
     assert (solve, via) in edges and (via, pbd) in edges
     assert labels[ids.index(via)] == "Previous.Position"
+    # the built-ins that run are in the graph too
+    for builtin in ("particle_defaults", "particle_state", "finite_guard", "lifetime_kill"):
+        assert any(f"{builtin} (built-in)" in lab for lab in labels), builtin
     nodes = [c for c in __import__("rrd").chunks_of(out) if str(c.entity_path) == "/pbd_basic/graph"]
     assert nodes and all(c.is_static for c in nodes)
 

@@ -1,19 +1,54 @@
-"""Neighbor Grid 3D data interface: storage and addressing of cell lists.
+"""Neighbor Grid 3D: cell lists of the particles in a box, for neighbour queries.
 
 The box of `world_bbox_size` centred on `center` is split into num_cells cells,
 x fastest (linear = (z * ny + y) * nx + x), so three cells adjacent in x are one
-contiguous run of the cell-sorted particle list. `populate_neighbor_grid` fills it
-by a counting sort; cell lists are ordered by particle index (= UniqueID order), which
-makes every sum over neighbours deterministic.
+contiguous run of the cell-sorted particle list. `populate_neighbor_grid` fills it by
+a counting sort; cell lists are ordered by particle index (= UniqueID order), which
+makes every sum over neighbours deterministic. A particle outside the box is in no
+cell (counted as grid_out_of_grid); with max_neighbors_per_cell, particles beyond it
+are left out of their cell (counted as grid_overflow).
 """
 
 from __future__ import annotations
 
-import taichi as ti
+from typing import Annotated, Literal
+
+from pydantic import Field
+
+from .._base import INT, Stat
+from .._ti import ti
+from . import DataInterface
+
+PosInt = Annotated[int, Field(ge=1)]
+Positive = Annotated[float, Field(gt=0)]
 
 
-class NeighborGrid3D:
-    def __init__(self, name: str, spec, capacity: int):
+class NeighborGrid3D(DataInterface):
+    type: Literal["neighbor_grid_3d"]
+    num_cells: tuple[PosInt, PosInt, PosInt]
+    """cells per axis"""
+    world_bbox_size: tuple[Positive, Positive, Positive]
+    """size of the covered box, cm; a cell should be at least the largest contact distance"""
+    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """centre of the box, cm"""
+    max_neighbors_per_cell: PosInt | None = None
+    """Niagara-style cap; particles beyond it are left out of the cell and counted"""
+
+    stats = {
+        "grid_out_of_grid": Stat(INT, "sum", "particles outside the grid's box",
+                                 loss="particles outside the neighbour grid collide with nothing"),
+        "grid_overflow": Stat(INT, "sum", "particles left out of full cells",
+                              loss="grid cells over max_neighbors_per_cell left particles out"),
+    }
+
+    def create(self, name: str, capacity: int) -> "GridFields":
+        return GridFields(name, self, capacity)
+
+
+class GridFields:
+    """The grid's Taichi storage and its addressing ti.funcs."""
+
+    def __init__(self, name: str, spec: NeighborGrid3D, capacity: int):
         self.name = name
         self.dims = tuple(int(n) for n in spec.num_cells)
         nx, ny, nz = self.dims
@@ -27,7 +62,7 @@ class NeighborGrid3D:
         self.cursor = ti.field(ti.i32, self.n_cells)
         self.sorted = ti.field(ti.i32, capacity)         # particle indices in cell order
         self.cell = ti.field(ti.i32, capacity)           # a particle's cell, -1 if none
-        self.cursor_out = ti.field(ti.i32, ())         # next slot after the cells
+        self.cursor_out = ti.field(ti.i32, ())           # next slot after the cells
         self.out_of_grid = ti.field(ti.i32, ())
         self.overflow = ti.field(ti.i32, ())
 
