@@ -95,6 +95,8 @@ class ModuleContext(Protocol):
     """particles the emitter holds at most (the length of every per-particle field)"""
     iteration: Any
     """0-d i32 field: the running iteration of the stage (0 .. iterations - 1)"""
+    iterations: int
+    """how many times the stage runs per step (a simulation stage's `iterations`)"""
     params: ParamBlock
     """the emitter's parameter block (read it through `vec_from`)"""
 

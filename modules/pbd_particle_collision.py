@@ -10,27 +10,42 @@ d = |xi - xj| > 1e-5 and overlap o = ri + rj - d > 1e-5:
     offset += (1 - w) * o * (xi - xj) / d
     friction (Macklin et al. 2014, eqs. 23-24), n = (xi - xj) / d,
     D = (xi - Prev_i) - (xj - Prev_j), Dt = D - (D.n) n:
-        |Dt| < static_friction * o  -> offset -= (1 - w) Dt
-        otherwise                   -> offset -= (1 - w) Dt min(kinetic_friction o / |Dt|, 1)
+        |Dt| < mu_s * o  -> offset -= (1 - w) Dt
+        otherwise        -> offset -= (1 - w) Dt min(mu_k o / |Dt|, 1)
 
 then, for a particle with count > 0 contacts, xi += omega * offset / (count *
 relaxation_amount) and Velocity = (xi - Previous.Position) / dt; an unyielding
 particle's Velocity is 0.
 
-Stability inputs beyond Niagara, each off by default (the seed's result is unchanged):
+A contact has one coefficient for both of its spheres, so it conserves momentum: mu_s,
+mu_k (and e below) combine the two particles' inputs by `friction_combine`
+(`restitution_combine`) — "average" (default), "min", "multiply" or "max", as
+Unreal's physical materials.
+
+Inputs beyond Niagara, each off by default (the seed's result is unchanged):
 - sor_omega: omega above, successive over-relaxation of the averaged correction
   (Macklin et al. 2014, sec. 4.2.2); 1 = off, 1..2 converges faster, above 2 diverges.
-- max_depenetration_speed (cm/s): the correction this module adds to a particle over
-  one step (all iterations of a substep) is capped at speed * dt, so spheres spawned
-  overlapping separate at most that fast instead of exploding.
-- stack_mass_scaling k: masses in w are scaled by exp(-k * height) (z up, cm; Macklin
-  2014 sec. 5.1), so lower particles of a stack act heavier and the stack holds with
-  few iterations. Only height differences matter: w = mi / (mi + mj exp(-k (zj - zi))).
+- max_depenetration_speed (cm/s): each contact's overlap correction is capped at
+  speed * dt / iterations per iteration (the smaller cap of the pair), so an
+  overlapping pair separates at most at that speed over a step; both spheres of a pair
+  see the same cap, so momentum is kept.
+- stack_mass_scaling k: the correction is split as if masses were scaled by
+  exp(-k * height) (z up, cm; Macklin 2014 sec. 5.1), so lower particles of a stack act
+  heavier and the stack holds with few iterations: w' = mi / (mi + mj exp(-k (zj - zi))).
+  Only the true-mass share (w) makes velocity; the rest, (w - w') o n, moves Position
+  and Previous.Position together (a pre-stabilisation shift, Macklin 2014 sec. 5.2), so
+  the scaling adds no momentum.
+- restitution e: after the last iteration a velocity pass (Mueller et al. 2020,
+  "Detailed Rigid Body Simulation with Extended Position Based Dynamics", sec. 3.5) sets
+  the relative normal velocity of each pair the solve left touching (closer than 1.001
+  (ri + rj)) to -e times its value before the stage, when the pair was approaching:
+  dv = (target - vn) (1 - w) n, averaged over those pairs. 0: no velocity pass
+  (Niagara's behaviour: the contact is resolved in position only).
 With `simulate` false contacts are found and counted, nothing moves. Stats: contacts
 (touching pairs) and max_overlap (cm), both from the stage's last iteration.
 """
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from .api import (
     BOOL,
@@ -50,6 +65,28 @@ from .api import (
     ti,
 )
 
+Combine = Literal["average", "min", "multiply", "max"]
+TOUCH = 1.001  # restitution acts on pairs closer than 1.001 (ri + rj) after the solve
+_COMBINE = {"average": 0, "min": 1, "multiply": 2, "max": 3}
+
+
+def combiner(mode: str):
+    """A ti.func(a, b): one coefficient for a pair from its two particles' (Unreal's
+    combine modes)."""
+    m = _COMBINE[mode]
+
+    @ti.func
+    def combined(a, b):
+        r = 0.5 * (a + b)
+        if ti.static(m == 1):
+            r = ti.min(a, b)
+        elif ti.static(m == 2):
+            r = a * b
+        elif ti.static(m == 3):
+            r = ti.max(a, b)
+        return r
+    return combined
+
 
 class PbdParticleCollision(Module):
     name = "pbd_particle_collision"
@@ -58,7 +95,8 @@ class PbdParticleCollision(Module):
     reads = {"Particles.Position": VEC3, "Particles.Previous.Position": VEC3,
              "Particles.CollisionRadius": FLOAT}
     optional_reads = {"Particles.Mass": FLOAT, "Particles.Unyielding": BOOL}
-    writes = {"Particles.Position": VEC3, "Particles.Velocity": VEC3}
+    writes = {"Particles.Position": VEC3, "Particles.Velocity": VEC3,
+              "Particles.Previous.Position": VEC3}
     stats = {"contacts": Stat(INT, "sum", "particle-neighbour constraints in the last iteration "
                               "(a touching pair counts twice)"),
              "max_overlap": Stat(FLOAT, "max", "deepest overlap in the last iteration, cm")}
@@ -76,10 +114,16 @@ class PbdParticleCollision(Module):
         """Coulomb kinetic coefficient"""
         static_friction: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """Coulomb static coefficient"""
+        friction_combine: Combine = "average"
+        """how a contact's coefficient comes from its two particles' (average, min, multiply, max)"""
+        restitution: Annotated[Float, Range(ge=0, le=1)] = Lit(0.0)
+        """particle-particle coefficient of restitution (0: inelastic, 1: elastic)"""
+        restitution_combine: Combine = "average"
+        """how a contact's restitution comes from its two particles'"""
         sor_omega: Annotated[Float, Range(gt=0, le=2)] = Lit(1.0)
         """over-relaxation of the averaged correction (1: off)"""
         max_depenetration_speed: Annotated[Float, Range(ge=0)] | None = None
-        """cm/s; caps the correction per step (none: no cap)"""
+        """cm/s; caps each contact's separation speed (none: no cap)"""
         stack_mass_scaling: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """k in exp(-k * height), 1/cm (0: off)"""
 
@@ -90,22 +134,29 @@ class PbdParticleCollision(Module):
         g = ctx.grid(self.inputs.grid)
         nx, ny, nz = g.dims
         capped = g.max_per_cell > 0
+        fcombine = combiner(self.inputs.friction_combine)
+        ecombine = combiner(self.inputs.restitution_combine)
         relax, simulate = ctx.input("relaxation_amount"), ctx.input("simulate")
         upct = ctx.input("unyielding_mass_percentage")
-        muk, mus = ctx.input("kinetic_friction"), ctx.input("static_friction")
+        muk, mus, rest = (ctx.input(n) for n in ("kinetic_friction", "static_friction",
+                                                 "restitution"))
         omega, kstack = ctx.input("sor_omega"), ctx.input("stack_mass_scaling")
         capped_speed = self.inputs.max_depenetration_speed is not None
         cap_speed = ctx.input("max_depenetration_speed") if capped_speed else None
-        acc = ctx.scratch(VEC3) if capped_speed else None
-        iteration = ctx.iteration
+        scap = ctx.scratch(FLOAT) if capped_speed else None
+        iteration, last = ctx.iteration, ctx.iterations - 1
         P, V, Prev = (ctx.attr(n) for n in ("Particles.Position", "Particles.Velocity",
                                              "Particles.Previous.Position"))
         radius, mass = ctx.reader("Particles.CollisionRadius"), ctx.reader("Particles.Mass")
         unyielding, dt = ctx.reader("Particles.Unyielding"), ctx.reader("Engine.DeltaTime")
         sx, sprev = ctx.scratch(VEC3), ctx.scratch(VEC3)
         sr, sm, su = ctx.scratch(FLOAT), ctx.scratch(FLOAT), ctx.scratch(INT)
+        smus, smuk, se = ctx.scratch(FLOAT), ctx.scratch(FLOAT), ctx.scratch(FLOAT)
+        sv, svpre = ctx.scratch(VEC3), ctx.scratch(VEC3)
+        per_iteration = 1.0 / ctx.iterations  # the depenetration cap is per step
         contacts, max_overlap = ctx.stat("contacts"), ctx.stat("max_overlap")
         any_unyielding, any_friction = ctx.scalar(ti.i32), ctx.scalar(ti.i32)
+        any_restitution = ctx.scalar(ti.i32)
 
         @ti.func
         def reset(_):
@@ -113,11 +164,14 @@ class PbdParticleCollision(Module):
             max_overlap[None] = 0.0
             any_unyielding[None] = 0
             any_friction[None] = 0
+            any_restitution[None] = 0
 
         @ti.func
-        def find_friction(i):
+        def find_flags(i):  # every writer writes 1: the values are race-free
             if mus(i) > 0.0 or muk(i) > 0.0:
-                any_friction[None] = 1  # every writer writes 1: the value is race-free
+                any_friction[None] = 1
+            if rest(i) > 0.0:
+                any_restitution[None] = 1
 
         @ti.func
         def gather(k):
@@ -126,55 +180,73 @@ class PbdParticleCollision(Module):
                 sx[k] = P[j]
                 if any_friction[None] != 0:  # only friction reads where neighbours came from
                     sprev[k] = Prev[j]
+                    smus[k], smuk[k] = mus(j), muk(j)
+                if ti.static(capped_speed):  # the most a contact may close this iteration, cm
+                    scap[k] = cap_speed(j) * dt(j) * per_iteration
+                if any_restitution[None] != 0 and iteration[None] == 0:
+                    svpre[k], se[k] = V[j], rest(j)  # the velocities before the stage
                 sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
                 if su[k] != 0:
                     any_unyielding[None] = 1  # every writer writes 1: the value is race-free
 
+        @ti.func
+        def weight(mi, mj, ui, k, pct):
+            """w of DESIGN: mi / (mi + mj), moved toward 0 or 1 for unyielding spheres."""
+            w = mi / (mi + mj)
+            if any_unyielding[None] != 0:  # else no neighbour is: skip the reads
+                uj = su[k] != 0
+                if uj and not ui:
+                    w += (0.0 - w) * pct
+                elif ui and not uj:
+                    w += (1.0 - w) * pct
+            return w
+
         def make_contact(general: bool):
-            """One neighbour's contribution. `general` compiles friction and stack mass
-            scaling in; the fast copy, used while both are 0, leaves them out (the result
-            is the same: with them 0 they change nothing)."""
+            """One neighbour's contribution. `general` compiles friction, stack mass scaling
+            and the depenetration cap in; the fast copy, used while friction and scaling
+            are 0 everywhere, leaves them out (with them 0 they change nothing)."""
 
             @ti.func
-            def contact(xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, offset, count, worst):
+            def contact(xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap, offset, shift, count,
+                        worst):
                 xj = sx[k]
                 delta = xi - xj
                 d = delta.norm()
                 o = ri + sr[k] - d
                 if d > 1e-5 and o > 1e-5:
-                    mj = sm[k]
-                    if ti.static(general):
-                        if ks != 0.0:
-                            mj *= ti.exp(-ks * (xj[2] - xi[2]))
-                    w = mi / (mi + mj)
-                    if any_unyielding[None] != 0:  # else no neighbour is: skip the reads
-                        uj = su[k] != 0
-                        if uj and not ui:
-                            w += (0.0 - w) * pct
-                        elif ui and not uj:
-                            w += (1.0 - w) * pct
+                    w = weight(mi, sm[k], ui, k, pct)
                     n = delta / d
-                    offset += (1.0 - w) * o * n
+                    oc = o
+                    if ti.static(capped_speed):
+                        oc = ti.min(o, ti.min(cap, scap[k]))
+                    offset += (1.0 - w) * oc * n
                     if ti.static(general):
-                        rel = di - (xj - sprev[k])
-                        dt_ = rel - rel.dot(n) * n
-                        lt = dt_.norm()
-                        if lt > 0.0:
-                            if lt < s_mu * o:
-                                offset -= (1.0 - w) * dt_
-                            else:
-                                offset -= (1.0 - w) * dt_ * ti.min(k_mu * o / lt, 1.0)
+                        if ks != 0.0:  # the scaled split's excess moves x and Prev together
+                            ws = weight(mi, sm[k] * ti.exp(-ks * (xj[2] - xi[2])), ui, k, pct)
+                            shift += (w - ws) * oc * n
+                        if any_friction[None] != 0:
+                            smu = fcombine(s_mu, smus[k])
+                            kmu = fcombine(k_mu, smuk[k])
+                            rel = di - (xj - sprev[k])
+                            dt_ = rel - rel.dot(n) * n
+                            lt = dt_.norm()
+                            if lt > 0.0:
+                                if lt < smu * o:
+                                    offset -= (1.0 - w) * dt_
+                                else:
+                                    offset -= (1.0 - w) * dt_ * ti.min(kmu * o / lt, 1.0)
                     count += 1
                     worst = ti.max(worst, o)
-                return offset, count, worst
+                return offset, shift, count, worst
             return contact
 
         def make_scan(contact):
             """Sum `contact` over the 27 cells around cell coordinates cc."""
 
             @ti.func
-            def scan(cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks):
+            def scan(cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap):
                 offset = ti.Vector([0.0, 0.0, 0.0])
+                shift = ti.Vector([0.0, 0.0, 0.0])
                 count = 0
                 worst = 0.0
                 x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
@@ -187,57 +259,95 @@ class PbdParticleCollision(Module):
                                 for x in range(x0, x1 + 1):
                                     s = g.start[row + x]
                                     for k in range(s, s + g.count[row + x]):
-                                        offset, count, worst = contact(
-                                            xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks,
-                                            offset, count, worst)
+                                        offset, shift, count, worst = contact(
+                                            xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap,
+                                            offset, shift, count, worst)
                             else:
                                 for k in range(g.start[row + x0], g.start[row + x1 + 1]):
-                                    offset, count, worst = contact(
-                                        xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks,
-                                        offset, count, worst)
-                return offset, count, worst
+                                    offset, shift, count, worst = contact(
+                                        xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap,
+                                        offset, shift, count, worst)
+                return offset, shift, count, worst
             return scan
 
         scan_general, scan_fast = make_scan(make_contact(True)), make_scan(make_contact(False))
 
         @ti.func
         def solve(i):
-            if ti.static(capped_speed):
-                if iteration[None] == 0:
-                    acc[i] = ti.Vector([0.0, 0.0, 0.0])
             c = g.cell[i]
             if c >= 0:
                 xi, previ = P[i], Prev[i]
                 ri, mi, ui = radius(i), mass(i), unyielding(i) != 0
                 pct, s_mu, k_mu, ks = upct(i), mus(i), muk(i), kstack(i)
+                cap = 0.0
+                if ti.static(capped_speed):
+                    cap = cap_speed(i) * dt(i) * per_iteration
                 di = xi - previ
                 cc = g.unlinear(c)
                 offset = ti.Vector([0.0, 0.0, 0.0])
+                shift = ti.Vector([0.0, 0.0, 0.0])
                 count = 0
                 worst = 0.0
-                if s_mu > 0.0 or k_mu > 0.0 or ks != 0.0:
-                    offset, count, worst = scan_general(cc, xi, di, ri, mi, ui, pct, s_mu,
-                                                        k_mu, ks)
+                if any_friction[None] != 0 or ks != 0.0:
+                    offset, shift, count, worst = scan_general(cc, xi, di, ri, mi, ui, pct, s_mu,
+                                                               k_mu, ks, cap)
                 else:
-                    offset, count, worst = scan_fast(cc, xi, di, ri, mi, ui, pct, s_mu,
-                                                     k_mu, ks)
+                    offset, shift, count, worst = scan_fast(cc, xi, di, ri, mi, ui, pct, s_mu,
+                                                            k_mu, ks, cap)
                 if count > 0:
                     ti.atomic_add(contacts[None], count)
                     ti.atomic_max(max_overlap[None], worst)
                     if simulate(i):
-                        step = omega(i) * offset / (count * relax(i))
-                        if ti.static(capped_speed):
-                            total = acc[i] + step
-                            limit = cap_speed(i) * dt(i)
-                            length = total.norm()
-                            if length > limit:
-                                total *= limit / length
-                            step = total - acc[i]
-                            acc[i] = total
-                        xi += step
-                        P[i] = xi
+                        scale = omega(i) / (count * relax(i))
+                        xi += scale * (offset + shift)
+                        previ += scale * shift
+                        P[i], Prev[i] = xi, previ
                         V[i] = (xi - previ) / dt(i)
                 if ui and simulate(i):
                     V[i] = ti.Vector([0.0, 0.0, 0.0])
 
-        return Piece(body=solve, pre=[Block(reset, 1), Block(find_friction), Block(gather)], order=g.sorted)
+        @ti.func
+        def gather_velocity(k):
+            if iteration[None] == last and any_restitution[None] != 0:
+                if k < g.start[g.n_cells]:
+                    j = g.sorted[k]
+                    sx[k], sv[k] = P[j], V[j]  # where the iterations left them
+
+        @ti.func
+        def rebound(k):
+            """Restitution after the last iteration, over the pairs the iterations left
+            touching (within TOUCH of contact), from a snapshot in cell order (k is the
+            particle's place in it)."""
+            if iteration[None] == last and any_restitution[None] != 0 and k < g.start[g.n_cells]:
+                i = g.sorted[k]
+                ui = su[k] != 0
+                if simulate(i) and not ui:
+                    xi, ri, mi, ei, pct = sx[k], sr[k], sm[k], se[k], upct(i)
+                    dv = ti.Vector([0.0, 0.0, 0.0])
+                    count = 0
+                    cc = g.unlinear(g.cell[i])
+                    x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
+                    for dz in ti.static(range(-1, 2)):
+                        for dy in ti.static(range(-1, 2)):
+                            z, y = cc[2] + dz, cc[1] + dy
+                            if 0 <= z and z < nz and 0 <= y and y < ny:
+                                row = (z * ny + y) * nx
+                                for x in range(x0, x1 + 1):
+                                    s = g.start[row + x]
+                                    for q in range(s, s + g.count[row + x]):
+                                        delta = xi - sx[q]
+                                        d = delta.norm()
+                                        if d > 1e-5 and d < (ri + sr[q]) * TOUCH:
+                                            n = delta / d
+                                            before = (svpre[k] - svpre[q]).dot(n)
+                                            if before < 0.0:  # they were approaching
+                                                e = ecombine(ei, se[q])
+                                                vn = (sv[k] - sv[q]).dot(n)
+                                                w = weight(mi, sm[q], ui, q, pct)
+                                                dv += (-e * before - vn) * (1.0 - w) * n
+                                            count += 1
+                    if count > 0:
+                        V[i] = sv[k] + dv / count
+
+        return Piece(body=solve, pre=[Block(reset, 1), Block(find_flags), Block(gather)],
+                     post=[Block(gather_velocity), Block(rebound)], order=g.sorted)

@@ -79,8 +79,10 @@ class ModuleError(RuntimeError):
 class BindContext:
     """The runtime's ModuleContext (takifx.modules.api): what a module's `build` sees."""
 
-    def __init__(self, em: "ParticleFields", call, stage: str, stat_key: str = ""):
+    def __init__(self, em: "ParticleFields", call, stage: str, stat_key: str = "",
+                 iterations: int = 1):
         self.em, self.call, self.stage, self.stat_key = em, call, stage, stat_key
+        self.iterations = iterations
         self._draw = 0
         m = call.module
         self._declared = {"Particles.UniqueID", *m.read_set(), *m.optional_reads, *m.write_set()}
@@ -276,7 +278,7 @@ class ParticleFields:
 
 
 def _pieces_for(k: KernelPlan, em: ParticleFields) -> list[Piece]:
-    return [call.module.build(BindContext(em, call, k.stage, key))
+    return [call.module.build(BindContext(em, call, k.stage, key, k.iterations))
             for call, key in zip(k.calls, stat_keys(k))]
 
 

@@ -23,19 +23,41 @@ def grid_cells(x, num_cells, size, center):
     return lin
 
 
+COMBINE = {"average": lambda a, b: 0.5 * (a + b), "min": min, "multiply": lambda a, b: a * b,
+           "max": max}
+
+
+def pbd_weight(mi, mj, ui, uj, upct):
+    w = mi / (mi + mj)
+    if uj and not ui:
+        w = w + (0.0 - w) * upct
+    elif ui and not uj:
+        w = w + (1.0 - w) * upct
+    return w
+
+
 def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, muk=0.0,
-                  simulate=True, v=None, omega=1.0, kstack=0.0, cap=None, acc=None):
+                  simulate=True, v=None, omega=1.0, kstack=0.0, cap=None, iterations=1,
+                  combine="average"):
     """One Jacobi iteration by brute force over all pairs (every pair closer than
-    ri + rj must lie in adjacent cells: the tests size the grid so)."""
+    ri + rj must lie in adjacent cells: the tests size the grid so). Returns the new
+    positions, velocities and Previous.Position, the contact count and deepest overlap.
+
+    A pair's friction coefficients combine the two particles' (`combine`); the
+    depenetration cap limits each contact's correction to min(cap_i, cap_j) dt /
+    iterations; stack mass scaling splits the correction by scaled masses, the excess over
+    the true-mass split moving x and Previous.Position together."""
     n = len(x)
     new_x, new_v = x.copy(), (v.copy() if v is not None else np.zeros_like(x))
+    new_prev = prev.copy()
     contacts, worst = 0, 0.0
-    mus_all, muk_all = np.broadcast_to(mus, n), np.broadcast_to(muk, n)  # per particle i
+    mus_all, muk_all = np.broadcast_to(mus, n), np.broadcast_to(muk, n)
+    cap_all = None if cap is None else np.broadcast_to(cap, n) * dt / iterations
+    pair = COMBINE[combine]
     for i in range(n):
         if not in_grid[i]:
             continue
-        mus, muk = mus_all[i], muk_all[i]
-        off, cnt = np.zeros(3), 0
+        off, shift, cnt = np.zeros(3), np.zeros(3), 0
         for j in range(n):
             if not in_grid[j]:
                 continue
@@ -43,34 +65,61 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
             d = np.linalg.norm(delta)
             o = r[i] + r[j] - d
             if d > 1e-5 and o > 1e-5:
-                w = m[i] / (m[i] + m[j] * np.exp(-kstack * (x[j][2] - x[i][2])))
-                if u[j] and not u[i]:
-                    w = w + (0.0 - w) * upct
-                elif u[i] and not u[j]:
-                    w = w + (1.0 - w) * upct
+                w = pbd_weight(m[i], m[j], u[i], u[j], upct)
                 nrm = delta / d
-                off += (1 - w) * o * nrm
+                oc = o if cap_all is None else min(o, cap_all[i], cap_all[j])
+                off += (1 - w) * oc * nrm
+                if kstack:
+                    ws = pbd_weight(m[i], m[j] * np.exp(-kstack * (x[j][2] - x[i][2])), u[i], u[j],
+                                    upct)
+                    shift += (w - ws) * oc * nrm
+                smu, kmu = pair(mus_all[i], mus_all[j]), pair(muk_all[i], muk_all[j])
                 rel = (x[i] - prev[i]) - (x[j] - prev[j])
                 dtan = rel - rel.dot(nrm) * nrm
                 lt = np.linalg.norm(dtan)
-                if lt > 0:
-                    if lt < mus * o:
+                if lt > 0 and (smu > 0 or kmu > 0):
+                    if lt < smu * o:
                         off -= (1 - w) * dtan
                     else:
-                        off -= (1 - w) * dtan * min(muk * o / lt, 1.0)
+                        off -= (1 - w) * dtan * min(kmu * o / lt, 1.0)
                 cnt += 1
                 worst = max(worst, o)
         contacts += cnt
         if cnt and simulate:
-            step = omega * off / (cnt * relax)
-            if cap is not None:  # acc: this step's correction so far, capped at cap * dt
-                total = acc[i] + step
-                if np.linalg.norm(total) > cap * dt:
-                    total *= cap * dt / np.linalg.norm(total)
-                step = total - acc[i]
-                acc[i] = total
-            new_x[i] = x[i] + step
-            new_v[i] = (new_x[i] - prev[i]) / dt
+            scale = omega / (cnt * relax)
+            new_x[i] = x[i] + scale * (off + shift)
+            new_prev[i] = prev[i] + scale * shift
+            new_v[i] = (new_x[i] - new_prev[i]) / dt
         if u[i] and simulate:
             new_v[i] = 0.0
-    return new_x, new_v, contacts, worst
+    return new_x, new_v, new_prev, contacts, worst
+
+
+def pbd_restitution(x, v, v_before, r, m, u, e, in_grid, upct=1.0, simulate=True,
+                    combine="average"):
+    """The velocity pass after the last iteration: for each pair touching at the solved
+    positions `x` (closer than 1.001 (ri + rj)) that was approaching, the relative normal
+    velocity becomes -e times its value before the stage (Mueller et al. 2020, sec. 3.5),
+    Jacobi-averaged."""
+    n = len(x)
+    e_all, pair = np.broadcast_to(e, n), COMBINE[combine]
+    out = v.copy()
+    for i in range(n):
+        if not in_grid[i] or u[i] or not simulate:
+            continue
+        dv, cnt = np.zeros(3), 0
+        for j in range(n):
+            if not in_grid[j]:
+                continue
+            delta = x[i] - x[j]
+            d = np.linalg.norm(delta)
+            if d > 1e-5 and d < (r[i] + r[j]) * 1.001:
+                nrm = delta / d
+                before = (v_before[i] - v_before[j]).dot(nrm)
+                if before < 0:
+                    w = pbd_weight(m[i], m[j], u[i], u[j], upct)
+                    dv += (-pair(e_all[i], e_all[j]) * before - (v[i] - v[j]).dot(nrm)) * (1 - w) * nrm
+                cnt += 1
+        if cnt:
+            out[i] = v[i] + dv / cnt
+    return out

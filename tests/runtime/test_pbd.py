@@ -39,16 +39,20 @@ def random_state(n=70, seed=0, box=45.0):
 
 
 def reference_frame(st, iterations=4, relax=1.0, upct=1.0, mus=0.0, muk=0.0, simulate=True,
-                    omega=1.0, kstack=0.0, cap=None):
+                    omega=1.0, kstack=0.0, cap=None, restitution=0.0, combine="average"):
     f32 = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
     x0, v0 = f32(st["Position"]), f32(st["Velocity"])
     r, m, u = f32(st["CollisionRadius"]), f32(st["Mass"]), st["Unyielding"]
     prev, v, x = ref.solve_forces(x0, v0, np.zeros_like(x0), m, np.zeros(len(m)), DT)
     in_grid = ref.grid_cells(x, GRID["num_cells"], GRID["world_bbox_size"], GRID["center"]) >= 0
-    acc = np.zeros_like(x)
+    v_before = v.copy()
     for _ in range(iterations):
-        x, v, contacts, worst = ref.pbd_iteration(x, prev, r, m, u, DT, in_grid, relax, upct,
-                                                  mus, muk, simulate, v, omega, kstack, cap, acc)
+        x, v, prev, contacts, worst = ref.pbd_iteration(
+            x, prev, r, m, u, DT, in_grid, relax, upct, mus, muk, simulate, v, omega, kstack, cap,
+            iterations, combine)
+    if np.any(np.asarray(restitution) > 0):
+        v = ref.pbd_restitution(x, v, v_before, r, m, u, restitution, in_grid, upct,
+                                simulate, combine)
     return x, v, contacts, worst
 
 
@@ -61,6 +65,8 @@ CASES = [
     dict(sor_omega=1.5),
     dict(stack_mass_scaling=0.05, static_friction=0.2, kinetic_friction=0.1),
     dict(max_depenetration_speed=90.0),
+    dict(restitution=0.8, static_friction=0.2, kinetic_friction=0.1),
+    dict(restitution=0.5, max_depenetration_speed=60.0, stack_mass_scaling=0.05),
 ]
 
 
@@ -76,7 +82,8 @@ def test_one_frame_matches_brute_force(inputs):
         upct=inputs.get("unyielding_mass_percentage", 1.0),
         mus=inputs.get("static_friction", 0.0), muk=inputs.get("kinetic_friction", 0.0),
         simulate=inputs.get("simulate", True), omega=inputs.get("sor_omega", 1.0),
-        kstack=inputs.get("stack_mass_scaling", 0.0), cap=inputs.get("max_depenetration_speed"))
+        kstack=inputs.get("stack_mass_scaling", 0.0), cap=inputs.get("max_depenetration_speed"),
+        restitution=inputs.get("restitution", 0.0))
     assert contacts > 20, "the state must have many contacts to test anything"
     assert np.abs(p["Position"] - x).max() <= 1e-4
     assert np.abs(p["Velocity"] - v).max() <= 1e-4 / DT
@@ -156,3 +163,75 @@ def test_per_particle_friction_reads_every_neighbours_previous_position():
     assert np.abs(p["Position"] - x).max() <= 1e-4
     assert np.abs(p["Velocity"] - v).max() <= 1e-4 / DT
 
+
+
+# Isolated pairs: every input conserves linear momentum (issue: granular physics).
+
+def pair_sim(positions, velocities, masses, radius=1.0, iterations=4, **pbd):
+    sim = takifx.Simulation.from_dict(pbd_graph(iterations=iterations, **pbd))
+    sim.set_particles("E", {"Position": np.array(positions, float),
+                            "Velocity": np.array(velocities, float),
+                            "Mass": np.array(masses, float), "CollisionRadius": np.full(2, radius),
+                            "Unyielding": np.zeros(2, bool)})
+    return sim
+
+
+def momentum(sim):
+    p = sim.particles("E")
+    return (p["Mass"][:, None].astype(np.float64) * p["Velocity"]).sum(0)
+
+
+ONE_SIDED = {"expr": "0.5 if Particles.UniqueID < 0.5 else 0.0"}  # A: 0.5, B: 0
+
+
+@pytest.mark.parametrize("combine", ["average", "min", "multiply", "max"])
+def test_per_particle_friction_conserves_momentum(combine):
+    sim = pair_sim([[-1.5, 0, 0], [0.8, 0.9, 0]], [[60, 0, 0], [0, 0, 0]], [1, 1],
+                   static_friction=ONE_SIDED, kinetic_friction=ONE_SIDED, friction_combine=combine)
+    sim.step(1)
+    assert np.linalg.norm(sim.particles("E")["Velocity"][1]) > 10  # they collided
+    assert np.allclose(momentum(sim), [60, 0, 0], atol=1e-4 * 60)
+    # the combined coefficient acts: the pair's tangential relative velocity differs from
+    # the frictionless result unless the rule gives 0 (min, multiply of 0.5 and 0)
+    free = pair_sim([[-1.5, 0, 0], [0.8, 0.9, 0]], [[60, 0, 0], [0, 0, 0]], [1, 1])
+    free.step(1)
+    moved = np.abs(sim.particles("E")["Velocity"] - free.particles("E")["Velocity"]).max()
+    assert (moved > 1.0) == (combine in ("average", "max"))
+
+
+@pytest.mark.parametrize("k", [0.2, 0.5])
+def test_stack_mass_scaling_adds_no_momentum(k):
+    sim = pair_sim([[0, 0, 0], [0, 0, 1.6]], [[0, 0, 0], [0, 0, 0]], [1, 1], stack_mass_scaling=k)
+    sim.step(1)
+    p = sim.particles("E")
+    assert np.abs(momentum(sim)).max() < 1e-3  # was +1.9 cm/s (k 0.2), +4.6 (k 0.5)
+    gap = p["Position"][1, 2] - p["Position"][0, 2]
+    assert gap > 1.6 + 0.1  # they were pushed apart
+    # the scaling acts: the lower sphere moved less than with plain mass weighting
+    plain = pair_sim([[0, 0, 0], [0, 0, 1.6]], [[0, 0, 0], [0, 0, 0]], [1, 1])
+    plain.step(1)
+    assert abs(p["Position"][0, 2]) < abs(plain.particles("E")["Position"][0, 2]) - 1e-3
+
+
+def test_depenetration_cap_conserves_momentum_and_caps_the_pair():
+    sim = pair_sim([[0, 0, 0], [1.2, 0, 0]], [[0, 0, 0], [0, 0, 0]], [4, 1],
+                   max_depenetration_speed=5.0)
+    sim.step(1)
+    p = sim.particles("E")
+    assert np.abs(momentum(sim)).max() < 1e-4  # was -15 g cm/s
+    rel = (p["Velocity"][1] - p["Velocity"][0])[0]
+    assert rel == pytest.approx(5.0, rel=1e-3)  # the pair separates at the cap, not each
+
+
+@pytest.mark.parametrize("e", [0.5, 0.9])
+def test_restitution_head_on(e):
+    v0 = 120.0
+    sim = pair_sim([[-2.5, 0, 0], [0.5, 0, 0]], [[v0, 0, 0], [0, 0, 0]], [1, 1], restitution=e)
+    sim.step(1)
+    v = sim.particles("E")["Velocity"][:, 0]
+    assert v[1] - v[0] == pytest.approx(e * v0, rel=0.02, abs=0.02 * v0)
+    assert v.sum() == pytest.approx(v0, rel=1e-4)
+    unequal = pair_sim([[-2.5, 0, 0], [0.5, 0, 0]], [[v0, 0, 0], [-30, 0, 0]], [3, 1],
+                       restitution=e)
+    unequal.step(1)
+    assert np.allclose(momentum(unequal), [3 * v0 - 30, 0, 0], atol=1e-3)
