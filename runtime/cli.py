@@ -41,6 +41,19 @@ def _plan(graph: Path, allow_outside: bool = False):
         _fail(e)
 
 
+def _simulation(plan, arch: str, seed):
+    """The Simulation of a plan; a module that breaks the module contract (a plugin's bug)
+    is said in one line, naming its file, not as a traceback."""
+    from takifx.runtime.bind import ModuleError
+    from takifx.runtime.simulation import Simulation
+
+    try:
+        return Simulation(plan, arch=arch, seed=seed)
+    except ModuleError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(1) from None
+
+
 @app.command()
 def validate(graph: Path = typer.Argument(..., help="system graph JSON"),
              allow_outside: bool = OUTSIDE) -> None:
@@ -97,7 +110,6 @@ def run(
     """Simulate GRAPH for N frames and record it for Rerun (and/or bake it to USD).
     With --web the viewer keeps serving after the run until Ctrl-C."""
     from takifx.runtime.recorder import Recorder, has_display, open_command
-    from takifx.runtime.simulation import Simulation
 
     plan = _plan(graph, allow_outside)
     if spawn and not has_display():
@@ -105,7 +117,7 @@ def run(
         raise typer.Exit(1)
     if rrd is None and not spawn and connect is None and usd is None and not web:
         rrd = Path(f"{plan.graph.name}.rrd")
-    sim = Simulation(plan, arch=arch, seed=seed)
+    sim = _simulation(plan, arch, seed)
     viewer = _web_viewer(bind) if web else None
     sinks = []
     if rrd is not None or spawn or connect is not None or viewer is not None:
@@ -150,7 +162,6 @@ def preview(
     are reported while the last good graph keeps running."""
     from takifx.runtime.preview import Live
     from takifx.runtime.recorder import Recorder, has_display
-    from takifx.runtime.simulation import Simulation
 
     plan = _plan(graph, allow_outside)
     if spawn and not has_display():
@@ -158,7 +169,7 @@ def preview(
         raise typer.Exit(1)
     if rrd is None and connect is None and not spawn and not web:
         spawn, web = has_display(), not has_display()  # native viewer, else the web one
-    sim = Simulation(plan, arch=arch, seed=seed)
+    sim = _simulation(plan, arch, seed)
     viewer = _web_viewer(bind) if web else None
     rec = Recorder(sim, rrd=rrd, spawn=spawn, connect=connect, web=viewer)
     live = Live(graph, sim, rec, say=lambda t: typer.echo(t), allow_outside=allow_outside)

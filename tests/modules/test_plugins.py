@@ -214,6 +214,11 @@ def test_undeclared_attribute_is_refused_naming_the_file(tmp_path, where):
     assert r.returncode != 0
     assert re.search(r"takifx_sloppy/wind_force\.py: module 'wind_force' uses Particles\.Mass "
                      rf"through ctx\.{where} but does not declare it", r.stderr), r.stderr[-2000:]
+    r = takifx(target, "run", str(graph), "--frames", "1", "--rrd", str(tmp_path / "x.rrd"),
+               cwd=tmp_path)
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    assert re.search(r"^error: .*takifx_sloppy/wind_force\.py: module 'wind_force' uses "
+                     r"Particles\.Mass", r.stderr, re.M), r.stderr
 
 
 ARROWS = '''
