@@ -25,10 +25,11 @@ Unreal's physical materials.
 Inputs beyond Niagara, each off by default (the seed's result is unchanged):
 - sor_omega: omega above, successive over-relaxation of the averaged correction
   (Macklin et al. 2014, sec. 4.2.2); 1 = off, 1..2 converges faster, above 2 diverges.
-- max_depenetration_speed (cm/s): each contact's overlap correction is capped at
-  speed * dt / iterations per iteration (the smaller cap of the pair), so an
-  overlapping pair separates at most at that speed over a step; both spheres of a pair
-  see the same cap, so momentum is kept.
+- max_depenetration_speed (cm/s): the overlap a contact had before this step (from
+  Previous.Position) is resolved at most speed * dt / iterations per iteration (the
+  smaller cap of the pair), so spheres spawned overlapping separate at most at that
+  speed; overlap made by this step's motion is resolved in full (as PhysX's
+  maxDepenetrationVelocity). Both spheres of a pair see the same cap: momentum is kept.
 - stack_mass_scaling k: the correction is split as if masses were scaled by
   exp(-k * height) (z up, cm; Macklin 2014 sec. 5.1), so lower particles of a stack act
   heavier and the stack holds with few iterations: w' = mi / (mi + mj exp(-k (zj - zi))).
@@ -178,7 +179,7 @@ class PbdParticleCollision(Module):
             if k < g.start[g.n_cells]:
                 j = g.sorted[k]
                 sx[k] = P[j]
-                if any_friction[None] != 0:  # only friction reads where neighbours came from
+                if ti.static(capped_speed) or any_friction[None] != 0:  # where they came from
                     sprev[k] = Prev[j]
                     smus[k], smuk[k] = mus(j), muk(j)
                 if ti.static(capped_speed):  # the most a contact may close this iteration, cm
@@ -218,7 +219,10 @@ class PbdParticleCollision(Module):
                     n = delta / d
                     oc = o
                     if ti.static(capped_speed):
-                        oc = ti.min(o, ti.min(cap, scap[k]))
+                        # the overlap the pair had before this step resolves at most `cap`
+                        # per iteration; what this step's motion adds resolves in full
+                        before = ri + sr[k] - ((xi - di) - sprev[k]).norm()
+                        oc = ti.min(o, ti.max(o - ti.max(before, 0.0), 0.0) + ti.min(cap, scap[k]))
                     offset += (1.0 - w) * oc * n
                     if ti.static(general):
                         if ks != 0.0:  # the scaled split's excess moves x and Prev together
@@ -298,9 +302,9 @@ class PbdParticleCollision(Module):
                     ti.atomic_add(contacts[None], count)
                     ti.atomic_max(max_overlap[None], worst)
                     if simulate(i):
-                        scale = omega(i) / (count * relax(i))
-                        xi += scale * (offset + shift)
-                        previ += scale * shift
+                        share = count * relax(i)  # the seed's xi += offset / (count * relax)
+                        xi += omega(i) * (offset + shift) / share
+                        previ += omega(i) * shift / share
                         P[i], Prev[i] = xi, previ
                         V[i] = (xi - previ) / dt(i)
                 if ui and simulate(i):

@@ -44,9 +44,10 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
     positions, velocities and Previous.Position, the contact count and deepest overlap.
 
     A pair's friction coefficients combine the two particles' (`combine`); the
-    depenetration cap limits each contact's correction to min(cap_i, cap_j) dt /
-    iterations; stack mass scaling splits the correction by scaled masses, the excess over
-    the true-mass split moving x and Previous.Position together."""
+    depenetration cap resolves the overlap a contact had before the step (from prev) at
+    most min(cap_i, cap_j) dt / iterations per iteration, new overlap in full; stack mass
+    scaling splits the correction by scaled masses, the excess over the true-mass split
+    moving x and Previous.Position together."""
     n = len(x)
     new_x, new_v = x.copy(), (v.copy() if v is not None else np.zeros_like(x))
     new_prev = prev.copy()
@@ -67,7 +68,10 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
             if d > 1e-5 and o > 1e-5:
                 w = pbd_weight(m[i], m[j], u[i], u[j], upct)
                 nrm = delta / d
-                oc = o if cap_all is None else min(o, cap_all[i], cap_all[j])
+                oc = o
+                if cap_all is not None:  # old overlap at most cap per iteration; new in full
+                    before = max(r[i] + r[j] - np.linalg.norm(prev[i] - prev[j]), 0.0)
+                    oc = min(o, max(o - before, 0.0) + min(cap_all[i], cap_all[j]))
                 off += (1 - w) * oc * nrm
                 if kstack:
                     ws = pbd_weight(m[i], m[j] * np.exp(-kstack * (x[j][2] - x[i][2])), u[i], u[j],
