@@ -55,7 +55,7 @@ class Plan:
 def structure(em: EmitterPlan) -> tuple:
     """Everything of an emitter that its compiled kernels depend on (not input values)."""
     def calls(cs):
-        return tuple((c.module.name, shape_of(c.module.inputs)) for c in cs)
+        return tuple((c.module.name, shape_of(c.module.inputs), c.module.structure()) for c in cs)
     return (em.name, em.spec.capacity, em.spec.substeps, tuple(em.attributes.items()),
             calls(em.spawn_scripts),
             tuple((k.name, k.stage, k.iterations, calls(k.calls)) for k in em.kernels),

@@ -244,6 +244,11 @@ class Module:
             out += dyn.params(self.path + "".join(f".{x}" for x in loc))
         return out
 
+    def structure(self) -> tuple:
+        """What else of the call its compiled code depends on, beyond its inputs' shapes
+        (an edit that changes it recompiles the emitter)."""
+        return ()
+
     def interfaces(self) -> dict[str, str]:
         """input name -> data interface name, for inputs that name one (a grid)."""
         return {}

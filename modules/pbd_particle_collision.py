@@ -40,8 +40,9 @@ Inputs beyond Niagara, each off by default (the seed's result is unchanged):
   "Detailed Rigid Body Simulation with Extended Position Based Dynamics", sec. 3.5) sets
   the relative normal velocity of each pair the solve left touching (closer than 1.001
   (ri + rj)) to -e times its value before the stage, when the pair was approaching:
-  dv = (target - vn) (1 - w) n, averaged over those pairs. 0: no velocity pass
-  (Niagara's behaviour: the contact is resolved in position only).
+  dv = (target - vn) (1 - w) n, averaged over those pairs. A literal 0: no velocity pass
+  is compiled (Niagara's behaviour: the contact is resolved in position only; editing it
+  to a value recompiles).
 With `simulate` false contacts are found and counted, nothing moves. Stats: contacts
 (touching pairs) and max_overlap (cm), both from the stage's last iteration.
 """
@@ -131,6 +132,15 @@ class PbdParticleCollision(Module):
     def interfaces(self) -> dict[str, str]:
         return {"grid": self.inputs.grid}
 
+    def restitution_pass(self) -> bool:
+        """Is the velocity pass compiled in? Not for a literal 0 (today's behaviour, and
+        no cost); an edit from 0 to a value is then structural (a recompile)."""
+        e = self.inputs.restitution
+        return not (isinstance(e, Lit) and e.value == 0.0)
+
+    def structure(self) -> tuple:
+        return (self.restitution_pass(),)
+
     def build(self, ctx) -> Piece:
         g = ctx.grid(self.inputs.grid)
         nx, ny, nz = g.dims
@@ -152,8 +162,10 @@ class PbdParticleCollision(Module):
         unyielding, dt = ctx.reader("Particles.Unyielding"), ctx.reader("Engine.DeltaTime")
         sx, sprev = ctx.scratch(VEC3), ctx.scratch(VEC3)
         sr, sm, su = ctx.scratch(FLOAT), ctx.scratch(FLOAT), ctx.scratch(INT)
-        smus, smuk, se = ctx.scratch(FLOAT), ctx.scratch(FLOAT), ctx.scratch(FLOAT)
-        sv, svpre = ctx.scratch(VEC3), ctx.scratch(VEC3)
+        smus, smuk = ctx.scratch(FLOAT), ctx.scratch(FLOAT)
+        rebounds = self.restitution_pass()
+        se, sv, svpre = ((ctx.scratch(FLOAT), ctx.scratch(VEC3), ctx.scratch(VEC3)) if rebounds
+                         else (None, None, None))
         per_iteration = 1.0 / ctx.iterations  # the depenetration cap is per step
         contacts, max_overlap = ctx.stat("contacts"), ctx.stat("max_overlap")
         any_unyielding, any_friction = ctx.scalar(ti.i32), ctx.scalar(ti.i32)
@@ -184,8 +196,9 @@ class PbdParticleCollision(Module):
                     smus[k], smuk[k] = mus(j), muk(j)
                 if ti.static(capped_speed):  # the most a contact may close this iteration, cm
                     scap[k] = cap_speed(j) * dt(j) * per_iteration
-                if any_restitution[None] != 0 and iteration[None] == 0:
-                    svpre[k], se[k] = V[j], rest(j)  # the velocities before the stage
+                if ti.static(rebounds):
+                    if any_restitution[None] != 0 and iteration[None] == 0:
+                        svpre[k], se[k] = V[j], rest(j)  # the velocities before the stage
                 sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
                 if su[k] != 0:
                     any_unyielding[None] = 1  # every writer writes 1: the value is race-free
@@ -303,9 +316,12 @@ class PbdParticleCollision(Module):
                     ti.atomic_max(max_overlap[None], worst)
                     if simulate(i):
                         share = count * relax(i)  # the seed's xi += offset / (count * relax)
-                        xi += omega(i) * (offset + shift) / share
-                        previ += omega(i) * shift / share
-                        P[i], Prev[i] = xi, previ
+                        if ks != 0.0:  # the stacking shift moves where it came from too
+                            xi += omega(i) * shift / share
+                            previ += omega(i) * shift / share
+                            Prev[i] = previ
+                        xi += omega(i) * offset / share
+                        P[i] = xi
                         V[i] = (xi - previ) / dt(i)
                 if ui and simulate(i):
                     V[i] = ti.Vector([0.0, 0.0, 0.0])
@@ -354,4 +370,5 @@ class PbdParticleCollision(Module):
                         V[i] = sv[k] + dv / count
 
         return Piece(body=solve, pre=[Block(reset, 1), Block(find_flags), Block(gather)],
-                     post=[Block(gather_velocity), Block(rebound)], order=g.sorted)
+                     post=[Block(gather_velocity), Block(rebound)] if rebounds else [],
+                     order=g.sorted)

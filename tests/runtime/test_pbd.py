@@ -235,3 +235,22 @@ def test_restitution_head_on(e):
                        restitution=e)
     unequal.step(1)
     assert np.allclose(momentum(unequal), [3 * v0 - 30, 0, 0], atol=1e-3)
+
+
+def test_restitution_edits_live():
+    """0 compiles no velocity pass; an edit to a value recompiles, value edits then apply
+    in place."""
+    from takifx.graph import compile_data
+
+    sim = takifx.Simulation.from_dict(pbd_graph())
+    g = pbd_graph(restitution=0.5)
+    assert sim.reload(compile_data(g))["kind"] == "structural"
+    g["emitters"][0]["simulation_stages"][1]["modules"][0]["restitution"] = 0.9
+    assert sim.reload(compile_data(g))["kind"] == "values"
+    sim.set_particles("E", {"Position": np.array([[-2.5, 0, 0], [0.5, 0, 0]]),
+                            "Velocity": np.array([[120.0, 0, 0], [0, 0, 0]]),
+                            "CollisionRadius": np.ones(2), "Mass": np.ones(2),
+                            "Unyielding": np.zeros(2, bool)})
+    sim.step(1)
+    v = sim.particles("E")["Velocity"][:, 0]
+    assert v[1] - v[0] == pytest.approx(0.9 * 120, rel=0.02)
