@@ -31,7 +31,7 @@ class Call:
 
 
 def resolve_call(raw: Any, loc: tuple, stage: str, where: Locator,
-                 stream: tuple[str, str, dict] = ("", "", {})) -> tuple[Call | None, list[Problem]]:
+                 stream: tuple[str, str, dict] | None = None) -> tuple[Call | None, list[Problem]]:
     """One call; `stream` is (emitter name, stage key, module name -> calls seen so far)."""
     if not isinstance(raw, dict):
         return None, [where.problem(loc, "a module call is an object {\"module\": name, ...}")]
@@ -47,7 +47,7 @@ def resolve_call(raw: Any, loc: tuple, stage: str, where: Locator,
         if PLUGIN_PROBLEMS:
             hint += f"; {len(PLUGIN_PROBLEMS)} plugin(s) failed to load (`takifx modules`)"
         return None, [where.problem(loc + ("module",), f"unknown module {name!r}{hint}")]
-    emitter, stage_key, seen = stream
+    emitter, stage_key, seen = stream or ("", stage, {})
     occurrence = seen.get(name, 0)
     seen[name] = occurrence + 1
     inputs, errors = cls.parse({k: v for k, v in raw.items() if k != "module"})
