@@ -91,11 +91,14 @@ class BindContext:
         for _, kind, dyn in m.input_refs():
             self._declared |= dyn.reads(kind, em.kind_of)[0]
 
-    def _refuse(self, name: str, how: str) -> None:
+    def _fail(self, what: str) -> None:
+        """Stop the build: the module broke its contract; say so naming its file."""
         m = type(self.call.module)
-        where = inspect.getsourcefile(m) or m.__module__
-        raise ModuleError(f"{where}: module {m.name!r} uses {name} through ctx.{how} but does "
-                          "not declare it (add it to reads, optional_reads or writes)")
+        raise ModuleError(f"{inspect.getsourcefile(m) or m.__module__}: module {m.name!r} {what}")
+
+    def _refuse(self, name: str, how: str) -> None:
+        self._fail(f"uses {name} through ctx.{how} but does not declare it (add it to reads, "
+                   "optional_reads or writes)")
 
     @property
     def iteration(self):
@@ -115,10 +118,8 @@ class BindContext:
         """The base index of slot `path` of the parameter layout (Module.params)."""
         slot = self.params.slots.get(path)
         if slot is None or slot[1] != len(values):
-            m = type(self.call.module)
-            raise ModuleError(f"{inspect.getsourcefile(m) or m.__module__}: module {m.name!r} "
-                              f"asks for parameter {path!r} ({len(values)} values), which its "
-                              "params() does not declare so (declare every number it keeps)")
+            self._fail(f"asks for parameter {path!r} ({len(values)} values), which its params() "
+                       "does not declare so (declare every number it keeps)")
         return slot[0]
 
     def attr(self, name: str):
@@ -154,9 +155,7 @@ class BindContext:
     def interface(self, name: str):
         """The runtime storage of data interface `name` (declared by `interfaces()`)."""
         if name not in self.call.module.interfaces().values():
-            m = type(self.call.module)
-            raise ModuleError(f"{inspect.getsourcefile(m) or m.__module__}: module {m.name!r} "
-                              f"uses data interface {name!r} that no input of its interfaces() names")
+            self._fail(f"uses data interface {name!r} that no input of its interfaces() names")
         return self.em.interfaces[name]
 
     grid = interface  # the neighbour-grid modules read better with it
@@ -164,9 +163,7 @@ class BindContext:
     def stat(self, name: str, dtype: Any = None) -> Any:
         decl = self.call.module.stats.get(name)
         if decl is None:
-            m = type(self.call.module)
-            raise ModuleError(f"{inspect.getsourcefile(m) or m.__module__}: module {m.name!r} "
-                              f"asks for stat {name!r}, which its `stats` does not declare")
+            self._fail(f"asks for stat {name!r}, which its `stats` does not declare")
         f = ti.field(ti.i32 if decl.dtype == INT else ti.f32, ())
         self.em.stat_fields[f"{self.stat_key}/{name}"] = (name, decl, f)
         return f
