@@ -182,14 +182,12 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
         m = call.module
         for sub, msg in m.infer_writes(kind_of):
             report(call.loc + sub, msg)
-        for attr, kind in m.read_set().items():
+        required = m.read_set()
+        for attr, kind in {**m.optional_reads, **required}.items():
             if kind_of(attr) is None:
-                explain_missing(call.loc + ("module",), attr)
+                if attr in required:  # an optional read nobody writes takes its default
+                    explain_missing(call.loc + ("module",), attr)
             elif kind_of(attr) != kind:
-                report(call.loc + ("module",), f"{m.name} reads {attr} as {kind}, "
-                       f"but it is a {kind_of(attr)}")
-        for attr, kind in m.optional_reads.items():
-            if kind_of(attr) not in (None, kind):
                 report(call.loc + ("module",), f"{m.name} reads {attr} as {kind}, "
                        f"but it is a {kind_of(attr)}")
         for sub, kind, dyn in m.input_refs():
