@@ -254,3 +254,16 @@ def test_restitution_edits_live():
     sim.step(1)
     v = sim.particles("E")["Velocity"][:, 0]
     assert v[1] - v[0] == pytest.approx(0.9 * 120, rel=0.02)
+
+
+@pytest.mark.parametrize("combine,e", [("average", 0.7), ("min", 0.5), ("multiply", 0.45),
+                                       ("max", 0.9)])
+def test_restitution_combine(combine, e):
+    """A: e 0.9, B: e 0.5; the pair's coefficient follows restitution_combine."""
+    sim = pair_sim([[-2.5, 0, 0], [0.5, 0, 0]], [[120.0, 0, 0], [0, 0, 0]], [1, 1],
+                   restitution={"expr": "0.9 if Particles.UniqueID < 0.5 else 0.5"},
+                   restitution_combine=combine)
+    sim.step(1)
+    v = sim.particles("E")["Velocity"][:, 0]
+    assert v[1] - v[0] == pytest.approx(e * 120, rel=0.02)
+    assert v.sum() == pytest.approx(120, rel=1e-4)
