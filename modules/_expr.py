@@ -61,13 +61,32 @@ class ExprError(ValueError):
         self.column = column
 
 
+MAX_CHARS = 20_000
+MAX_NODES = 1_024  # operations, names and numbers: each is one step of the compiled program
+# (Taichi compiles ~100 steps a second on one core; nesting depth itself has no limit)
+
+
 def parse(src: str) -> Tree:
+    if len(src) > MAX_CHARS:
+        raise ExprError(f"expression of {len(src):,} characters; the limit is {MAX_CHARS:,}",
+                        MAX_CHARS + 1)
     try:
-        return _parser.parse(src)
+        tree = _parser.parse(src)
     except UnexpectedInput as e:
         col = getattr(e, "column", None)
         near = src[max(0, (col or 1) - 1):][:12]
         raise ExprError(f"syntax error at column {col} near {near!r}", col) from None
+    nodes, stack = 0, [tree]
+    while stack:  # iterative: a tree may be thousands of levels deep
+        t = stack.pop()
+        nodes += 1
+        if nodes > MAX_NODES:
+            col = next((c.column for c in t.children if isinstance(c, Token)), None)
+            raise ExprError(f"expression of more than {MAX_NODES:,} operations, names and "
+                            f"numbers (the limit; split it with attributes or user "
+                            f"parameters)", col)
+        stack.extend(c for c in t.children if isinstance(c, Tree))
+    return tree
 
 
 # ---- ti.func building blocks ------------------------------------------------------
@@ -298,161 +317,202 @@ Resolver = Callable[[str], tuple[str, Callable | None]]
 """name -> (kind, ti.func(i) or None); raises ExprError for an unknown name."""
 
 
+class _Program:
+    """A straight-line program: step k is `fns[k](i)` (a leaf: an attribute read or a
+    constant) or `fns[k](value of step a, value of step b, ...)`. One ti.func runs it
+    with the steps unrolled, so an expression of any depth compiles without nesting
+    (nested ti.func closures hit Python's recursion limit at ~50 levels)."""
+
+    def __init__(self, build: bool):
+        self.build = build
+        self.fns: list[Callable] = []
+        self.args: list[tuple[int, ...] | None] = []
+
+    def _add(self, f: Callable, args: tuple[int, ...] | None) -> int | None:
+        if not self.build:
+            return None
+        self.fns.append(f)
+        self.args.append(args)
+        return len(self.fns) - 1
+
+    def leaf(self, f: Callable | None) -> int | None:
+        return self._add(f, None)
+
+    def const(self, v: float | int, as_float: bool = True) -> int | None:
+        if not self.build:
+            return None
+
+        if as_float:
+            @ti.func
+            def c(i):
+                return ti.cast(v, ti.f32)
+            return self.leaf(c)
+
+        @ti.func
+        def b(i):
+            return v
+        return self.leaf(b)
+
+    def apply(self, g: Callable, *refs: int | None) -> int | None:
+        return self._add(g, tuple(refs))
+
+    def component(self, ref: int | None, k: int) -> int | None:
+        if not self.build:
+            return None
+
+        @ti.func
+        def c(a):
+            return a[k]
+        return self.apply(c, ref)
+
+    def func(self, out: int) -> Callable:
+        fns, args = self.fns, [a or () for a in self.args]
+        arity = [-1 if a is None else len(a) for a in self.args]
+
+        @ti.func
+        def run(i):
+            regs = []
+            for k in ti.static(range(len(fns))):
+                if ti.static(arity[k] == -1):
+                    v = fns[k](i)
+                    ti.static(regs.append(v))
+                elif ti.static(arity[k] == 1):
+                    v = fns[k](regs[args[k][0]])
+                    ti.static(regs.append(v))
+                elif ti.static(arity[k] == 2):
+                    v = fns[k](regs[args[k][0]], regs[args[k][1]])
+                    ti.static(regs.append(v))
+                elif ti.static(arity[k] == 3):
+                    v = fns[k](regs[args[k][0]], regs[args[k][1]], regs[args[k][2]])
+                    ti.static(regs.append(v))
+                else:
+                    v = fns[k](regs[args[k][0]], regs[args[k][1]], regs[args[k][2]],
+                               regs[args[k][3]])
+                    ti.static(regs.append(v))
+            return regs[ti.static(out)]
+        return run
+
+
+def _subtrees(t: Tree) -> list[Tree]:
+    return [c for c in t.children if isinstance(c, Tree)]
+
+
 def compile_tree(tree: Tree, resolve: Resolver, build: bool = True) -> Compiled:
+    """Type-check `tree` and (with `build`) compile it to one ti.func(i). Iterative: no
+    Python recursion, whatever the expression's depth."""
     names: set[str] = set()
+    prog = _Program(build)
+    done: dict[int, tuple[str, int | None]] = {}  # id(subtree) -> (kind, step)
+    stack: list[tuple[Tree, bool]] = [(tree, False)] if isinstance(tree, Tree) else []
+    if not stack:
+        raise ExprError(f"unexpected {tree!s}")
+    while stack:
+        t, children_done = stack.pop()
+        subs = _subtrees(t)
+        if subs and not children_done:
+            stack.append((t, True))
+            stack.extend((c, False) for c in reversed(subs))
+            continue
+        done[id(t)] = _node(t, [done.pop(id(c)) for c in subs], prog, resolve, names)
+    kind, out = done[id(tree)]
+    return Compiled(kind, prog.func(out) if build else None, names)
 
-    def lift(g, *fs):
-        if not build:
-            return None
-        if len(fs) == 1:
-            (fa,) = fs
 
-            @ti.func
-            def f1(i):
-                return g(fa(i))
-            return f1
-        if len(fs) == 2:
-            fa, fb = fs
+def _node(t: Tree, args: list[tuple[str, int | None]], prog: _Program, resolve: Resolver,
+          names: set[str]) -> tuple[str, int | None]:
+    """(kind, step) of one node, given its subtrees' (kind, step) in order."""
+    d = t.data
+    if d == "number":
+        return FLOAT, prog.const(float(t.children[0]))
+    if d in ("true", "false"):
+        return BOOL, prog.const(1 if d == "true" else 0, as_float=False)
+    if d == "name":
+        return _name(str(t.children[0]), t.children[0], prog, resolve, names)
+    if d == "member":
+        (k, f), comp = args[0], t.children[1]
+        return FLOAT, prog.component(f, _component_index(k, str(comp), "the value", comp.column))
+    if d == "neg":
+        k, f = args[0]
+        if k not in _FLOATLIKE:
+            raise ExprError(f"cannot negate a {k}")
+        return k, prog.apply(_neg, f)
+    if d == "binop":
+        (ka, fa), (kb, fb), op = args[0], args[1], str(t.children[1])
+        if ka not in _FLOATLIKE or kb not in _FLOATLIKE:
+            raise ExprError(f"'{op}' needs numbers or vectors, got {ka} and {kb}")
+        if ka != kb and FLOAT not in (ka, kb):
+            raise ExprError(f"'{op}' between {ka} and {kb}")
+        if ka != kb and op in "+-":
+            raise ExprError(f"'{op}' between {ka} and {kb}: use a vector on both sides")
+        return (ka if ka != FLOAT else kb), prog.apply(_BIN[op], fa, fb)
+    if d == "compare":
+        (ka, fa), (kb, fb), op = args[0], args[1], str(t.children[1])
+        if ka != FLOAT or kb != FLOAT:
+            if not (op in ("==", "!=") and ka == kb == BOOL):
+                raise ExprError(f"'{op}' compares numbers, got {ka} and {kb}")
+        return BOOL, prog.apply(_BIN[op], fa, fb)
+    if d in ("and_", "or_"):
+        (ka, fa), (kb, fb) = args
+        if ka != BOOL or kb != BOOL:
+            raise ExprError(f"'{d[:-1]}' needs bools, got {ka} and {kb}")
+        return BOOL, prog.apply(_and if d == "and_" else _or, fa, fb)
+    if d == "not_":
+        k, f = args[0]
+        if k != BOOL:
+            raise ExprError(f"'not' needs a bool, got {k}")
+        return BOOL, prog.apply(_not, f)
+    if d == "ifelse":
+        (ka, fa), (kc, fc), (kb, fb) = args
+        if kc != BOOL:
+            raise ExprError(f"'if' needs a bool condition, got {kc}")
+        if ka != kb:
+            raise ExprError(f"'if' branches differ: {ka} and {kb}")
+        return ka, prog.apply(_select, fc, fa, fb)
+    if d == "call":
+        fname = str(t.children[0])
+        if fname not in FUNCS:
+            raise ExprError(_unknown("function", fname, FUNCS), t.children[0].column)
+        kindfn, g, arity = FUNCS[fname]
+        if len(args) != arity:
+            raise ExprError(f"{fname}() takes {arity} argument(s), got {len(args)}")
+        kind = kindfn(*[k for k, _ in args])
+        return kind, prog.apply(g, *[f for _, f in args])
+    raise ExprError(f"unsupported syntax: {d}")
 
-            @ti.func
-            def f2(i):
-                return g(fa(i), fb(i))
-            return f2
-        if len(fs) == 3:
-            fa, fb, fc = fs
 
-            @ti.func
-            def f3(i):
-                return g(fa(i), fb(i), fc(i))
-            return f3
-        fa, fb, fc, fd = fs
+def _name(n: str, tok: Token, prog: _Program, resolve: Resolver,
+          names: set[str]) -> tuple[str, int | None]:
+    if n == "pi":
+        return FLOAT, prog.const(3.141592653589793)
+    try:
+        kind, f = resolve(n)
+    except ExprError as e:
+        head, _, comp = n.rpartition(".")
+        if comp in _COMPONENTS and head:
+            try:
+                kind, f = resolve(head)
+            except ExprError:
+                raise e from None
+            index = _component_index(kind, comp, head, tok.column)
+            names.add(head)
+            return FLOAT, prog.component(prog.leaf(f), index)
+        if e.column is None:
+            e.column = tok.column
+        raise
+    names.add(n)
+    if kind == INT:
+        return FLOAT, prog.apply(_to_float, prog.leaf(f))
+    return kind, prog.leaf(f)
 
-        @ti.func
-        def f4(i):
-            return g(fa(i), fb(i), fc(i), fd(i))
-        return f4
 
-    def const(v: float):
-        if not build:
-            return None
+@func
+def _to_float(a):
+    return ti.cast(a, ti.f32)
 
-        @ti.func
-        def c(i):
-            return ti.cast(v, ti.f32)
-        return c
 
-    def component(fa, k):
-        if not build:
-            return None
-
-        @ti.func
-        def c(i):
-            return fa(i)[k]
-        return c
-
-    def to_float(fa):
-        if not build:
-            return None
-
-        @ti.func
-        def c(i):
-            return ti.cast(fa(i), ti.f32)
-        return c
-
-    def walk(t) -> tuple[str, Callable | None]:
-        if isinstance(t, Token):
-            raise ExprError(f"unexpected {t!s}")
-        d = t.data
-        if d == "number":
-            return FLOAT, const(float(t.children[0]))
-        if d in ("true", "false"):
-            if not build:
-                return BOOL, None
-            v = 1 if d == "true" else 0
-
-            @ti.func
-            def b(i):
-                return v
-            return BOOL, b
-        if d == "name":
-            return name(str(t.children[0]), t.children[0])
-        if d == "member":
-            (k, f), comp = walk(t.children[0]), t.children[1]
-            return FLOAT, component(f, _component_index(k, str(comp), "the value", comp.column))
-        if d == "neg":
-            k, f = walk(t.children[0])
-            if k not in _FLOATLIKE:
-                raise ExprError(f"cannot negate a {k}")
-            return k, lift(_sub, const(0.0), f) if k == FLOAT else lift(_neg, f)
-        if d == "binop":
-            (ka, fa), op, (kb, fb) = walk(t.children[0]), str(t.children[1]), walk(t.children[2])
-            if ka not in _FLOATLIKE or kb not in _FLOATLIKE:
-                raise ExprError(f"'{op}' needs numbers or vectors, got {ka} and {kb}")
-            if ka != kb and FLOAT not in (ka, kb):
-                raise ExprError(f"'{op}' between {ka} and {kb}")
-            if ka != kb and op in "+-":
-                raise ExprError(f"'{op}' between {ka} and {kb}: use a vector on both sides")
-            return (ka if ka != FLOAT else kb), lift(_BIN[op], fa, fb)
-        if d == "compare":
-            (ka, fa), op, (kb, fb) = walk(t.children[0]), str(t.children[1]), walk(t.children[2])
-            if ka != FLOAT or kb != FLOAT:
-                if not (op in ("==", "!=") and ka == kb == BOOL):
-                    raise ExprError(f"'{op}' compares numbers, got {ka} and {kb}")
-            return BOOL, lift(_BIN[op], fa, fb)
-        if d in ("and_", "or_"):
-            (ka, fa), (kb, fb) = walk(t.children[0]), walk(t.children[1])
-            if ka != BOOL or kb != BOOL:
-                raise ExprError(f"'{d[:-1]}' needs bools, got {ka} and {kb}")
-            return BOOL, lift(_and if d == "and_" else _or, fa, fb)
-        if d == "not_":
-            k, f = walk(t.children[0])
-            if k != BOOL:
-                raise ExprError(f"'not' needs a bool, got {k}")
-            return BOOL, lift(_eq, f, const(0.0))
-        if d == "ifelse":
-            (ka, fa), (kc, fc), (kb, fb) = (walk(c) for c in t.children)
-            if kc != BOOL:
-                raise ExprError(f"'if' needs a bool condition, got {kc}")
-            if ka != kb:
-                raise ExprError(f"'if' branches differ: {ka} and {kb}")
-            return ka, lift(_select, fc, fa, fb)
-        if d == "call":
-            fname = str(t.children[0])
-            args = [walk(c) for c in t.children[1:]]
-            if fname not in FUNCS:
-                raise ExprError(_unknown("function", fname, FUNCS), t.children[0].column)
-            kindfn, g, arity = FUNCS[fname]
-            if len(args) != arity:
-                raise ExprError(f"{fname}() takes {arity} argument(s), got {len(args)}")
-            kind = kindfn(*[k for k, _ in args])
-            return kind, lift(g, *[f for _, f in args])
-        raise ExprError(f"unsupported syntax: {d}")
-
-    def name(n: str, tok: Token) -> tuple[str, Callable | None]:
-        if n == "pi":
-            return FLOAT, const(3.141592653589793)
-        try:
-            kind, f = resolve(n)
-        except ExprError as e:
-            head, _, comp = n.rpartition(".")
-            if comp in _COMPONENTS and head:
-                try:
-                    kind, f = resolve(head)
-                except ExprError:
-                    raise e from None
-                index = _component_index(kind, comp, head, tok.column)
-                names.add(head)
-                return FLOAT, component(f, index)
-            if e.column is None:
-                e.column = tok.column
-            raise
-        names.add(n)
-        if kind == INT:
-            return FLOAT, to_float(f)
-        return kind, f
-
-    kind, func = walk(tree)
-    return Compiled(kind, func, names)
+@func
+def _not(a):
+    return a == 0
 
 
 @func

@@ -46,7 +46,8 @@ def init(arch: str = "cpu", cpu_threads: int | None = None) -> str:
         ti.reset()
     kw = {"cpu_max_num_threads": cpu_threads} if cpu_threads else {}
     with contextlib.redirect_stdout(io.StringIO()):  # ti.init prints its arch; we report it
-        ti.init(arch=want, offline_cache=True, default_fp=ti.f32, default_ip=ti.i32, **kw)
+        ti.init(arch=want, offline_cache=True, default_fp=ti.f32, default_ip=ti.i32,
+                unrolling_limit=0, **kw)  # expressions unroll by design (modules/_expr.py)
     actual = ti.lang.impl.current_cfg().arch.name
     if arch == "gpu" and actual in ("x64", "arm64"):
         log.warning("takifx: no GPU backend available; running on the CPU (%s)", actual)

@@ -4,7 +4,7 @@ Its constants are compiled in: editing the text recompiles the emitter."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from .. import _expr
@@ -16,7 +16,8 @@ from . import InputKind, fail
 @dataclass(frozen=True)
 class Expr(InputKind):
     src: str
-    tree: Any
+    tree: Any = field(compare=False, repr=False)  # equal text, equal tree; lark's
+    # Tree.__eq__/__hash__ recurse, which a deep expression would overflow
 
     key = "expr"
     value_schema = {"type": "string"}

@@ -139,6 +139,36 @@ def test_expression_table_against_numpy(expr, want):
     assert np.allclose(sim.particles("E")["Out"], want, rtol=1e-5, atol=1e-5)
 
 
+def test_long_and_deep_expressions_compile_against_numpy():
+    """Expressions compile to a straight-line program: no nesting limit from Python's
+    recursion (nested ti.funcs failed at ~50 terms)."""
+    terms = [f"{k}.0 * Particles.UniqueID" for k in range(200)]
+    nested = "sin(" * 100 + "Particles.UniqueID" + ")" * 100
+    chain = "-" * 300 + "Particles.UniqueID"  # 300 negations: the identity
+    got = {}
+    for attr, expr in (("Particles.Sum", " + ".join(terms)), ("Particles.Deep", nested),
+                       ("Particles.Neg", chain)):
+        sim = takifx.Simulation.from_dict(expr_graph(expr, attr))
+        sim.step(1)
+        got[attr] = sim.particles("E")[attr.removeprefix("Particles.")]
+    assert np.allclose(got["Particles.Sum"], ID * sum(range(200)), rtol=1e-5)
+    want = ID.copy()
+    for _ in range(100):
+        want = np.sin(want)
+    assert np.allclose(got["Particles.Deep"], want, rtol=1e-4, atol=1e-6)
+    assert np.array_equal(got["Particles.Neg"], ID)
+
+
+@pytest.mark.parametrize("expr,message", [
+    ("1.0" + " + 1.0" * 600, "expr: expression of more than 1,024 operations"),
+    ("1" * 20_001, "expr: expression of 20,001 characters; the limit is 20,000"),
+])
+def test_expression_limits_are_problems_with_places(expr, message):
+    with pytest.raises(GraphError) as e:
+        compile_data(expr_graph(expr))
+    assert f"particle_spawn[1].values.Particles.Out: {message}" in str(e.value)
+
+
 def test_expression_component_errors_have_places():
     with pytest.raises(GraphError) as e:
         compile_data(expr_graph("Particles.UniqueID.x + vec3(1, 2, 3).w"))
