@@ -8,6 +8,7 @@ populated, an emitter-script input that is not a literal or user parameter.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -40,13 +41,37 @@ def all_calls(calls: dict[str, Any]) -> list:
 
 def check_path(rel: str, base: Path, allow_outside: bool) -> str | None:
     """A problem with a file a graph references, or None. Paths are relative to the graph
-    file and may not leave its folder unless allowed."""
-    p = (base / rel).resolve()
-    if not allow_outside and not p.is_relative_to(base.resolve()):
-        return f"{rel!r} is outside the graph's folder (allow it with --allow-outside-paths)"
-    if not p.is_file():
-        return f"no file {rel!r} (looked for {p})"
+    file and may not leave its folder unless allowed; symlinks are followed first, so a
+    link inside the folder to a file outside it is outside."""
+    try:
+        p = (base / rel).resolve()
+        if not allow_outside and not p.is_relative_to(base.resolve()):
+            return f"{rel!r} is outside the graph's folder (allow it with --allow-outside-paths)"
+        if p.is_dir():
+            return f"{rel!r} is a folder, not a file"
+        if not p.is_file():
+            return f"no file {rel!r} (looked for {p})"
+        if not os.access(p, os.R_OK):
+            return f"{rel!r} cannot be read (permission denied)"
+    except (OSError, RuntimeError, ValueError) as e:  # NUL bytes, symlink loops, long names
+        why = getattr(e, "strerror", None) or str(e)
+        return f"cannot use {rel!r} as a path: {why}"
     return None
+
+
+def file_problems(plan) -> list[Problem]:
+    """Every file `plan` references, checked again as at load (the preview runs this on
+    each change of one: a file may have been replaced by a link to somewhere else)."""
+    base = Path(plan.source).resolve().parent if plan.source else Path.cwd()
+    out = []
+    for e, em in enumerate(plan.emitters):
+        for r, ren in enumerate(em.spec.renderers):
+            for key, rel in ren.files():
+                problem = check_path(rel, base, plan.allow_outside_paths)
+                if problem:
+                    out.append(Problem(f"emitters[{e}].renderers[{r}].{key}", problem,
+                                       file=plan.source))
+    return out
 
 
 def check(graph: SystemGraph, emitter_calls: list[dict[str, Any]], where: Locator,

@@ -9,7 +9,7 @@ from pydantic import ValidationError
 
 from .check import check, check_emitters, user_kinds
 from .errors import GraphError
-from .load import Locator, read_file, validate
+from .load import Locator, decode, read_bytes, read_json, scan, validate
 from .model import Emitter, SystemGraph
 from .plan import Plan, plan
 from .resolve import resolve
@@ -17,7 +17,9 @@ from .resolve import resolve
 
 def compile_data(data: Any, where: Locator | None = None, allow_outside_paths: bool = False) -> Plan:
     where = where or Locator(None, {})
-    problems = []
+    problems = scan(data, where)
+    if problems:  # non-finite numbers, lone surrogates, deep nesting: nothing else reads it
+        raise GraphError(problems)
     try:
         graph = validate(data, where)
     except GraphError as e:
@@ -32,7 +34,7 @@ def compile_data(data: Any, where: Locator | None = None, allow_outside_paths: b
         problems += check(graph, calls, where, allow_outside_paths)
     if problems:
         raise GraphError(problems)
-    return plan(graph, calls, where.file)
+    return plan(graph, calls, where.file, allow_outside_paths)
 
 
 def _check_valid_parts(data: Any, calls, where: Locator, allow_outside_paths: bool) -> list:
@@ -73,5 +75,11 @@ PLACEHOLDERS = {"name": "_", "capacity": 1}
 
 
 def compile_file(path: str | Path, allow_outside_paths: bool = False) -> Plan:
-    data, where = read_file(path)
+    return compile_bytes(read_bytes(path), path, allow_outside_paths)
+
+
+def compile_bytes(raw: bytes, path: str | Path, allow_outside_paths: bool = False) -> Plan:
+    """A graph file's contents as read (by the preview's watcher, at the moment of a save);
+    `path` places its problems and resolves the files it references."""
+    data, where = read_json(decode(raw, str(path)), str(path))
     return compile_data(data, where, allow_outside_paths)

@@ -35,25 +35,122 @@ class Locator:
             at_key = False
 
 
+MAX_FILE_BYTES = 16 * 1024 * 1024
+"""a graph file larger than this is refused before it is read"""
+MAX_DEPTH = 64
+"""JSON nesting deeper than this is refused (a graph needs about 10 levels)"""
+MAX_INT_DIGITS = 30
+FLOAT32_MAX = 3.4028234663852886e38
+
+
+class _LongInt(ValueError):
+    def __init__(self, literal: str):
+        self.literal = literal
+
+
+def _parse_int(literal: str) -> int:
+    if len(literal.lstrip("-")) > MAX_INT_DIGITS:
+        raise _LongInt(literal)
+    return int(literal)
+
+
+def _at(text: str, offset: int, message: str, file: str | None) -> Problem:
+    line = text.count("\n", 0, offset) + 1
+    return Problem("", message, line, offset - (text.rfind("\n", 0, offset) + 1) + 1, file)
+
+
 def read_json(text: str, file: str | None = None) -> tuple[Any, Locator]:
     try:
-        data = json.loads(text)
+        data = json.loads(text, parse_int=_parse_int)
     except json.JSONDecodeError as e:
         raise GraphError([Problem("", f"malformed JSON: {e.msg}", e.lineno, e.colno, file)]) from None
+    except _LongInt as e:
+        raise GraphError([_at(text, max(text.find(e.literal), 0), f"a number of "
+                              f"{len(e.literal.lstrip('-')):,} digits (at most "
+                              f"{MAX_INT_DIGITS} are read)", file)]) from None
+    except RecursionError:
+        raise GraphError([Problem("", f"JSON nested too deeply to read (a graph may nest "
+                                  f"at most {MAX_DEPTH} levels)", None, None, file)]) from None
     try:
         entries = calculate(text)
     except Exception:  # the source map is a convenience; never let it hide the real problems
-        entries = {}
+        entries = {}  # (a RecursionError on deep nesting, which scan() then reports)
     return data, Locator(file, entries)
 
 
-def read_file(path: str | Path) -> tuple[Any, Locator]:
+def read_bytes(path: str | Path) -> bytes:
+    """A graph file's bytes; refused before reading beyond MAX_FILE_BYTES."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise GraphError([Problem("", f"cannot read {p}: {e.strerror}", None, None, str(p))]) from None
-    return read_json(text, str(p))
+        size = p.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise GraphError([Problem("", f"the file is {_size(size)}; a graph may be at "
+                                      f"most {_size(MAX_FILE_BYTES)}", None, None, str(p))])
+        return p.read_bytes()
+    except (OSError, ValueError) as e:
+        why = getattr(e, "strerror", None) or str(e)
+        raise GraphError([Problem("", f"cannot read {p}: {why}", None, None, str(p))]) from None
+
+
+def _size(n: int) -> str:
+    return f"{n / 2**20:.1f} MiB ({n:,} bytes)"
+
+
+def decode(raw: bytes, file: str | None = None) -> str:
+    """UTF-8 text (a UTF-8 byte-order mark is dropped); anything else is a problem with
+    the line and column of the first bad byte."""
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise GraphError([Problem("", "the file is UTF-16 (it starts with a UTF-16 byte-order "
+                                  "mark); save it as UTF-8", 1, 1, file)])
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        head = raw[:e.start]
+        line = head.count(b"\n") + 1
+        col = len(head[head.rfind(b"\n") + 1:].decode("utf-8", "replace")) + 1
+        raise GraphError([Problem("", f"not UTF-8: byte 0x{raw[e.start]:02x} at offset "
+                                  f"{e.start} ({e.reason}); save the file as UTF-8",
+                                  line, col, file)]) from None
+
+
+def scan(data: Any, where: Locator) -> list[Problem]:
+    """Problems no schema can see, one per place, found without recursion: NaN and
+    ±Infinity (JSON has neither; Python's reader accepts both, and 1e999 overflows to
+    infinity) and numbers beyond float32 (every value is simulated as one); strings
+    holding a lone UTF-16 surrogate (JSON allows "\\ud800"; no file, terminal or
+    recording can hold it); nesting deeper than MAX_DEPTH."""
+    problems = []
+    stack: list[tuple[Any, tuple]] = [(data, ())]
+    while stack:
+        v, loc = stack.pop()
+        if isinstance(v, float) and not abs(v) <= FLOAT32_MAX:
+            what = "NaN" if v != v else "infinite" if abs(v) == float("inf") else f"{v:g}"
+            problems.append(where.problem(loc, f"{what} is not a number takifx can simulate "
+                                          f"(finite, at most {FLOAT32_MAX:.4g} in size)"))
+        elif isinstance(v, str) and _surrogate(v):
+            problems.append(where.problem(loc, f"{v!r} holds a lone UTF-16 surrogate, which "
+                                          "no file or terminal can hold"))
+        elif isinstance(v, (dict, list)):
+            if len(loc) >= MAX_DEPTH:
+                problems.append(where.problem(loc[:3], f"nested more than {MAX_DEPTH} levels "
+                                              "deep"))
+                continue
+            items = v.items() if isinstance(v, dict) else enumerate(v)
+            for k, x in reversed(list(items)):
+                if isinstance(k, str) and _surrogate(k):
+                    problems.append(where.problem(loc + (k,), f"the key {k!r} holds a lone "
+                                                  "UTF-16 surrogate", at_key=True))
+                    continue
+                stack.append((x, loc + (k,)))
+    return problems
+
+
+def _surrogate(s: str) -> bool:
+    try:
+        s.encode("utf-8")
+    except UnicodeEncodeError:
+        return True
+    return False
 
 
 # ---- pydantic errors -> plain messages ------------------------------------------------

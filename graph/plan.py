@@ -50,6 +50,7 @@ class Plan:
     graph: SystemGraph
     emitters: tuple[EmitterPlan, ...]
     source: str | None = None
+    allow_outside_paths: bool = False  # files outside the graph's folder were allowed
 
 
 def structure(em: EmitterPlan) -> tuple:
@@ -100,10 +101,11 @@ def param_layout(kernels) -> tuple[tuple[str, tuple[float, ...]], ...]:
                  for path, values in c.module.params())
 
 
-def plan(graph: SystemGraph, emitter_calls: list[dict[str, Any]], source: str | None) -> Plan:
+def plan(graph: SystemGraph, emitter_calls: list[dict[str, Any]], source: str | None,
+         allow_outside_paths: bool = False) -> Plan:
     emitters = tuple(fuse(e, em, calls, layout(calls))
                      for e, (em, calls) in enumerate(zip(graph.emitters, emitter_calls)))
-    return Plan(graph, emitters, source)
+    return Plan(graph, emitters, source, allow_outside_paths)
 
 
 def describe(p: Plan) -> str:

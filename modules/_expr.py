@@ -423,7 +423,11 @@ def _node(t: Tree, args: list[tuple[str, int | None]], prog: _Program, resolve: 
     """(kind, step) of one node, given its subtrees' (kind, step) in order."""
     d = t.data
     if d == "number":
-        return FLOAT, prog.const(float(t.children[0]))
+        v = float(t.children[0])
+        if not v <= 3.4028234663852886e38:
+            raise ExprError(f"{t.children[0]!s} is beyond float32 (at most 3.4e38)",
+                            t.children[0].column)
+        return FLOAT, prog.const(v)
     if d in ("true", "false"):
         return BOOL, prog.const(1 if d == "true" else 0, as_float=False)
     if d == "name":

@@ -10,9 +10,11 @@ remembers the generation it was built in and refuses to run after a re-init.
 from __future__ import annotations
 
 import contextlib
+import gc
 import io
 import logging
 import os
+import weakref
 
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")  # keep stdout clean (schema)
@@ -36,6 +38,35 @@ def init(arch: str = "cpu", cpu_threads: int | None = None) -> str:
     key = (arch, cpu_threads)
     if _state["key"] == key:
         return _state["arch"]
+    return _init(arch, cpu_threads)
+
+
+_users: "weakref.WeakSet" = weakref.WeakSet()
+
+
+def register(user: object) -> None:
+    """`user` (a Simulation) holds fields of the current generation."""
+    _users.add(user)
+
+
+def sole_user(user: object) -> bool:
+    """True if no other live object holds fields of the current generation, so that a
+    restart() frees memory without invalidating anyone else."""
+    if len(_users) > 1:
+        gc.collect()  # Simulations that are gone but wait in reference cycles
+    return all(u is user for u in _users)
+
+
+def restart() -> None:
+    """Re-initialise Taichi with the same settings: frees every field, SNode tree and
+    compiled kernel of the old program (Taichi frees compiled kernels only with their
+    program). Unchanged kernels compile again from the offline cache."""
+    arch, cpu_threads = _state["key"]
+    _init(arch, cpu_threads)
+
+
+def _init(arch: str, cpu_threads: int | None) -> str:
+    key = (arch, cpu_threads)
     if arch == "gpu":
         want = [ti.cuda, ti.vulkan, ti.metal]
     elif arch in _BY_NAME:
@@ -52,4 +83,5 @@ def init(arch: str = "cpu", cpu_threads: int | None = None) -> str:
     if arch == "gpu" and actual in ("x64", "arm64"):
         log.warning("takifx: no GPU backend available; running on the CPU (%s)", actual)
     _state.update(key=key, arch=actual, generation=_state["generation"] + 1)
+    _users.clear()
     return actual

@@ -10,16 +10,26 @@ Timelines: `frame` (sequence) and `sim_time` (seconds).
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rerun as rr
 
+from takifx.graph.check import check_path
 from takifx.modules.api import RENDERERS, RenderOut
 
 from .web import WebViewer
+
+log = logging.getLogger("takifx")
+part = rr.escape_entity_path_part  # names are free text: "/" or spaces stay in one part
+
+
+class FileRefused(ValueError):
+    """A referenced file that no longer passes the load-time check (RenderOut.file)."""
 
 
 def has_display() -> bool:
@@ -74,10 +84,11 @@ def blueprint(plan):
     """The viewer layout sent with every recording and preview."""
     import rerun.blueprint as rrb
 
-    root = f"/{plan.graph.name}"
+    root = f"/{part(plan.graph.name)}"
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin=root, contents=[f"{root}/{e.name}/**" for e in plan.emitters],
+            rrb.Spatial3DView(origin=root, contents=[f"{root}/{part(e.name)}/**"
+                                                     for e in plan.emitters],
                               name="particles"),
             rrb.Vertical(
                 rrb.GraphView(origin=f"{root}/graph", name="module stacks"),
@@ -110,7 +121,7 @@ class Recorder:
         self.web = web
         if web is not None:
             connect = web.grpc_url
-        self.root = f"/{sim.graph.name}"
+        self.root = f"/{part(sim.graph.name)}"
         self.rec = rr.RecordingStream("takifx", recording_id=f"{sim.graph.name}-seed{sim.seed}")
         bp = blueprint(sim.plan)
         if rrd is not None:
@@ -121,6 +132,7 @@ class Recorder:
             self.rec.spawn(default_blueprint=bp)
         self._sent_messages = 0
         self._meshes: set[str] = set()
+        self._warned: set[Any] = set()
         self._log_static()
 
     def _log_static(self) -> None:
@@ -136,19 +148,25 @@ class Recorder:
         for em in sim.plan.emitters:
             name = em.name
             p = sim.particles(name, needed_attributes(em))  # renderers may change live
-            n = len(p["Position"])
-            for k, r in enumerate(renderers_of(em)):
+            n = sim.alive(name)
+            if "Position" not in p:
+                self._warn_once(name, f"{name}: nothing writes Particles.Position, so it is "
+                                "not drawn (its stats are recorded)")
+            for k, r in enumerate(renderers_of(em) if "Position" in p else ()):
                 key = r.color.removeprefix("Particles.")
                 colors = pack_colors(p[key]) if key in p else np.full(n, 0xFFFFFFFF, np.uint32)
-                r.log(RenderOut(rr, rec, f"{self.root}/{name}", f"_{k}" if k else "", p, n,
-                                colors, self._file, self._first))
+                try:
+                    r.log(RenderOut(rr, rec, f"{self.root}/{part(name)}", f"_{k}" if k else "",
+                                    p, n, colors, self._file, self._first))
+                except FileRefused as e:
+                    self._warn_once((name, k), f"{name}: renderers[{k}] not drawn: {e}")
             s = sim.stats(name)
             for key, v in s.items():  # the runtime's counters, then modules' ("<stage>/<module>/<stat>")
                 if key != "ms":
-                    parts = "/".join(rr.escape_entity_path_part(x) for x in key.split("/"))
-                    rec.log(f"{self.root}/stats/{name}/{parts}", rr.Scalars(float(v)))
+                    parts = "/".join(part(x) for x in key.split("/"))
+                    rec.log(f"{self.root}/stats/{part(name)}/{parts}", rr.Scalars(float(v)))
             for stage, ms in s.get("ms", {}).items():
-                rec.log(f"{self.root}/stats/{name}/ms/{rr.escape_entity_path_part(stage)}",
+                rec.log(f"{self.root}/stats/{part(name)}/ms/{part(stage)}",
                         rr.Scalars(ms))
         for msg in sim.messages[self._sent_messages:]:
             rec.log(f"{self.root}/log", rr.TextLog(msg, level="WARN"))
@@ -166,8 +184,20 @@ class Recorder:
         self._meshes.clear()
 
     def _file(self, rel: str) -> str:
-        base = Path(self.sim.plan.source).resolve().parent if self.sim.plan.source else Path.cwd()
-        return str(base / rel)
+        """A referenced file's path, checked as at load at the moment it is read (it may
+        have been replaced by a link to outside the graph's folder since)."""
+        plan = self.sim.plan
+        base = Path(plan.source).resolve().parent if plan.source else Path.cwd()
+        problem = check_path(rel, base, plan.allow_outside_paths)
+        if problem:
+            raise FileRefused(problem)
+        return str((base / rel).resolve())
+
+    def _warn_once(self, key: Any, text: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            log.warning(text)
+            self.log_text(text, "WARN")
 
     def log_text(self, text: str, level: str = "INFO") -> None:
         self.rec.log(f"{self.root}/log", rr.TextLog(text, level=level))

@@ -69,6 +69,8 @@ class Simulation:
         self._warned: set[tuple[str, str]] = set()
         self._losses = dict(LOSSES)  # stat -> what was lost; modules' declared losses join
         self.builds = 0  # emitters bound (each binding compiles its kernels once)
+        self._undo: dict[str, Any] | None = None  # what revert() goes back to
+        backend.register(self)
         t0 = time.perf_counter()
         self._bind_all(plan)
         self.build_seconds = time.perf_counter() - t0
@@ -101,7 +103,13 @@ class Simulation:
         the parameter fields in place: no recompile, particles kept. A structural edit
         of an emitter (modules, attributes, capacity, iterations, grids, expressions)
         rebinds and restarts that emitter; a change of the user parameters' names or
-        kinds, or of the emitter list, restarts them all. Returns what was done.
+        kinds, or of the emitter list, restarts them all. Where this Simulation is the
+        only one in the process, a structural edit re-initialises Taichi and rebuilds
+        every emitter (unchanged ones keep their particles, and their kernels come from
+        the offline cache): Taichi frees fields and compiled kernels only with its
+        program, so rebinding in place would grow memory with every edit. Until the
+        next step succeeds, `revert()` goes back to the graph before. Returns what was
+        done: {"kind": "values" | "structural", "restarted": [...], "ms": ...}.
         """
         from takifx.graph.plan import same_kernels
 
@@ -110,36 +118,78 @@ class Simulation:
         same_user = [(k, type(v), _width(v)) for k, v in old.graph.user.items()] == \
                     [(k, type(v), _width(v)) for k, v in plan.graph.user.items()]
         same_emitters = [e.name for e in old.emitters] == [e.name for e in plan.emitters]
+        same_system = same_user and same_emitters and old.graph.name == plan.graph.name
+        keep = [ep.name for ep in plan.emitters
+                if same_system and same_kernels(ep, self._emitters[ep.name].b.plan)]
+        undo = {"plan": old, "dt": self.dt, "seed": self.seed, "snapshot": None}
         self.dt = float(plan.graph.fixed_dt)
         self.seed = plan.graph.seed if self._seed_override is None else self._seed_override
-        if not (same_user and same_emitters and old.graph.name == plan.graph.name):
-            self.plan, self.graph = plan, plan.graph
-            self._bind_all(plan)
-            return {"kind": "structural", "restarted": list(self._emitters),
-                    "ms": (time.perf_counter() - t0) * 1e3}
+        if len(keep) == len(plan.emitters):  # the same code: only numbers may differ
+            self._write_values(plan)
+            self._undo = undo
+            return {"kind": "values", "restarted": [], "ms": (time.perf_counter() - t0) * 1e3}
+        undo["snapshot"] = snap = {name: self._snapshot(e) for name, e in self._emitters.items()}
+        self._undo = undo
+        try:
+            self._rebuild(plan, {name: snap[name] for name in keep})
+        except BaseException:
+            self.revert()
+            raise
+        return {"kind": "structural", "restarted": [n for n in self._emitters if n not in keep],
+                "ms": (time.perf_counter() - t0) * 1e3}
+
+    def revert(self) -> bool:
+        """Undo the last reload if no step has succeeded since: back to the graph before,
+        with the particles it had then. Returns whether there was one to undo."""
+        undo, self._undo = self._undo, None
+        if undo is None:
+            return False
+        self.dt, self.seed = undo["dt"], undo["seed"]
+        if undo["snapshot"] is None:
+            self._write_values(undo["plan"])
+        else:
+            self._rebuild(undo["plan"], undo["snapshot"])
+        return True
+
+    def _write_values(self, plan: Plan) -> None:
+        """Write `plan`'s numbers into the parameter fields (its kernels are ours)."""
         user = self.system.user
         values = [float(x) for v in plan.graph.user.values()
                   for x in ((v,) if isinstance(v, (bool, float)) else v)]
         if values:
             user.values = values
             user.field.from_numpy(np.asarray(values, np.float32))
-        restarted = []
         for ep in plan.emitters:
             e = self._emitters[ep.name]
-            if same_kernels(ep, e.b.plan):  # the same code: only the numbers may differ
-                values = [v for _, vals in ep.params for v in vals]
-                if values:
-                    e.b.f.params.values = values
-                    e.b.f.params.field.from_numpy(np.asarray(values, np.float32))
-                e.b.plan = ep
-                continue
-            b = CompiledEmitter(ep, self.system)
-            self.builds += 1
-            self._emitters[ep.name] = _EmitterRun(b, self.time)
-            restarted.append(ep.name)
+            values = [v for _, vals in ep.params for v in vals]
+            if values:
+                e.b.f.params.values = values
+                e.b.f.params.field.from_numpy(np.asarray(values, np.float32))
+            e.b.plan = ep
         self.plan, self.graph = plan, plan.graph
-        return {"kind": "structural" if restarted else "values", "restarted": restarted,
-                "ms": (time.perf_counter() - t0) * 1e3}
+
+    def _rebuild(self, plan: Plan, states: dict[str, dict]) -> None:
+        """Bind `plan` anew, in a fresh Taichi program where nobody else holds fields;
+        the emitters in `states` get their saved particles back."""
+        if backend.sole_user(self):
+            backend.restart()
+            self._generation = backend.generation()
+            backend.register(self)
+        self.plan, self.graph = plan, plan.graph
+        self._bind_all(plan)
+        for name, state in states.items():
+            self._restore(self._emitters[name], state)
+
+    def _snapshot(self, e: _EmitterRun) -> dict[str, Any]:
+        return {"fields": {a: f.to_numpy() for a, f in e.b.f.fields.items()}, "n": e.n,
+                "next_id": e.next_id, "carry": list(e.carry), "t0": e.t0,
+                "frame_stats": dict(e.frame_stats)}
+
+    def _restore(self, e: _EmitterRun, state: dict[str, Any]) -> None:
+        for a, f in e.b.f.fields.items():
+            f.from_numpy(state["fields"][a])
+        e.n, e.next_id, e.t0 = state["n"], state["next_id"], state["t0"]
+        e.carry, e.frame_stats = list(state["carry"]), dict(state["frame_stats"])
 
     @property
     def emitter_names(self) -> list[str]:
@@ -154,6 +204,7 @@ class Simulation:
             first = self.compile_seconds is None
             t0 = time.perf_counter()
             self._frame()
+            self._undo = None  # the reloaded graph has run a frame: it is the good one
             if first:
                 self.compile_seconds = time.perf_counter() - t0
 

@@ -42,7 +42,7 @@ class RenderOut:
     p: dict                    # attribute (without "Particles.") -> numpy array
     n: int                     # particles
     colors: np.ndarray         # packed 0xRRGGBBAA per particle
-    file: Callable[[str], str]  # a referenced file's path
+    file: Callable[[str], str]  # a referenced file's path, checked again as at load (raises if now refused)
     first: Callable[[str], bool]  # True the first time an entity is asked about (static data)
 
     def attr(self, value: Any, width: int = 1, default: Any = 1.0) -> np.ndarray:

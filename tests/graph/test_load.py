@@ -142,3 +142,84 @@ def test_cli_validate_each_bad_graph(name):
     assert "Traceback" not in r.stderr + r.stdout
     for path, msg, line in EXPECTED[name]:
         assert f"{name}.json:{line}:" in r.stderr and f"{path}: " in r.stderr and msg in r.stderr
+
+
+# ---- what no schema sees: encodings, sizes, nesting, non-finite numbers -------------
+
+def _problems_of(tmp_path, raw: bytes) -> list:
+    p = tmp_path / "g.json"
+    p.write_bytes(raw)
+    with pytest.raises(GraphError) as e:
+        compile_file(p)
+    return e.value.problems
+
+
+def _text(g) -> str:
+    return json.dumps(g, indent=1)
+
+
+@pytest.mark.parametrize("raw,line,message", [
+    (_text(load_asset("pbd_basic.json")).encode("utf-16"), 1, "the file is UTF-16"),
+    (b'{\n  "name": "a\xffb"}', 2, "not UTF-8: byte 0xff at offset 14"),
+    (bytes(range(256)), 2, "not UTF-8: byte 0x80 at offset 128"),  # 0x0a is a newline
+    (b'{"name": "x", "seed": ' + b"9" * 5000 + b', "emitters": []}', 1,
+     "a number of 5,000 digits (at most 30 are read)"),
+    (b'{"name": "x", "emitters": ' + b"[" * 100_000 + b"]" * 100_000 + b"}", None,
+     "JSON nested too deeply to read"),
+])
+def test_undecodable_files_are_one_problem_with_a_place(tmp_path, raw, line, message):
+    (p,) = _problems_of(tmp_path, raw)
+    assert message in p.message and p.line == line
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
+    p = tmp_path / "g.json"
+    p.write_bytes(b"\xef\xbb\xbf" + _text(load_asset("pbd_basic.json")).encode())
+    compile_file(p)
+
+
+def test_a_file_over_the_size_limit_is_refused_before_reading(tmp_path, monkeypatch):
+    from takifx.graph import load
+
+    monkeypatch.setattr(load, "MAX_FILE_BYTES", 1000)
+    (p,) = _problems_of(tmp_path, b" " * 1001 + b"{}")
+    assert p.message == "the file is 0.0 MiB (1,003 bytes); a graph may be at most 0.0 MiB " \
+                        "(1,000 bytes)"
+
+
+def test_non_finite_numbers_surrogates_and_deep_nesting_are_refused_at_their_places():
+    g = load_asset("pbd_basic.json")
+    g["fixed_dt"] = float("nan")
+    g["user"]["AttractionStrength"] = float("inf")
+    g["user"]["Huge"] = 1e39  # infinite as float32
+    g["emitters"][0]["data_interfaces"]["Grid"]["center"] = [float("nan"), 0.0, 0.0]
+    g["emitters"][0]["particle_spawn"][0]["mass"] = {"expr": "1e39 * Particles.UniqueID"}
+    g["emitters"][0]["name"] = "\ud800"
+    with pytest.raises(GraphError) as e:
+        compile_data(g)
+    got = {p.path: p.message for p in e.value.problems}
+    assert got == {
+        "fixed_dt": "NaN is not a number takifx can simulate (finite, at most 3.403e+38 in size)",
+        "user.AttractionStrength": "infinite is not a number takifx can simulate (finite, at "
+                                   "most 3.403e+38 in size)",
+        "user.Huge": "1e+39 is not a number takifx can simulate (finite, at most 3.403e+38 "
+                     "in size)",
+        "emitters[0].data_interfaces.Grid.center[0]": "NaN is not a number takifx can simulate "
+                                                      "(finite, at most 3.403e+38 in size)",
+        "emitters[0].name": "'\\ud800' holds a lone UTF-16 surrogate, which no file or "
+                            "terminal can hold"}
+    del g["emitters"][0]["data_interfaces"]["Grid"]["center"], g["user"]["Huge"]
+    g["fixed_dt"], g["user"]["AttractionStrength"], g["emitters"][0]["name"] = 0.01, 1.0, "E"
+    with pytest.raises(GraphError) as e:
+        compile_data(g)
+    assert [(p.path, p.message) for p in e.value.problems] == [
+        ("emitters[0].particle_spawn[0].mass", "expr: 1e39 is beyond float32 (at most 3.4e38)")]
+    deep: list = []
+    g["emitters"][0]["particle_spawn"][0]["mass"] = deep
+    for _ in range(200):
+        deep.append([])
+        deep = deep[0]
+    with pytest.raises(GraphError) as e:
+        compile_data(g)
+    assert [(p.path, p.message) for p in e.value.problems] == [
+        ("emitters[0].particle_spawn", "nested more than 64 levels deep")]
