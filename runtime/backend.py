@@ -62,7 +62,20 @@ def restart() -> None:
     compiled kernel of the old program (Taichi frees compiled kernels only with their
     program). Unchanged kernels compile again from the offline cache."""
     arch, cpu_threads = _state["key"]
+    # ti.reset() carries every Kernel object ever made into the new program (so that
+    # module-level kernels keep working); ours are closures over fields that die with
+    # the old program: drop them, or each rebuild would keep its kernels (~1 MB).
+    rt = ti.lang.impl.get_runtime()
+    rt.kernels[:] = [k for k in rt.kernels
+                     if not getattr(k.func, "__module__", "").startswith("takifx.")]
     _init(arch, cpu_threads)
+    # The kept (Taichi's own) kernels map template arguments, fields included, to their
+    # compiled instances; reset() dropped the instances but not the map, which would
+    # keep every field that was ever read back with to_numpy alive.
+    for k in ti.lang.impl.get_runtime().kernels:
+        mapper = getattr(k, "mapper", None)
+        if mapper is not None:
+            mapper.mapping.clear()
 
 
 def _init(arch: str, cpu_threads: int | None) -> str:

@@ -119,3 +119,71 @@ def test_a_changed_mesh_is_sent_again(tmp_path):
     live.frame()
     assert rec._meshes
     rec.close()
+
+
+def _killing_saves(g: dict) -> list[tuple[str, bytes]]:
+    """The saves that each killed a preview (issue #16), as the bytes an editor writes."""
+    def with_drag(expr):
+        h = json.loads(json.dumps(g))
+        h["emitters"][0]["particle_update"].insert(0, {"module": "drag", "drag": {"expr": expr}})
+        return json.dumps(h, indent=2).encode()
+
+    text = json.dumps(g, indent=2)
+    user_inf = text.replace('"AttractionStrength": 200.0', '"AttractionStrength": Infinity')
+    assert user_inf != text
+    h = json.loads(text)
+    h["emitters"][0]["name"] = "\ud800"
+    return [
+        ("900 '+' terms", with_drag(" + ".join(["0.001"] * 900))),
+        ("a user value Infinity", user_inf.encode()),
+        ("an emitter named '\\ud800'", json.dumps(h).encode()),  # ensure_ascii: valid JSON
+        ("an invalid UTF-8 byte", text[:200].encode() + b"\xff" + text[200:].encode()),
+        ("arrays nested 100,000 deep", text.replace('"user": {', '"deep": ' + "[" * 100_000
+                                                    + "]" * 100_000 + ', "user": {').encode()),
+        ("2,000 unary minus", with_drag("-" * 2000 + "0.001")),
+    ]
+
+
+def test_no_save_kills_a_running_preview(tmp_path):
+    """A real `takifx preview` through each save that used to kill it: each is reported,
+    the last good graph keeps stepping (a value edit after each is applied), and Ctrl-C
+    ends it cleanly with every frame recorded."""
+    import signal
+
+    g = load_asset("pbd_basic.json")
+    g["user"]["AttractionStrength"] = 200.0
+    graph = tmp_path / "live.json"
+    graph.write_text(json.dumps(g, indent=2))
+    out = tmp_path / "live.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "takifx.runtime.cli", "preview", str(graph),
+                             "--rrd", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "DISPLAY": "", "PYTHONUNBUFFERED": "1"})
+    lines: list[str] = []
+    try:
+        assert wait_for(proc, "preview: running", lines), "".join(lines)
+        for k, (what, raw) in enumerate(_killing_saves(g)):
+            tmp = graph.with_suffix(".tmp")
+            tmp.write_bytes(raw)
+            os.replace(tmp, graph)
+            assert wait_for(proc, "the last good graph keeps running", lines), (what, "".join(lines))
+            assert proc.poll() is None, what
+            g["user"]["AttractionStrength"] = 300.0 + k  # still alive and stepping?
+            save_atomically(graph, json.dumps(g, indent=2))
+            assert wait_for(proc, "reload: values applied in place", lines), (what, "".join(lines))
+        time.sleep(1.0)  # ~60 more frames
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
+    finally:
+        proc.kill()
+        lines += proc.stdout.readlines()
+    text = "".join(lines)
+    assert proc.returncode == 0, text
+    assert "Traceback" not in text
+    rejected = [ln for ln in lines if ln.startswith("reload rejected:")]
+    for needle in ("expression of more than 1,024 operations", "AttractionStrength: infinite",
+                   "lone UTF-16 surrogate", "not UTF-8: byte 0xff", "JSON nested too deeply",
+                   "expression of more than 1,024 operations"):
+        assert any(needle in ln for ln in rejected), (needle, text)
+    frames = sorted(colors_by_frame(out, "/pbd_basic/Spheres/particles"))
+    assert frames == list(range(1, frames[-1] + 1)) and frames[-1] > 60  # none lost, still stepping
