@@ -185,7 +185,7 @@ def _web_viewer(bind: str):
     from takifx.runtime.web import WebViewer
 
     viewer = WebViewer(bind)
-    typer.echo(f"web viewer: {viewer.url}")
+    typer.echo(f"web viewer: {viewer.url}\n  listening on {viewer.listening}")
     return viewer
 
 

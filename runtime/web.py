@@ -25,6 +25,10 @@ class WebViewer:
         host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
         self.grpc_url = f"rerun+http://{host}:{grpc}/proxy"
         self.url = f"http://{host}:{web}/?url={quote(self.grpc_url, safe='')}"
+        self.listening = f"{_hostport(bind, web)} (viewer) and {_hostport(bind, grpc)} (data)"
+        if bind in ("0.0.0.0", "::"):
+            self.listening += (", every interface: from another machine use this machine's "
+                               "address in place of 127.0.0.1")
         end = time.time() + timeout
         while not (_listening(host, grpc) and _listening(host, web)):
             if self.proc.poll() is not None or time.time() > end:
@@ -59,6 +63,10 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except OSError:
         pass
+
+
+def _hostport(host: str, port: int) -> str:
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
 
 
 def _free_port(bind: str) -> int:

@@ -115,3 +115,26 @@ def test_usd_bake_matches_the_simulation(tmp_path):
         assert np.array_equal(got, p["Position"])
         assert list(pts.GetIdsAttr().Get(frame)) == list(p["UniqueID"])
         assert np.allclose(np.array(pts.GetWidthsAttr().Get(frame)), 2 * p["CollisionRadius"])
+
+
+def test_an_emitter_without_positions_is_recorded_without_drawing(tmp_path, caplog):
+    """Nothing writes Particles.Position: the emitter steps, its stats are recorded, it
+    is not drawn, and that is said once (the recorder raised KeyError: 'Position')."""
+    from conftest import system
+
+    g = system({"emitter_update": [{"module": "spawn_burst_instantaneous", "count": 5}],
+                "particle_spawn": [{"module": "set_parameters",
+                                    "values": {"Particles.Heat": 1.0}}]})
+    sim = takifx.Simulation.from_dict(g)
+    assert "Position" not in sim.particles("E")
+    rec = Recorder(sim, rrd=tmp_path / "n.rrd")
+    for _ in range(3):
+        sim.step()
+        rec.log_frame()
+    rec.close()
+    said = [r.getMessage() for r in caplog.records if "Particles.Position" in r.getMessage()]
+    assert said == ["E: nothing writes Particles.Position, so it is not drawn (its stats are "
+                    "recorded)"]
+    ents = entities(tmp_path / "n.rrd")
+    assert f"/{g['name']}/stats/E/alive" in ents
+    assert not any(e.startswith(f"/{g['name']}/E/") for e in ents)

@@ -120,3 +120,25 @@ def test_substeps_equal_frames_of_a_smaller_dt():
     assert np.abs(pa["Position"] - pb["Position"]).max() < 1e-4
     assert np.allclose(pa["Age"], 10 / 30)
     assert (pa["Position"][:, 2] > 3.0).all()  # the ground, inside the PBD stage, holds
+
+
+def test_bind_prints_the_address_it_listens_on():
+    """--bind 0.0.0.0 listens on every interface, and says so (it printed only a
+    127.0.0.1 URL); the default listens on loopback only."""
+    import shutil
+    import subprocess
+
+    from takifx.runtime.web import WebViewer
+
+    for bind in ("0.0.0.0", "127.0.0.1"):
+        v = WebViewer(bind)
+        try:
+            web_port = int(v.url.split(":")[2].split("/")[0])
+            assert v.listening.startswith(f"{bind}:{web_port} (viewer)"), v.listening
+            assert ("every interface" in v.listening) == (bind == "0.0.0.0")
+            out = subprocess.run(["ss", "-ltnH", f"sport = :{web_port}"], capture_output=True,
+                                 text=True).stdout if shutil.which("ss") else ""
+            if out:
+                assert f"{bind}:{web_port}" in out, out
+        finally:
+            v.close()

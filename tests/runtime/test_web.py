@@ -108,3 +108,4 @@ def port_open(port):
             return True
     except OSError:
         return False
+
