@@ -279,6 +279,15 @@ def _pieces_for(k: KernelPlan, em: ParticleFields) -> list[Piece]:
             for call, key in zip(k.calls, stat_keys(k))]
 
 
+def kernel_identifier(name: str) -> str:
+    """An ASCII identifier for a kernel named after user text (emitter and stage names
+    are free text; Taichi and LLVM see only this): [A-Za-z0-9_] kept, anything else as
+    _xHEX_."""
+    out = "".join(c if c.isascii() and (c.isalnum() or c == "_") else f"_x{ord(c):x}_"
+                  for c in name)
+    return out if out[:1].isalpha() else "k_" + out
+
+
 def make_stage_kernel(name: str, pieces: list[Piece], em: ParticleFields, spawn: bool):
     pre = [b for p in pieces for b in p.pre]
     post = [b for p in pieces for b in p.post]
@@ -316,7 +325,7 @@ def make_stage_kernel(name: str, pieces: list[Piece], em: ParticleFields, spawn:
                 for i in range(b.extent):
                     b.func(i)
 
-    stage.__name__ = stage.__qualname__ = name.replace(".", "__").replace(" ", "_")
+    stage.__name__ = stage.__qualname__ = kernel_identifier(name)
     return ti.kernel(stage)
 
 

@@ -9,6 +9,7 @@ import shutil
 import time
 
 import numpy as np
+import pytest
 import taichi as ti
 from conftest import ASSETS, load_asset, system
 
@@ -26,39 +27,47 @@ from takifx.runtime.preview import Live, _norm
 from takifx.runtime.recorder import Recorder
 
 
-class BrokenKernel(Module):
-    """A module whose kernel code does not compile: the build succeeds, the first step
-    fails inside Taichi (as a plugin with a bug would)."""
+@pytest.fixture(scope="module", autouse=True)
+def failing_modules():
+    """Two modules that fail on purpose, registered for this file's tests only."""
+    from takifx.modules.api import REGISTRY
 
-    name = "test_broken_kernel"
-    stages = frozenset({PARTICLE_UPDATE})
-    summary = "fails to compile (tests the preview's revert)"
+    class BrokenKernel(Module):
+        """A module whose kernel code does not compile: the build succeeds, the first step
+        fails inside Taichi (as a plugin with a bug would)."""
 
-    class Inputs(ModuleInputs):
-        pass
+        name = "test_broken_kernel"
+        stages = frozenset({PARTICLE_UPDATE})
+        summary = "fails to compile (tests the preview's revert)"
 
-    def build(self, ctx):
-        @ti.func
-        def body(i):
-            no_such_function(i)  # noqa: F821
-        return Piece(body)
+        class Inputs(ModuleInputs):
+            pass
 
+        def build(self, ctx):
+            @ti.func
+            def body(i):
+                no_such_function(i)  # noqa: F821
+            return Piece(body)
 
-class FlakySpawn(Module):
-    """An emitter script that raises once its emitter is older than `after`."""
+    class FlakySpawn(Module):
+        """An emitter script that raises once its emitter is older than `after`."""
 
-    name = "test_flaky_spawn"
-    stages = frozenset({EMITTER_UPDATE})
-    summary = "raises after a while (tests the preview's halt)"
+        name = "test_flaky_spawn"
+        stages = frozenset({EMITTER_UPDATE})
+        summary = "raises after a while (tests the preview's halt)"
 
-    class Inputs(ModuleInputs):
-        after: Float = Lit(0.05)
-        """emitter time after which it raises, s"""
+        class Inputs(ModuleInputs):
+            after: Float = Lit(0.05)
+            """emitter time after which it raises, s"""
 
-    def spawn_count(self, ctx) -> float:
-        if ctx.time > ctx.host(self.inputs.after):
-            raise RuntimeError("flaky host script")
-        return 0.0
+        def spawn_count(self, ctx) -> float:
+            if ctx.time > ctx.host(self.inputs.after):
+                raise RuntimeError("flaky host script")
+            return 0.0
+
+    yield BrokenKernel, FlakySpawn
+    for cls in (BrokenKernel, FlakySpawn):
+        REGISTRY.pop(cls.name, None)
 
 
 def live_of(tmp_path, g, name="live.json"):

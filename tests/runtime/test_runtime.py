@@ -142,3 +142,26 @@ def test_bind_prints_the_address_it_listens_on():
                 assert f"{bind}:{web_port}" in out, out
         finally:
             v.close()
+
+
+def test_names_are_free_text_end_to_end(tmp_path):
+    """Unicode, spaces, '/' and '#' in system and emitter names: kernels compile (names
+    reach Taichi only as ASCII identifiers), the recording keeps each name one entity
+    path part."""
+    from conftest import load_asset
+    from rrd import entities
+
+    from takifx.runtime.bind import kernel_identifier
+    from takifx.runtime.recorder import Recorder
+
+    assert kernel_identifier("Étincelles #1 / 日本.particle_update") == \
+        "k__xc9_tincelles_x20__x23_1_x20__x2f__x20__x65e5__x672c__x2e_particle_update"
+    g = load_asset("pbd_basic.json")
+    g["name"], g["emitters"][0]["name"] = "sys tème/x", "Étincelles #1 / 日本"
+    sim = takifx.Simulation.from_dict(g)
+    rec = Recorder(sim, rrd=tmp_path / "u.rrd")
+    sim.step(2)
+    rec.log_frame()
+    rec.close()
+    assert sim.alive("Étincelles #1 / 日本") > 0
+    assert "/sys\\ tème\\/x/Étincelles\\ \\#1\\ \\/\\ 日本/particles" in entities(tmp_path / "u.rrd")
