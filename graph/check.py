@@ -82,7 +82,83 @@ def check(graph: SystemGraph, emitter_calls: list[dict[str, Any]], where: Locato
     for e, n in enumerate(names):
         if names.index(n) != e:
             problems.append(where.problem(("emitters", e, "name"), f"emitter name {n!r} is used twice"))
-    return problems
+    return problems + limit_problems(graph, where)
+
+
+def _over(what: str, n: int, key: str, limit: int) -> str:
+    from .model import Limits
+
+    most = next((m.le for m in Limits.model_fields[key].metadata if hasattr(m, "le")), None)
+    if most is not None and n > most:
+        return f"{n:,} {what} is over the most takifx can index ({most:,}: int32 indices)"
+    return (f"{n:,} {what} is over the limit of {limit:,} (raise it explicitly with "
+            f'"limits": {{"{key}": {n}}} in the graph)')
+
+
+def limit_problems(graph: SystemGraph, where: Locator) -> list[Problem]:
+    """Sizes over graph.limits (model.Limits), each with its place and the number."""
+    lim, out = graph.limits, []
+    for e, em in enumerate(graph.emitters):
+        if em.capacity > lim.capacity:
+            out.append(where.problem(("emitters", e, "capacity"),
+                                     _over("particles", em.capacity, "capacity", lim.capacity)))
+        if em.substeps > lim.substeps:
+            out.append(where.problem(("emitters", e, "substeps"),
+                                     _over("substeps", em.substeps, "substeps", lim.substeps)))
+        for s, stage in enumerate(em.simulation_stages):
+            if stage.iterations > lim.iterations:
+                out.append(where.problem(
+                    ("emitters", e, "simulation_stages", s, "iterations"),
+                    _over("iterations", stage.iterations, "iterations", lim.iterations)))
+        for name, di in em.data_interfaces.items():
+            cells = di.cell_count()
+            if cells > lim.grid_cells:
+                out.append(where.problem(("emitters", e, "data_interfaces", name),
+                                         _over("cells", cells, "grid_cells", lim.grid_cells)))
+    return out
+
+
+def memory_budget(graph: SystemGraph) -> tuple[int, str]:
+    """(bytes, where that number comes from) that a graph may need."""
+    if graph.limits.memory_mb is not None:
+        return graph.limits.memory_mb * 2**20, "limits.memory_mb"
+    env = os.environ.get("TAKIFX_MAX_MEMORY", "").strip()
+    if env:
+        try:
+            return int(float(env) * 2**20), "TAKIFX_MAX_MEMORY"
+        except ValueError:
+            pass
+    try:
+        with open("/proc/meminfo") as f:
+            info = dict(line.split(":", 1) for line in f)
+        return int(info["MemAvailable"].split()[0]) * 1024, "the memory available"
+    except (OSError, KeyError, ValueError):
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"), "the machine's memory"
+
+
+def memory_problems(plan, where: Locator) -> list[Problem]:
+    """The memory a plan needs at least (attributes and bookkeeping per particle, each
+    data interface's storage) against memory_budget: refused before Taichi allocates."""
+    from takifx.modules.api import WIDTH
+
+    budget, source = memory_budget(plan.graph)
+    need, biggest = [], (0, 0)
+    for e, em in enumerate(plan.emitters):
+        per = sum(WIDTH[k] for k in em.attributes.values()) + 1  # + the dead flag
+        n = em.spec.capacity * per * 4 + sum(di.memory_bytes(em.spec.capacity)
+                                             for di in em.spec.data_interfaces.values())
+        need.append(n)
+        biggest = max(biggest, (n, e))
+    total = sum(need)
+    if total <= budget:
+        return []
+    n, e = biggest
+    em = plan.emitters[e]
+    return [where.problem(("emitters", e, "capacity"), (
+        f"the graph needs at least {total / 1e9:.1f} GB (this emitter {n / 1e9:.1f} GB: "
+        f"{em.spec.capacity:,} particles × {sum(WIDTH[k] for k in em.attributes.values())} "
+        f"values, plus its data interfaces) but the budget is {budget / 1e9:.1f} GB "
+        f"({source}; set TAKIFX_MAX_MEMORY or \"limits\": {{\"memory_mb\": …}} to change it)"))]
 
 
 def check_emitters(emitters: list[tuple[int, Any]], emitter_calls: list[dict[str, Any]],

@@ -7,7 +7,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from .check import check, check_emitters, user_kinds
+from .check import check, check_emitters, memory_problems, user_kinds
 from .errors import GraphError
 from .load import Locator, decode, read_bytes, read_json, scan, validate
 from .model import Emitter, SystemGraph
@@ -34,7 +34,11 @@ def compile_data(data: Any, where: Locator | None = None, allow_outside_paths: b
         problems += check(graph, calls, where, allow_outside_paths)
     if problems:
         raise GraphError(problems)
-    return plan(graph, calls, where.file, allow_outside_paths)
+    p = plan(graph, calls, where.file, allow_outside_paths)
+    problems = memory_problems(p, where)
+    if problems:
+        raise GraphError(problems)
+    return p
 
 
 def _check_valid_parts(data: Any, calls, where: Locator, allow_outside_paths: bool) -> list:

@@ -78,17 +78,36 @@ UserValue = Annotated[Any, PlainValidator(_user_value), WithJsonSchema(
                {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 4}]})]
 
 
+class Limits(_Strict):
+    """What validate refuses unless raised here, explicitly (a bigger machine, a longer
+    bake): each bound is checked with the place and the number."""
+
+    capacity: Annotated[int, Field(ge=1, le=2**29)] = 16_777_216
+    """most particles per emitter (at most 2^29: Taichi indexes fields with int32)"""
+    grid_cells: Annotated[int, Field(ge=1, le=2**30)] = 16_777_216
+    """most cells per neighbour grid"""
+    iterations: Annotated[int, Field(ge=1)] = 64
+    """most iterations of a simulation stage"""
+    substeps: Annotated[int, Field(ge=1)] = 64
+    """most substeps of an emitter"""
+    memory_mb: Annotated[int, Field(ge=1)] | None = None
+    """memory budget, MB; default: TAKIFX_MAX_MEMORY (MB) if set, else the memory
+    available when the graph is checked"""
+
+
 class SystemGraph(_Strict):
     schema_: str | None = Field(None, alias="$schema")
     """path or URL of the JSON Schema (`takifx schema`), for editors"""
     name: str
     seed: int = 0
     """random seed: same graph and seed give bitwise the same particles"""
-    fixed_dt: Annotated[float, Field(gt=0)] = 1.0 / 60.0
-    """seconds per frame"""
+    fixed_dt: Annotated[float, Field(ge=1e-6, le=1.0)] = 1.0 / 60.0
+    """seconds per frame (1 µs to 1 s)"""
     user: dict[str, UserValue] = {}
     """user parameters, read as {"user": "Name"} or User.Name"""
     emitters: Annotated[list[Emitter], Field(min_length=1)]
+    limits: Limits = Limits()
+    """bounds validate enforces; raise them here explicitly"""
 
 
 STAGE_LISTS = ("emitter_update", "particle_spawn", "particle_update")

@@ -28,17 +28,31 @@ def _fail(e: GraphError) -> None:
 BIND = typer.Option("127.0.0.1", "--bind", help="address the web viewer serves on")
 OUTSIDE = typer.Option(False, "--allow-outside-paths",
                        help="let the graph reference files outside its folder")
+MAX_MEMORY = typer.Option(None, "--max-memory", min=1, metavar="MB",
+                          help="memory budget the graph is checked against (default: "
+                               "TAKIFX_MAX_MEMORY, else the memory available)")
 
 
-def _plan(graph: Path, allow_outside: bool = False):
+def _plan(graph: Path, allow_outside: bool = False, max_memory: Optional[int] = None):
+    import os
+
     from takifx.modules.api import PLUGIN_PROBLEMS
 
+    if max_memory is not None:  # reloads in preview read it too
+        os.environ["TAKIFX_MAX_MEMORY"] = str(max_memory)
     for problem in PLUGIN_PROBLEMS:  # a broken plugin is said, once, and changes nothing else
         typer.echo(f"warning: {problem}", err=True)
     try:
         return compile_file(graph, allow_outside_paths=allow_outside)
     except GraphError as e:
         _fail(e)
+
+
+def file_name(name: str) -> str:
+    """A system name (free text) as a file name in the working folder: letters, digits,
+    '-', '_' and inner dots kept, anything else '_' (no path separators, no '..')."""
+    safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name).strip(".")
+    return safe[:100] or "takifx"
 
 
 def _simulation(plan, arch: str, seed):
@@ -56,17 +70,17 @@ def _simulation(plan, arch: str, seed):
 
 @app.command()
 def validate(graph: Path = typer.Argument(..., help="system graph JSON"),
-             allow_outside: bool = OUTSIDE) -> None:
+             allow_outside: bool = OUTSIDE, max_memory: Optional[int] = MAX_MEMORY) -> None:
     """Check a graph: exit 0, or print every problem with its place and exit 2."""
-    plan = _plan(graph, allow_outside)
+    plan = _plan(graph, allow_outside, max_memory)
     typer.echo(f"{graph}: ok ({len(plan.emitters)} emitter(s))")
 
 
 @app.command()
 def explain(graph: Path = typer.Argument(..., help="system graph JSON"),
-            allow_outside: bool = OUTSIDE) -> None:
+            allow_outside: bool = OUTSIDE, max_memory: Optional[int] = MAX_MEMORY) -> None:
     """Print the compiled plan: stages, kernels, attributes, reads and writes."""
-    typer.echo(describe(_plan(graph, allow_outside)))
+    typer.echo(describe(_plan(graph, allow_outside, max_memory)))
 
 
 @app.command()
@@ -106,17 +120,18 @@ def run(
     web: bool = typer.Option(False, "--web", help="serve a web viewer (prints its URL)"),
     bind: str = BIND,
     allow_outside: bool = OUTSIDE,
+    max_memory: Optional[int] = MAX_MEMORY,
 ) -> None:
     """Simulate GRAPH for N frames and record it for Rerun (and/or bake it to USD).
     With --web the viewer keeps serving after the run until Ctrl-C."""
     from takifx.runtime.recorder import Recorder, has_display, open_command
 
-    plan = _plan(graph, allow_outside)
+    plan = _plan(graph, allow_outside, max_memory)
     if spawn and not has_display():
         typer.echo("--spawn needs a display and none was found; use --rrd OUT.rrd", err=True)
         raise typer.Exit(1)
     if rrd is None and not spawn and connect is None and usd is None and not web:
-        rrd = Path(f"{plan.graph.name}.rrd")
+        rrd = Path(f"{file_name(plan.graph.name)}.rrd")
     sim = _simulation(plan, arch, seed)
     viewer = _web_viewer(bind) if web else None
     sinks = []
@@ -157,13 +172,14 @@ def preview(
     web: bool = typer.Option(False, "--web", help="serve a web viewer (prints its URL)"),
     bind: str = BIND,
     allow_outside: bool = OUTSIDE,
+    max_memory: Optional[int] = MAX_MEMORY,
 ) -> None:
     """Run GRAPH live: value edits apply in place, structural edits recompile, bad saves
     are reported while the last good graph keeps running."""
     from takifx.runtime.preview import Live
     from takifx.runtime.recorder import Recorder, has_display
 
-    plan = _plan(graph, allow_outside)
+    plan = _plan(graph, allow_outside, max_memory)
     if spawn and not has_display():
         typer.echo("--spawn needs a display and none was found; use --rrd OUT.rrd", err=True)
         raise typer.Exit(1)

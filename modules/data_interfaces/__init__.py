@@ -37,6 +37,14 @@ class DataInterface(BaseModel):
             with registering(DATA_INTERFACES, tag, cls, "data interface") as source:
                 cls.source = source
 
+    def cell_count(self) -> int:
+        """Cells it allocates (checked against limits.grid_cells); 0 if none."""
+        return 0
+
+    def memory_bytes(self, capacity: int) -> int:
+        """Bytes its storage takes for `capacity` particles (validate's memory estimate)."""
+        return 0
+
     def create(self, name: str, capacity: int) -> Any:
         """The runtime storage (Taichi fields) for an emitter of `capacity` particles;
         it has `counters() -> {stat: value}` for the declared stats."""

@@ -41,6 +41,14 @@ class NeighborGrid3D(DataInterface):
                               loss="grid cells over max_neighbors_per_cell left particles out"),
     }
 
+    def cell_count(self) -> int:
+        nx, ny, nz = self.num_cells
+        return nx * ny * nz
+
+    def memory_bytes(self, capacity: int) -> int:
+        """Its fields: count, start, cursor per cell; sorted and cell per particle."""
+        return (3 * self.cell_count() + 2 * capacity) * 4
+
     def create(self, name: str, capacity: int) -> "GridFields":
         return GridFields(name, self, capacity)
 

@@ -76,7 +76,7 @@ def test_schema_validates_the_shipped_assets():
 
 @pytest.mark.parametrize("bad,fragment", [
     ({"user": {"K": "x"}}, "a user parameter is a number"),
-    ({"fixed_dt": 0}, "greater than 0"),
+    ({"fixed_dt": 0}, "greater than or equal to 0.000001"),
     ({"emitters": []}, "at least 1 item"),
 ])
 def test_top_level_problems(bad, fragment):
@@ -223,3 +223,80 @@ def test_non_finite_numbers_surrogates_and_deep_nesting_are_refused_at_their_pla
         compile_data(g)
     assert [(p.path, p.message) for p in e.value.problems] == [
         ("emitters[0].particle_spawn", "nested more than 64 levels deep")]
+
+
+# ---- what the machine cannot do: limits, memory, paths -------------------------------
+
+def _problems(g) -> list[tuple[str, str]]:
+    with pytest.raises(GraphError) as e:
+        compile_data(g)
+    return [(p.path, p.message) for p in e.value.problems]
+
+
+@pytest.mark.parametrize("edit,path,message", [
+    (lambda g: g["emitters"][0].update(capacity=1_000_000_000_000), "emitters[0].capacity",
+     "1,000,000,000,000 particles is over the most takifx can index (536,870,912"),
+    (lambda g: g["emitters"][0].update(capacity=2**31), "emitters[0].capacity",
+     "2,147,483,648 particles is over the most takifx can index"),
+    (lambda g: g["emitters"][0].update(capacity=20_000_000), "emitters[0].capacity",
+     '20,000,000 particles is over the limit of 16,777,216 (raise it explicitly with '
+     '"limits": {"capacity": 20000000} in the graph)'),
+    (lambda g: g["emitters"][0]["simulation_stages"][0].update(iterations=10**9),
+     "emitters[0].simulation_stages[0].iterations", "1,000,000,000 iterations is over the limit of 64"),
+    (lambda g: g["emitters"][0].update(substeps=10**6), "emitters[0].substeps",
+     "1,000,000 substeps is over the limit of 64"),
+    (lambda g: g["emitters"][0]["data_interfaces"]["Grid"].update(num_cells=[512] * 3),
+     "emitters[0].data_interfaces.Grid", "134,217,728 cells is over the limit of 16,777,216"),
+    (lambda g: g.update(fixed_dt=1e12), "fixed_dt", "less than or equal to 1"),
+    (lambda g: g.update(fixed_dt=1e-9), "fixed_dt", "greater than or equal to 0.000001"),
+])
+def test_sizes_beyond_the_limits_are_refused_with_the_number(edit, path, message):
+    g = load_asset("pbd_basic.json")
+    edit(g)
+    ((got_path, got),) = _problems(g)
+    assert got_path == path and message in got, got
+
+
+def test_limits_can_be_raised_and_memory_is_checked_against_a_budget(monkeypatch):
+    g = load_asset("pbd_basic.json")
+    g["emitters"][0]["capacity"] = 20_000_000
+    g["limits"] = {"capacity": 20_000_000}
+    monkeypatch.setenv("TAKIFX_MAX_MEMORY", "1000000")  # 1 TB: the raised limit passes
+    compile_data(g)
+    monkeypatch.setenv("TAKIFX_MAX_MEMORY", "100")
+    ((path, message),) = _problems(g)
+    assert path == "emitters[0].capacity"
+    assert message.startswith("the graph needs at least 2.4 GB (this emitter 2.4 GB: "
+                              "20,000,000 particles × 27 values, plus its data interfaces) "
+                              "but the budget is 0.1 GB (TAKIFX_MAX_MEMORY"), message
+    g["limits"]["memory_mb"] = 10_000  # the graph's own budget wins
+    compile_data(g)
+
+
+def test_validate_cli_max_memory():
+    r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "validate",
+                        str(ASSETS / "pbd_10k.json"), "--max-memory", "1"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "but the budget is 0.0 GB (TAKIFX_MAX_MEMORY" in r.stderr
+
+
+@pytest.mark.parametrize("mesh,message", [
+    ("meshes/a\x00b.obj", "cannot use 'meshes/a\\x00b.obj' as a path: embedded null byte"),
+    ("loop.obj", "cannot use 'loop.obj' as a path"),
+    ("x" * 300 + ".obj", "File name too long"),
+    ("meshes", "'meshes' is a folder, not a file"),
+])
+def test_bad_mesh_paths_are_one_line_with_the_place(tmp_path, mesh, message):
+    import os
+    import shutil
+
+    shutil.copytree(ASSETS / "meshes", tmp_path / "meshes")
+    os.symlink(tmp_path / "loop.obj", tmp_path / "loop.obj")  # a link to itself
+    g = load_asset("debris.json")
+    g["emitters"][0]["renderers"][0]["mesh"] = mesh
+    graph = tmp_path / "g.json"
+    graph.write_text(json.dumps(g))
+    with pytest.raises(GraphError) as e:
+        compile_file(graph)
+    ((p),) = e.value.problems
+    assert p.path == "emitters[0].renderers[0].mesh" and message in p.message, p.message
