@@ -14,18 +14,35 @@ from pydantic import BaseModel, ValidationError
 from .errors import GraphError, Problem, did_you_mean, format_path
 from .model import SystemGraph
 
+SOURCE_MAP_BYTES = 1 << 20
+"""line:column places for graphs up to this size; larger ones get key paths only (the
+source map is pure Python, ~2 s per MB)"""
+
 
 @dataclass
 class Locator:
-    """Maps a location (("emitters", 0, "capacity")) to a Problem with line and column."""
+    """Maps a location (("emitters", 0, "capacity")) to a Problem with line and column.
+    The source map is built on the first problem (a valid graph never pays for it)."""
 
     file: str | None
     entries: dict
+    text: str | None = None  # the source, mapped lazily
+
+    def _entries(self) -> dict:
+        if self.text is not None:
+            text, self.text = self.text, None
+            if len(text) <= SOURCE_MAP_BYTES:
+                try:
+                    self.entries = calculate(text)
+                except Exception:  # a convenience; never let it hide the real problems
+                    pass  # (a RecursionError on deep nesting, which scan() then reports)
+        return self.entries
 
     def problem(self, loc: tuple, message: str, at_key: bool = False) -> Problem:
         parts = list(loc)
+        entries = self._entries()
         while True:
-            e = self.entries.get("".join(f"/{p}" for p in parts))
+            e = entries.get("".join(f"/{p}" for p in parts))
             if e is not None:
                 spot = e.key_start if (at_key and e.key_start is not None) else e.value_start
                 return Problem(format_path(loc), message, spot.line + 1, spot.column + 1, self.file)
@@ -39,6 +56,8 @@ MAX_FILE_BYTES = 16 * 1024 * 1024
 """a graph file larger than this is refused before it is read"""
 MAX_DEPTH = 64
 """JSON nesting deeper than this is refused (a graph needs about 10 levels)"""
+MAX_ITEMS = 10_000
+"""a list or object with more entries is refused (a stack, a curve, the user parameters)"""
 MAX_INT_DIGITS = 30
 FLOAT32_MAX = 3.4028234663852886e38
 
@@ -71,11 +90,7 @@ def read_json(text: str, file: str | None = None) -> tuple[Any, Locator]:
     except RecursionError:
         raise GraphError([Problem("", f"JSON nested too deeply to read (a graph may nest "
                                   f"at most {MAX_DEPTH} levels)", None, None, file)]) from None
-    try:
-        entries = calculate(text)
-    except Exception:  # the source map is a convenience; never let it hide the real problems
-        entries = {}  # (a RecursionError on deep nesting, which scan() then reports)
-    return data, Locator(file, entries)
+    return data, Locator(file, {}, text)
 
 
 def read_bytes(path: str | Path) -> bytes:
@@ -118,7 +133,8 @@ def scan(data: Any, where: Locator) -> list[Problem]:
     ±Infinity (JSON has neither; Python's reader accepts both, and 1e999 overflows to
     infinity) and numbers beyond float32 (every value is simulated as one); strings
     holding a lone UTF-16 surrogate (JSON allows "\\ud800"; no file, terminal or
-    recording can hold it); nesting deeper than MAX_DEPTH."""
+    recording can hold it); nesting deeper than MAX_DEPTH; lists and objects longer than
+    MAX_ITEMS."""
     problems = []
     stack: list[tuple[Any, tuple]] = [(data, ())]
     while stack:
@@ -134,6 +150,10 @@ def scan(data: Any, where: Locator) -> list[Problem]:
             if len(loc) >= MAX_DEPTH:
                 problems.append(where.problem(loc[:3], f"nested more than {MAX_DEPTH} levels "
                                               "deep"))
+                continue
+            if len(v) > MAX_ITEMS:
+                problems.append(where.problem(loc, f"{len(v):,} entries; at most {MAX_ITEMS:,} "
+                                              "are allowed in one list or object"))
                 continue
             items = v.items() if isinstance(v, dict) else enumerate(v)
             for k, x in reversed(list(items)):

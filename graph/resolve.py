@@ -116,7 +116,8 @@ def resolve(data: Any, where: Locator) -> tuple[list[dict[str, Any]], list[Probl
 
 
 def _would_write(failed: set[str] | None, raw: Any) -> set[str] | None:
-    cls = REGISTRY.get(raw.get("module")) if isinstance(raw, dict) else None
+    name = raw.get("module") if isinstance(raw, dict) else None
+    cls = REGISTRY.get(name) if isinstance(name, str) else None
     if failed is None or cls is None:
         return None
     return failed | cls.writes_of_raw(raw)

@@ -230,6 +230,8 @@ def parse(raw: Any, kind: str) -> InputKind:
     if not isinstance(raw, dict):
         return Lit.parse_value(raw, kind)
     present = [k for k in raw if k in INPUT_KINDS]
+    if not raw:
+        fail(f"an empty object is no input (one of: {', '.join(c.key for c in kinds_for(kind))})")
     if not present:
         keys = [k for k in raw if not any(k in c.also for c in INPUT_KINDS.values())] or list(raw)
         hint = did_you_mean(keys[0], INPUT_KINDS) or \

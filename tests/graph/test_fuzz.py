@@ -1,0 +1,62 @@
+"""Fuzzing: malformed graphs from the shipped assets (tests/fuzzing.py). Validate raises
+nothing but GraphError, each problem with a place; what it accepts steps 2 frames
+without any other exception. benchmarks/fuzz.py runs many more, in worker processes
+that also catch hangs and crashes."""
+
+import shutil
+
+import pytest
+from fuzzing import ASSETS, mutant
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import takifx
+from takifx.graph import GraphError, compile_file
+
+SEEDS = st.integers(min_value=0, max_value=2**32)
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fuzz")
+    shutil.copytree(ASSETS / "meshes", d / "meshes")
+    return d
+
+
+def _validate(folder, seed):
+    category, name, raw = mutant(seed)
+    path = folder / "g.json"
+    path.write_bytes(raw)
+    try:
+        return compile_file(path)
+    except GraphError as e:
+        assert e.problems, (seed, category, name)
+        for p in e.problems:
+            assert p.file == str(path) and str(p).startswith(str(path)), (seed, p)
+            assert p.message, (seed, p)
+        return None
+
+
+@settings(max_examples=150, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(seed=SEEDS)
+def test_validate_raises_only_graph_errors_with_places(folder, seed):
+    _validate(folder, seed)
+
+
+@settings(max_examples=12, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(seed=SEEDS)
+def test_what_validate_accepts_steps(folder, seed):
+    plan = _validate(folder, seed)
+    if plan is not None:
+        sim = takifx.Simulation(plan)
+        sim.step(2)
+        for name in sim.emitter_names:
+            assert sim.stats(name)["alive"] >= 0
+
+
+def test_every_category_is_generated():
+    from fuzzing import CATEGORIES
+
+    assert {mutant(s)[0] for s in range(len(CATEGORIES))} == set(CATEGORIES)
