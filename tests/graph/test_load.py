@@ -238,6 +238,10 @@ def _problems(g) -> list[tuple[str, str]]:
      "1,000,000,000,000 particles is over the most takifx can index (536,870,912"),
     (lambda g: g["emitters"][0].update(capacity=2**31), "emitters[0].capacity",
      "2,147,483,648 particles is over the most takifx can index"),
+    (lambda g: g["emitters"][0].update(capacity=2**63), "emitters[0].capacity",
+     "9,223,372,036,854,775,808 particles is over the most takifx can index"),
+    (lambda g: g["emitters"][0].update(capacity=1_000_000_000), "emitters[0].capacity",
+     "1,000,000,000 particles is over the most takifx can index"),
     (lambda g: g["emitters"][0].update(capacity=20_000_000), "emitters[0].capacity",
      '20,000,000 particles is over the limit of 16,777,216 (raise it explicitly with '
      '"limits": {"capacity": 20000000} in the graph)'),
@@ -300,3 +304,44 @@ def test_bad_mesh_paths_are_one_line_with_the_place(tmp_path, mesh, message):
         compile_file(graph)
     ((p),) = e.value.problems
     assert p.path == "emitters[0].renderers[0].mesh" and message in p.message, p.message
+
+
+@pytest.mark.parametrize("expr", [
+    "sin(" * 1000 + "Particles.UniqueID" + ")" * 1000, "1.0 if " + "not " * 1000 + "true else 0.0",
+    "1.0" + " + 1.0" * 1000, "1.0 if true else " * 1000 + "2.0", "(" * 5000 + "1.0" + ")" * 5000,
+])
+def test_deep_expressions_validate_without_recursion_errors(expr):
+    g = load_asset("pbd_basic.json")
+    g["emitters"][0]["particle_spawn"][0]["mass"] = {"expr": expr}
+    try:
+        compile_data(g)  # accepted: it compiles too (tests/modules/test_api.py)
+    except GraphError as e:
+        ((path, message),) = \
+            [(p.path, p.message) for p in e.problems]
+        assert path == "emitters[0].particle_spawn[0].mass"
+        assert "expression of more than 1,024 operations" in message
+
+
+@pytest.mark.parametrize("kind", ["user", "emitters", "modules", "expression", "curve"])
+def test_huge_graphs_are_refused_at_once_with_the_limit(tmp_path, kind):
+    g = load_asset("pbd_basic.json")
+    em = g["emitters"][0]
+    if kind == "user":
+        g["user"] = {f"P{i}": float(i) for i in range(2_000_000)}
+    elif kind == "emitters":
+        g["emitters"] = [dict(em, name=f"E{i}") for i in range(30_000)]
+    elif kind == "modules":
+        em["particle_update"] = [{"module": "drag", "drag": 0.1}] * 400_000
+    elif kind == "expression":
+        em["particle_spawn"][0]["mass"] = {"expr": "1.0 + " * 2_000_000 + "1.0"}
+    else:
+        em["particle_update"].insert(0, {"module": "drag", "drag": {
+            "curve": [[i * 1e-6, 0.1] for i in range(1_000_000)], "of": "Particles.Age"}})
+    path = tmp_path / "big.json"
+    path.write_text(json.dumps(g))
+    with pytest.raises(GraphError) as e:
+        compile_file(path)
+    (p,) = e.value.problems
+    assert ("a graph may be at most 16.0 MiB" in p.message or
+            "at most 10,000 are allowed in one list or object" in p.message or
+            "the limit is 20,000" in p.message), p
