@@ -36,6 +36,8 @@ class UsdBake:
         t = self.sim.frame
         for em in self.sim.plan.emitters:
             p = self.sim.particles(em.name)
+            if "Position" not in p:  # nothing writes positions: nothing to bake (as the viewer)
+                continue
             n = len(p["UniqueID"])
             pts = self.points[em.name]
             radius = radius_of(em, p, n)
