@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import sys
 from pathlib import Path
 from typing import Optional
@@ -142,9 +144,18 @@ def run(
         from takifx.runtime.usd import UsdBake
 
         sinks.append(UsdBake(sim, usd))
-    _loop(sim, sinks, frames)
-    for sink in sinks:
-        sink.close()
+    done = [0]
+    with interrupts(between_frames=True) as got:
+        _loop(sim, sinks, frames, done, got)
+    _close(sinks)
+    wrote = [str(f) for f in (rrd, usd) if f is not None]
+    if got["signal"]:
+        typer.echo(f"interrupted ({got['signal']}) after frame {done[0]} of {frames}; "
+                   + (f"wrote {', '.join(wrote)} (valid, frames 1-{done[0]})" if wrote
+                      else "nothing was written"), err=True)
+        if viewer is not None:
+            viewer.close()
+        raise typer.Exit(130 if got["signal"] == "SIGINT" else 143)
     for name in sim.emitter_names:
         s = sim.stats(name)
         shown = [f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()
@@ -190,11 +201,16 @@ def preview(
     rec = Recorder(sim, rrd=rrd, spawn=spawn, connect=connect, web=viewer)
     live = Live(graph, sim, rec, say=lambda t: typer.echo(t), allow_outside=allow_outside)
     try:
-        live.run(frames=frames, realtime=realtime)
+        with interrupts() as got:
+            live.run(frames=frames, realtime=realtime)
     finally:
-        rec.close()
+        _close([rec])
         if viewer is not None:
             viewer.close()
+    if got["signal"]:
+        typer.echo(f"preview stopped ({got['signal']}) after frame {sim.frame}"
+                   + (f"; wrote {rrd}" if rrd is not None else ""), err=True)
+        raise typer.Exit(130 if got["signal"] == "SIGINT" else 143)
 
 
 def _web_viewer(bind: str):
@@ -218,23 +234,78 @@ def _serve_until_interrupted(viewer) -> None:
         viewer.close()
 
 
-def _loop(sim, sinks, frames: int) -> None:
+@contextlib.contextmanager
+def interrupts(between_frames: bool = False):
+    """Ctrl-C (SIGINT) and SIGTERM end a run the same way, closing its sinks; yields a
+    dict whose "signal" names the one that came. `between_frames`: the first signal is
+    noted and honoured at the next frame boundary (check_interrupt), so every sink
+    holds the same frames; a second one interrupts at once."""
+    got = {"signal": None}
+
+    def on_signal(signum, frame):
+        first = got["signal"] is None
+        got["signal"] = signal.Signals(signum).name
+        if not (between_frames and first):
+            raise KeyboardInterrupt
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield got
+    except KeyboardInterrupt:
+        got["signal"] = got["signal"] or "SIGINT"
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def check_interrupt(got: dict) -> None:
+    if got["signal"]:
+        raise KeyboardInterrupt
+
+
+def _loop(sim, sinks, frames: int, done: list[int], got: dict) -> None:
+    """Step and record `frames` frames (done[0]: how many every sink has); progress on a
+    terminal as a bar, otherwise a line after the first frame (with the compile time)
+    and every 10% or 10 s."""
+    import time
+
     def frame():
         sim.step()
         for sink in sinks:
             sink.log_frame()
+        done[0] += 1
+        check_interrupt(got)
 
     if sys.stderr.isatty():
         from rich.progress import Progress
 
-        with Progress(transient=True) as bar:
+        with Progress() as bar:
             task = bar.add_task("simulating", total=frames)
             for _ in range(frames):
                 frame()
                 bar.advance(task)
         return
-    for _ in range(frames):
+    t0 = last = time.perf_counter()
+    every = max(1, frames // 10)
+    for k in range(1, frames + 1):
         frame()
+        now = time.perf_counter()
+        if k == 1:
+            typer.echo(f"frame 1/{frames}: compiled and ran in {sim.compile_seconds:.1f} s",
+                       err=True)
+            t0 = last = now
+        elif k % every == 0 or now - last > 10.0:
+            ms = (now - t0) * 1e3 / (k - 1)
+            typer.echo(f"frame {k}/{frames} ({100 * k // frames}%), {ms:.1f} ms/frame", err=True)
+            last = now
+
+
+def _close(sinks) -> None:
+    for sink in sinks:
+        try:
+            sink.close()
+        except Exception as e:  # one sink failing must not lose the others' files
+            typer.echo(f"warning: closing {type(sink).__name__} failed: {e}", err=True)
 
 
 def main() -> None:

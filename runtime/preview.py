@@ -255,8 +255,6 @@ class Live:
                         self._sleep_or_wake(late)
                     elif late < -0.25:  # too slow for real time: do not try to catch up
                         start = time.perf_counter() - n * dt
-        except KeyboardInterrupt:
-            pass
-        finally:
+        finally:  # Ctrl-C (KeyboardInterrupt) goes on to the caller, which says so
             self.stop.set()
             watcher.join(timeout=2)

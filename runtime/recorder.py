@@ -124,12 +124,16 @@ class Recorder:
         self.root = f"/{part(sim.graph.name)}"
         self.rec = rr.RecordingStream("takifx", recording_id=f"{sim.graph.name}-seed{sim.seed}")
         bp = blueprint(sim.plan)
+        sinks = []  # every sink asked for gets every frame (a file and a viewer, say)
         if rrd is not None:
-            self.rec.save(str(rrd), default_blueprint=bp)
-        elif connect is not None:
-            self.rec.connect_grpc(connect, default_blueprint=bp)
-        elif spawn:
-            self.rec.spawn(default_blueprint=bp)
+            sinks.append(rr.FileSink(str(rrd)))
+        if connect is not None:
+            sinks.append(rr.GrpcSink(connect))
+        if spawn:
+            self.rec.spawn(connect=False)
+            sinks.append(rr.GrpcSink())  # the spawned viewer's default address
+        if sinks:
+            self.rec.set_sinks(*sinks, default_blueprint=bp)
         self._sent_messages = 0
         self._meshes: set[str] = set()
         self._warned: set[Any] = set()
@@ -203,7 +207,12 @@ class Recorder:
         self.rec.log(f"{self.root}/log", rr.TextLog(text, level=level))
 
     def close(self) -> None:
-        self.rec.flush()
+        """Flush every sink; a viewer that went away (Ctrl-C reached it first) does not
+        keep the file sinks from finishing."""
+        try:
+            self.rec.flush(timeout_sec=5.0)
+        except Exception as e:
+            log.warning("takifx: the viewer did not take every message: %s", e)
         self.rec.disconnect()
 
 

@@ -21,7 +21,8 @@ class WebViewer:
             [rerun_binary(), "--serve-web", "--bind", bind, "--port", str(grpc),
                    "--web-viewer-port", str(web)],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
-            preexec_fn=_die_with_parent)
+            preexec_fn=_die_with_parent, start_new_session=True)  # a terminal's Ctrl-C
+        # reaches takifx alone, which then flushes to the viewer and closes it itself
         host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
         self.grpc_url = f"rerun+http://{host}:{grpc}/proxy"
         self.url = f"http://{host}:{web}/?url={quote(self.grpc_url, safe='')}"

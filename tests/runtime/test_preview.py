@@ -178,8 +178,10 @@ def test_no_save_kills_a_running_preview(tmp_path):
         proc.kill()
         lines += proc.stdout.readlines()
     text = "".join(lines)
-    assert proc.returncode == 0, text
+    assert proc.returncode == 130, text
     assert "Traceback" not in text
+    (stopped,) = [ln for ln in lines if ln.startswith("preview stopped")]
+    assert stopped.startswith("preview stopped (SIGINT) after frame ") and "wrote " in stopped
     rejected = [ln for ln in lines if ln.startswith("reload rejected:")]
     for needle in ("expression of more than 1,024 operations", "AttractionStrength: infinite",
                    "lone UTF-16 surrogate", "not UTF-8: byte 0xff", "JSON nested too deeply",

@@ -107,14 +107,46 @@ def test_usd_bake_matches_the_simulation(tmp_path):
     bake.close()
     stage = Usd.Stage.Open(str(out))
     assert UsdGeom.GetStageMetersPerUnit(stage) == 0.01
-    assert stage.GetTimeCodesPerSecond() == pytest.approx(60.0, rel=1e-6)
+    assert stage.GetTimeCodesPerSecond() == 60.0 and stage.GetFramesPerSecond() == 60.0
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (1.0, 40.0)
+    assert stage.GetDefaultPrim().GetPath() == "/fountain"
     pts = UsdGeom.Points(stage.GetPrimAtPath("/fountain/Drops"))
+    color = UsdGeom.PrimvarsAPI(pts).GetPrimvar("displayColor")
+    opacity = UsdGeom.PrimvarsAPI(pts).GetPrimvar("displayOpacity")
+    assert color.GetInterpolation() == opacity.GetInterpolation() == UsdGeom.Tokens.vertex
     for frame, p in seen.items():
         got = np.array(pts.GetPointsAttr().Get(frame), dtype=np.float32)
         assert got.shape == p["Position"].shape
         assert np.array_equal(got, p["Position"])
         assert list(pts.GetIdsAttr().Get(frame)) == list(p["UniqueID"])
         assert np.allclose(np.array(pts.GetWidthsAttr().Get(frame)), 2 * p["CollisionRadius"])
+        assert np.array_equal(np.array(pts.GetVelocitiesAttr().Get(frame), np.float32),
+                              p["Velocity"])
+        assert np.array_equal(np.array(color.Get(frame), np.float32), p["Color"][:, :3])
+        assert np.array_equal(np.array(opacity.Get(frame), np.float32), p["Color"][:, 3])
+        lo, hi = np.array(pts.GetExtentAttr().Get(frame))
+        r = p["CollisionRadius"][:, None]
+        assert np.all(p["Position"] - r >= lo - 1e-3) and np.all(p["Position"] + r <= hi + 1e-3)
+    # accelerations: the change of each id's velocity over one frame
+    v19 = {i: v for i, v in zip(pts.GetIdsAttr().Get(19), np.array(pts.GetVelocitiesAttr().Get(19)))}
+    a20 = np.array(pts.GetAccelerationsAttr().Get(20))
+    for i, v, a in zip(pts.GetIdsAttr().Get(20), np.array(pts.GetVelocitiesAttr().Get(20)), a20):
+        want = (v - v19[i]) * 60.0 if i in v19 else np.zeros(3)
+        assert np.allclose(a, want, rtol=1e-3, atol=1e-2)
+    from pxr import UsdValidation
+
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    assert validators
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    assert [e.GetMessage() for e in errors] == []
+
+
+def test_frame_rates_are_exact():
+    from takifx.runtime.usd import frame_rate
+
+    assert frame_rate(0.016666667) == 60.0 and frame_rate(1 / 24) == 24.0
+    assert frame_rate(1001 / 30000) == pytest.approx(30000 / 1001, rel=1e-12)
+    assert frame_rate(0.013) == pytest.approx(76.923, rel=1e-4)  # not snapped
 
 
 def test_an_emitter_without_positions_is_recorded_without_drawing(tmp_path, caplog):
@@ -138,3 +170,45 @@ def test_an_emitter_without_positions_is_recorded_without_drawing(tmp_path, capl
     ents = entities(tmp_path / "n.rrd")
     assert f"/{g['name']}/stats/E/alive" in ents
     assert not any(e.startswith(f"/{g['name']}/E/") for e in ents)
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_an_interrupted_run_keeps_every_finished_frame(tmp_path, sig):
+    """A real signal to a real `takifx run --rrd --usd`: one line saying where it
+    stopped and what it wrote, no traceback, a valid USD stage and .rrd with those frames."""
+    import os
+    import signal
+    import time
+
+    from pxr import Usd
+
+    usd, rrd = tmp_path / "b.usdc", tmp_path / "b.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "takifx.runtime.cli", "run",
+                             str(ASSETS / "fountain.json"), "--frames", "100000", "--usd",
+                             str(usd), "--rrd", str(rrd)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    lines = []
+    try:
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith("frame 1/100000: compiled and ran in"):
+                break
+        time.sleep(1.0)
+        proc.send_signal(getattr(signal, sig))
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    text = "".join(lines) + out
+    assert proc.returncode == (130 if sig == "SIGINT" else 143), text
+    assert "Traceback" not in text
+    (said,) = [ln for ln in text.splitlines() if ln.startswith("interrupted")]
+    done = int(said.split("after frame ")[1].split()[0])
+    assert said == (f"interrupted ({sig}) after frame {done} of 100000; wrote {rrd}, {usd} "
+                    f"(valid, frames 1-{done})")
+    assert done > 10
+    stage = Usd.Stage.Open(str(usd))
+    assert stage.GetEndTimeCode() == done
+    assert stage.GetPrimAtPath("/fountain/Drops").GetAttribute("points").Get(done) is not None
+    f, _ = last_positions(rrd, "/fountain/Drops/particles")
+    assert f == done
