@@ -29,6 +29,26 @@ _BY_NAME = {"cuda": "cuda", "vulkan": "vulkan", "metal": "metal", "opengl": "ope
 _state: dict = {"key": None, "arch": None, "generation": 0}
 
 
+@contextlib.contextmanager
+def _quiet_fd2(quiet: bool):
+    """Send file descriptor 2 (where Taichi's C++ logger writes) to /dev/null."""
+    if not quiet:
+        yield
+        return
+    import sys
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+
+
 def generation() -> int:
     return _state["generation"]
 
@@ -89,12 +109,16 @@ def _init(arch: str, cpu_threads: int | None) -> str:
     if _state["key"] is not None:
         ti.reset()
     kw = {"cpu_max_num_threads": cpu_threads} if cpu_threads else {}
-    with contextlib.redirect_stdout(io.StringIO()):  # ti.init prints its arch; we report it
+    # ti.init prints its arch (stdout) and, where a backend is missing, raw C++ warnings
+    # (fd 2): takifx says what happened in one line instead.
+    with contextlib.redirect_stdout(io.StringIO()), _quiet_fd2(arch != "cpu"):
         ti.init(arch=want, offline_cache=True, default_fp=ti.f32, default_ip=ti.i32,
                 unrolling_limit=0, **kw)  # expressions unroll by design (modules/_expr.py)
     actual = ti.lang.impl.current_cfg().arch.name
-    if arch == "gpu" and actual in ("x64", "arm64"):
-        log.warning("takifx: no GPU backend available; running on the CPU (%s)", actual)
+    if arch not in ("cpu", "x64", "arm64") and actual in ("x64", "arm64"):
+        asked = "no GPU backend (CUDA, Vulkan, Metal)" if arch == "gpu" else f"{arch} is not"
+        log.warning("takifx: %s available on this machine; running on the CPU (%s)",
+                    asked + (" is" if arch == "gpu" else ""), actual)
     _state.update(key=key, arch=actual, generation=_state["generation"] + 1)
     _users.clear()
     return actual

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import enum
 import json
 import signal
 import sys
@@ -19,6 +20,20 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
 EXIT_GRAPH = 2
 
 
+def _version(value: bool) -> None:
+    if value:
+        import takifx
+
+        typer.echo(f"takifx {takifx.__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="print the version and exit")) -> None:
+    """takifx: particle systems as JSON graphs, compiled to Taichi, shown in Rerun."""
+
+
 def _fail(e: GraphError) -> None:
     for p in e.problems:
         typer.echo(str(p), err=True)
@@ -27,6 +42,13 @@ def _fail(e: GraphError) -> None:
     raise typer.Exit(EXIT_GRAPH)
 
 
+class Arch(str, enum.Enum):
+    cpu, gpu, cuda, vulkan, metal, opengl, x64, arm64 = (
+        "cpu", "gpu", "cuda", "vulkan", "metal", "opengl", "x64", "arm64")
+
+
+ARCH = typer.Option(Arch.cpu, "--arch", case_sensitive=False,
+                    help="cpu, gpu (CUDA, Vulkan or Metal, whichever works) or a Taichi backend")
 BIND = typer.Option("127.0.0.1", "--bind", help="address the web viewer serves on")
 OUTSIDE = typer.Option(False, "--allow-outside-paths",
                        help="let the graph reference files outside its folder")
@@ -64,7 +86,7 @@ def _simulation(plan, arch: str, seed):
     from takifx.runtime.simulation import Simulation
 
     try:
-        return Simulation(plan, arch=arch, seed=seed)
+        return Simulation(plan, arch=getattr(arch, "value", arch), seed=seed)
     except ModuleError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(1) from None
@@ -113,7 +135,7 @@ def inputs() -> None:
 def run(
     graph: Path = typer.Argument(..., help="system graph JSON"),
     frames: int = typer.Option(240, "--frames", min=0, help="frames to simulate"),
-    arch: str = typer.Option("cpu", "--arch", help="cpu, gpu, or a Taichi backend name"),
+    arch: Arch = ARCH,
     seed: Optional[int] = typer.Option(None, "--seed", help="override the graph's seed"),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="write a Rerun recording here"),
     spawn: bool = typer.Option(False, "--spawn", help="stream to a new native viewer"),
@@ -174,7 +196,7 @@ def run(
 def preview(
     graph: Path = typer.Argument(..., help="system graph JSON; re-loaded on every save"),
     frames: Optional[int] = typer.Option(None, "--frames", min=1, help="stop after N frames"),
-    arch: str = typer.Option("cpu", "--arch", help="cpu, gpu, or a Taichi backend name"),
+    arch: Arch = ARCH,
     seed: Optional[int] = typer.Option(None, "--seed", help="override the graph's seed"),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="record to this file"),
     spawn: bool = typer.Option(False, "--spawn", help="stream to a new native viewer"),

@@ -20,4 +20,8 @@ def __getattr__(name: str):
     raise AttributeError(name)
 
 
+def __dir__() -> list[str]:
+    return sorted(__all__)
+
+
 __all__ = ["GraphError", "Problem", "Simulation", "__version__"]

@@ -165,3 +165,29 @@ def test_names_are_free_text_end_to_end(tmp_path):
     rec.close()
     assert sim.alive("Étincelles #1 / 日本") > 0
     assert "/sys\\ tème\\/x/Étincelles\\ \\#1\\ \\/\\ 日本/particles" in entities(tmp_path / "u.rrd")
+
+
+def test_cli_arch_version_and_a_missing_backend(tmp_path):
+    import subprocess
+    import sys
+
+    from conftest import ASSETS
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "takifx.runtime.cli", *args],
+                              capture_output=True, text=True)
+
+    v = cli("--version")
+    assert v.returncode == 0 and v.stdout.strip() == f"takifx {takifx.__version__}"
+    bad = cli("run", str(ASSETS / "pbd_basic.json"), "--arch", "banana")
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert "'banana' is not one of 'cpu', 'gpu', 'cuda'" in " ".join(bad.stderr.replace("│", " ").split())
+    r = cli("run", str(ASSETS / "pbd_basic.json"), "--arch", "cuda", "--frames", "2",
+            "--rrd", str(tmp_path / "c.rrd"))
+    assert r.returncode == 0, r.stderr
+    if "arch x64" in r.stdout or "arch arm64" in r.stdout:  # no CUDA here: said once, plainly
+        said = [ln for ln in r.stderr.splitlines() if "cuda" in ln.lower()]
+        assert said == ["takifx: cuda is not available on this machine; running on the CPU "
+                        f"({'x64' if 'arch x64' in r.stdout else 'arm64'})"], r.stderr
+        assert "[W " not in r.stderr
+    assert "Simulation" in dir(takifx)
