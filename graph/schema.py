@@ -20,6 +20,14 @@ def json_schema() -> dict[str, Any]:
     for name, cls in sorted(REGISTRY.items()):
         sub = cls.Inputs.model_json_schema()
         defs.update(sub.pop("$defs", {}))
+        for fname, f in cls.Inputs.model_fields.items():  # defaults as a graph writes them
+            prop = sub.get("properties", {}).get(f.alias or fname)
+            if prop is not None and "default" in prop:
+                if isinstance(f.default, Lit):
+                    v = f.default.value
+                    prop["default"] = list(v) if isinstance(v, tuple) else v
+                elif not isinstance(f.default, (int, float, str, bool, type(None))):
+                    del prop["default"]  # a dynamic input: no plain JSON value to show
         sub["properties"] = {"module": {"const": name, "description": cls.summary},
                              **sub.get("properties", {})}
         sub["required"] = ["module", *sub.get("required", [])]

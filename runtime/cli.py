@@ -108,11 +108,17 @@ def explain(graph: Path = typer.Argument(..., help="system graph JSON"),
 
 
 @app.command()
-def schema() -> None:
+def schema(out: Optional[Path] = typer.Option(None, "-o", "--output",
+                                              help="write it to this file")) -> None:
     """Print the JSON Schema of the graph format (point "$schema" at it)."""
     from takifx.graph.schema import json_schema
 
-    typer.echo(json.dumps(json_schema(), indent=2))
+    text = json.dumps(json_schema(), indent=2) + "\n"
+    if out is None:
+        typer.echo(text, nl=False)
+    else:
+        out.write_text(text)
+        typer.echo(f"wrote {out}")
 
 
 @app.command()

@@ -74,6 +74,27 @@ def test_schema_validates_the_shipped_assets():
         jsonschema.validate(json.loads(path.read_text()), s)
 
 
+def test_the_shipped_schema_is_current_and_the_assets_point_at_it(tmp_path):
+    """assets/schema/system.schema.json is `takifx schema -o` output of this version;
+    every asset's "$schema" names a file that exists; defaults are written as a graph
+    writes them (a number, not {"value": ...})."""
+    from takifx.graph.schema import json_schema
+
+    shipped = ASSETS / "schema" / "system.schema.json"
+    assert json.loads(shipped.read_text()) == json_schema(), \
+        "regenerate it: takifx schema -o assets/schema/system.schema.json"
+    for path in ASSETS.glob("*.json"):
+        ref = json.loads(path.read_text()).get("$schema")
+        assert ref and (path.parent / ref).resolve() == shipped.resolve(), path
+    drag = json_schema()["$defs"]["module.drag"]["properties"]
+    out = tmp_path / "s.json"
+    r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "schema", "-o", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and json.loads(out.read_text()) == json_schema()
+    coll = json_schema()["$defs"]["module.collision"]["properties"]
+    assert coll["restitution"]["default"] == 0.0 and "drag" in drag
+
+
 @pytest.mark.parametrize("bad,fragment", [
     ({"user": {"K": "x"}}, "a user parameter is a number"),
     ({"fixed_dt": 0}, "greater than or equal to 0.000001"),
