@@ -112,6 +112,15 @@ def renderers_of(em) -> list:
     return list(em.spec.renderers) or [RENDERERS["sphere"](type="sphere")]
 
 
+def recording_id(sim) -> str:
+    """What makes a run unique (Rerun merges recordings that share an id): the system's
+    name, the seed and a hash of the whole graph (user parameters and every input)."""
+    import hashlib
+
+    digest = hashlib.sha1(sim.graph.model_dump_json().encode()).hexdigest()[:10]
+    return f"{sim.graph.name}-seed{sim.seed}-{digest}"
+
+
 class Recorder:
     """Streams a Simulation to an .rrd file, a spawned viewer or a running one."""
 
@@ -122,7 +131,7 @@ class Recorder:
         if web is not None:
             connect = web.grpc_url
         self.root = f"/{part(sim.graph.name)}"
-        self.rec = rr.RecordingStream("takifx", recording_id=f"{sim.graph.name}-seed{sim.seed}")
+        self.rec = rr.RecordingStream("takifx", recording_id=recording_id(sim))
         bp = blueprint(sim.plan)
         sinks = []  # every sink asked for gets every frame (a file and a viewer, say)
         if rrd is not None:

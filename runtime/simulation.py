@@ -70,6 +70,7 @@ class Simulation:
         self._losses = dict(LOSSES)  # stat -> what was lost; modules' declared losses join
         self.builds = 0  # emitters bound (each binding compiles its kernels once)
         self._undo: dict[str, Any] | None = None  # what revert() goes back to
+        self._sinks: list[Any] = []  # open recordings (Simulation.recording)
         backend.register(self)
         t0 = time.perf_counter()
         self._bind_all(plan)
@@ -80,11 +81,16 @@ class Simulation:
     @classmethod
     def from_file(cls, path: str | Path, arch: str = "cpu", seed: int | None = None,
                   cpu_threads: int | None = None) -> "Simulation":
+        """Load, check and compile the graph file at `path` (raises GraphError with every
+        problem). `arch`: "cpu", "gpu" or a Taichi backend; `seed` overrides the graph's;
+        `cpu_threads` fixes the thread count (results are bitwise the same for any)."""
         return cls(compile_file(path), arch=arch, seed=seed, cpu_threads=cpu_threads)
 
     @classmethod
     def from_dict(cls, data: dict, arch: str = "cpu", seed: int | None = None,
                   cpu_threads: int | None = None) -> "Simulation":
+        """As from_file, from parsed JSON (files it names are relative to the working
+        folder)."""
         return cls(compile_data(data, Locator(None, {})), arch=arch, seed=seed,
                    cpu_threads=cpu_threads)
 
@@ -193,10 +199,68 @@ class Simulation:
 
     @property
     def emitter_names(self) -> list[str]:
+        """The emitters, in graph order."""
         return list(self._emitters)
+
+    def set_user(self, name: str, value: Any) -> None:
+        """Set user parameter `name` (without "User."); it takes effect from the next
+        frame, with no recompile. The value must have the parameter's kind (a number, a
+        bool, [x, y, z] or [r, g, b, a]) and be finite."""
+        name = name.removeprefix("User.")
+        user = self.graph.user
+        if name not in user:
+            from takifx.graph.errors import did_you_mean
+
+            raise KeyError(f"no user parameter {name!r}{did_you_mean(name, user)}; "
+                           f"parameters: {', '.join(user) or 'none'}")
+        old = user[name]
+        if isinstance(old, bool):
+            if not isinstance(value, bool):
+                raise TypeError(f"User.{name} is a bool; got {value!r}")
+            new: Any = value
+        elif isinstance(old, float):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError(f"User.{name} is a number; got {value!r}")
+            new = float(value)
+        else:
+            new = tuple(float(x) for x in value)
+            if len(new) != len(old):
+                raise TypeError(f"User.{name} has {len(old)} components; got {len(new)}")
+        if not all(math.isfinite(float(x)) and abs(float(x)) <= 3.4028234e38
+                   for x in (new if isinstance(new, tuple) else (new,))):
+            raise ValueError(f"User.{name} must be finite (and fit float32); got {value!r}")
+        user[name] = new
+        base, width = self.system.user.slots["User." + name]
+        vals = list(new) if isinstance(new, tuple) else [float(new)]
+        self.system.user.values[base:base + width] = vals
+        self.system.user.field.from_numpy(np.asarray(self.system.user.values, np.float32))
+
+    def reset(self) -> None:
+        """Back to frame 0 with no particles, as a fresh Simulation of the same graph
+        (bitwise: the same frames follow), without recompiling."""
+        self.frame, self.time, self._undo = 0, 0.0, None
+        self._warned.clear()
+        for e in self._emitters.values():
+            e.n = e.next_id = 0
+            e.t0 = 0.0
+            e.carry = [0.0] * len(e.carry)
+            e.frame_stats = {}
+            e.b.f.dead.fill(0)
+
+    def recording(self, rrd: str | Path | None = None, usd: str | Path | None = None,
+                  **viewer: Any) -> "_Recording":
+        """Record every following frame while the block runs:
+
+            with sim.recording(rrd="out.rrd", usd="out.usdc"):
+                sim.step(120)
+
+        `viewer` takes the Recorder's `spawn=True` or `connect="rerun+http://..."`.
+        The files are complete when the block ends (also on an exception)."""
+        return _Recording(self, rrd, usd, viewer)
 
     # ---- stepping -------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
+        """Simulate `n` frames of fixed_dt (each recorded by an open `recording`)."""
         if backend.generation() != self._generation:
             raise RuntimeError("Taichi was re-initialised (another arch or thread count) "
                                "after this Simulation was built; build it again")
@@ -207,6 +271,8 @@ class Simulation:
             self._undo = None  # the reloaded graph has run a frame: it is the good one
             if first:
                 self.compile_seconds = time.perf_counter() - t0
+            for sink in self._sinks:
+                sink.log_frame()
 
     def _frame(self) -> None:
         self.system.set_engine(self.time, self.dt, self.frame, self.seed & 0x7FFFFFFF)
@@ -298,7 +364,7 @@ class Simulation:
         except KeyError:
             raise KeyError(f"no emitter {name!r}; emitters: {', '.join(self._emitters)}") from None
 
-    def particles(self, name: str, attributes=None) -> dict[str, np.ndarray]:
+    def particles(self, name: str, attributes: Any = None) -> dict[str, np.ndarray]:
         """Alive particles of emitter `name`, ordered by UniqueID; keys drop 'Particles.'.
 
         `attributes` (names, with or without 'Particles.') limits what is read back. The
@@ -363,7 +429,32 @@ class Simulation:
         return dict(self._get(name).frame_stats)
 
     def alive(self, name: str) -> int:
+        """Particles alive in emitter `name`."""
         return self._get(name).n
+
+
+class _Recording:
+    """The context manager of Simulation.recording."""
+
+    def __init__(self, sim: Simulation, rrd, usd, viewer: dict):
+        self.sim, self.sinks = sim, []
+        if rrd is not None or viewer:
+            from .recorder import Recorder
+
+            self.sinks.append(Recorder(sim, rrd=rrd, **viewer))
+        if usd is not None:
+            from .usd import UsdBake
+
+            self.sinks.append(UsdBake(sim, usd))
+
+    def __enter__(self) -> "_Recording":
+        self.sim._sinks.extend(self.sinks)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for sink in self.sinks:
+            self.sim._sinks.remove(sink)
+            sink.close()
 
 
 def _width(v: Any) -> int:

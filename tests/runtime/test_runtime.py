@@ -1,6 +1,7 @@
 """The particle store: capacity, UniqueID, death and stable compaction, NaN kill, stats."""
 
 import numpy as np
+import pytest
 from conftest import system
 
 import takifx
@@ -191,3 +192,52 @@ def test_cli_arch_version_and_a_missing_backend(tmp_path):
                         f"({'x64' if 'arch x64' in r.stdout else 'arm64'})"], r.stderr
         assert "[W " not in r.stderr
     assert "Simulation" in dir(takifx)
+
+
+def test_set_user_and_reset_act_without_recompiling():
+    from conftest import load_asset
+
+    g = load_asset("pbd_basic.json")
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(5)
+    builds = sim.builds
+    sim.reset()
+    sim.set_user("AttractionStrength", 777.0)
+    sim.step(30)
+    g["user"]["AttractionStrength"] = 777.0
+    fresh = takifx.Simulation.from_dict(g)
+    fresh.step(30)
+    a, b = sim.particles("Spheres"), fresh.particles("Spheres")
+    assert all(np.array_equal(a[k], b[k]) for k in b)  # bitwise: as if built with it
+    assert sim.builds == builds and sim.frame == 30
+    with pytest.raises(KeyError, match="did you mean 'AttractionStrength'"):
+        sim.set_user("AttractionStrenght", 1.0)
+    with pytest.raises(ValueError, match="finite"):
+        sim.set_user("AttractionStrength", float("inf"))
+    with pytest.raises(TypeError):
+        sim.set_user("AttractionStrength", [1.0, 2.0, 3.0])
+
+
+def test_the_readme_python_snippet_runs_as_written(tmp_path):
+    import os
+    import re
+    import shutil
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    text = (ROOT / "README.md").read_text()
+    block = text[text.index("## Python API"):]
+    code = re.search(r"```python\n(.*?)```", block, re.S).group(1)
+    shutil.copytree(ROOT / "assets", tmp_path / "assets")
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                       text=True, env={**os.environ, "DISPLAY": ""})
+    assert r.returncode == 0, r.stderr
+    assert "(10, 3)" in r.stdout
+    from pxr import Usd
+
+    assert Usd.Stage.Open(str(tmp_path / "pbd_basic.usdc")).GetEndTimeCode() == 60
+    from rrd import last_positions
+
+    assert last_positions(tmp_path / "pbd_basic.rrd", "/pbd_basic/Spheres/particles")[0] == 60
