@@ -107,6 +107,7 @@ class Stat:
     `reduce` says how the calls of an emitter combine ("sum" or "max"); `loss` (a
     sentence) marks a counter of something lost: warned once in the log when non-zero.
     `reset`: "module" (the module zeroes it, e.g. once per iteration) or "frame".
+    `unit` groups the viewer's stats panels: "" is a count (ints); floats name theirs.
     """
 
     dtype: str = INT  # "int" or "float"
@@ -114,6 +115,7 @@ class Stat:
     doc: str = ""
     loss: str | None = None
     reset: str = "module"  # "frame": the runtime zeroes it before each frame (it accumulates)
+    unit: str = ""  # "cm", "cm/s", ...; "" for a count
 
 
 REGISTRY: dict[str, type["Module"]] = {}

@@ -101,7 +101,8 @@ class PbdParticleCollision(Module):
               "Particles.Previous.Position": VEC3}
     stats = {"contacts": Stat(INT, "sum", "particle-neighbour constraints in the last iteration "
                               "(a touching pair counts twice)"),
-             "max_overlap": Stat(FLOAT, "max", "deepest overlap in the last iteration, cm")}
+             "max_overlap": Stat(FLOAT, "max", "deepest overlap in the last iteration, cm",
+                                 unit="cm")}
 
     class Inputs(ModuleInputs):
         grid: str

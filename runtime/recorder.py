@@ -37,29 +37,43 @@ def has_display() -> bool:
 
 
 def pack_colors(rgba: np.ndarray) -> np.ndarray:
-    """Linear float RGBA (n, 4) -> packed 0xRRGGBBAA uint32, ~3x cheaper to log."""
-    u8 = np.empty(rgba.shape, np.uint8)
-    u8[:] = np.clip(rgba, 0.0, 1.0) * 255.0 + 0.5  # the cast truncates: +0.5 rounds
+    """Linear float RGBA (n, 4) -> packed sRGB 0xRRGGBBAA uint32 (what the viewer shows;
+    attributes and USD stay linear, as Niagara's colours are); ~3x cheaper to log."""
+    c = np.clip(np.asarray(rgba, np.float32), 0.0, 1.0)
+    rgb = c[:, :3]
+    srgb = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * np.power(rgb, 1 / 2.4) - 0.055)
+    u8 = np.empty(c.shape, np.uint8)
+    u8[:, :3] = srgb * 255.0 + 0.5  # the cast truncates: +0.5 rounds
+    u8[:, 3] = c[:, 3] * 255.0 + 0.5  # alpha is not a colour: linear
     return u8.view(">u4").reshape(-1).astype(np.uint32)  # bytes R,G,B,A -> 0xRRGGBBAA
 
 
-def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]]]:
-    """(node ids, labels, edges) of the module stacks.
+ROW, ATTR_DX, COLUMN_GAP = 110.0, 170.0, 260.0  # graph layout, in the view's units
 
-    A node per module call, edges in stack order, and dataflow: a writer of an attribute
-    -> a small node labelled with the attribute -> each later module reading it.
-    """
+
+def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tuple[float, float]]]:
+    """(node ids, labels, edges, positions) of the module stacks, laid out like Niagara's:
+    one column per emitter, its stages top to bottom in run order, calls in stack order;
+    an attribute's dataflow node (writer -> attribute -> each later reader) sits to the
+    right of its writer's row, so no two nodes share a place."""
     from takifx.graph.plan import input_reads
 
-    ids, labels, edges = [], [], []
+    ids, labels, edges, pos = [], [], [], []
+    x0 = 0.0
     for em in plan.emitters:
         prev = None
         writer: dict[str, str] = {}
+        row_of: dict[str, tuple[float, int]] = {}  # writer node -> (y, attribute nodes so far)
+        widest = 0
         stacks = [("emitter_update", em.spawn_scripts)] + [(k.label, k.calls) for k in em.kernels]
+        row = 0
         for label, calls in stacks:
             for n, call in enumerate(calls):
                 node = f"{em.name}/{label}/{n}"
                 ids.append(node)
+                pos.append((x0, row * ROW))
+                row_of[node] = (row * ROW, 0)
+                row += 1
                 builtin = " (built-in)" if call.module.builtin else ""
                 labels.append(f"{em.name}: {call.module.name}{builtin}\n[{label}]")
                 if prev is not None:
@@ -71,28 +85,64 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]]]:
                     if attr in writer:
                         via = f"{writer[attr]}->{attr}"
                         if via not in ids:
+                            y, k = row_of[writer[attr]]
+                            row_of[writer[attr]] = (y, k + 1)
+                            widest = max(widest, k + 1)
                             ids.append(via)
+                            pos.append((x0 + 2 * ATTR_DX + k * ATTR_DX, y))
                             labels.append(attr.removeprefix("Particles."))
                             edges.append((writer[attr], via))
                         edges.append((via, node))
                 for attr in m.write_set():
                     writer[attr] = node
-    return ids, labels, edges
+        x0 += 2 * ATTR_DX + widest * ATTR_DX + COLUMN_GAP
+    return ids, labels, edges, pos
 
 
-def blueprint(plan):
-    """The viewer layout sent with every recording and preview."""
+def view_bounds(plan) -> tuple[np.ndarray, np.ndarray] | None:
+    """(lo, hi) of what the emitters fill: their neighbour grids' boxes, else None."""
+    boxes = [(np.asarray(di.center, float), np.asarray(di.world_bbox_size, float))
+             for em in plan.emitters for di in em.spec.data_interfaces.values()
+             if hasattr(di, "world_bbox_size")]
+    if not boxes:
+        return None
+    lo = np.min([c - s / 2 for c, s in boxes], axis=0)
+    hi = np.max([c + s / 2 for c, s in boxes], axis=0)
+    return lo, hi
+
+
+def blueprint(plan, stat_groups: "dict[str, list[str]] | None" = None):
+    """The viewer layout sent with every recording and preview: the particles (the camera
+    framing the emitters' grid boxes, z up), the module graph, the stats in one plot per
+    unit (counts, cm, …, stage times in ms; `stat_groups`: unit -> entity paths, known
+    after the first frame) and the log."""
     import rerun.blueprint as rrb
 
     root = f"/{part(plan.graph.name)}"
+    eye = None
+    bounds = view_bounds(plan)
+    if bounds is not None:
+        lo, hi = bounds
+        c, size = (lo + hi) / 2, float(np.max(hi - lo))
+        eye = rrb.EyeControls3D(position=c + np.array([0.9, -1.6, 0.9]) * size,
+                                look_target=c, eye_up=(0.0, 0.0, 1.0))
+    emitters = [part(e.name) for e in plan.emitters]
+    if stat_groups:
+        plots = [rrb.TimeSeriesView(origin=f"{root}/stats", contents=paths,
+                                    name=f"stats ({unit or 'counts'})")
+                 for unit, paths in sorted(stat_groups.items())]
+    else:
+        plots = [rrb.TimeSeriesView(origin=f"{root}/stats", name="stats (counts)", contents=[
+            f"+ {root}/stats/**", *(f"- {root}/stats/{e}/ms/**" for e in emitters)])]
+    plots.append(rrb.TimeSeriesView(origin=f"{root}/stats", name="stage times (ms)",
+                                    contents=[f"+ {root}/stats/{e}/ms/**" for e in emitters]))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(origin=root, contents=[f"{root}/{part(e.name)}/**"
-                                                     for e in plan.emitters],
-                              name="particles"),
+            rrb.Spatial3DView(origin=root, contents=[f"{root}/{e}/**" for e in emitters],
+                              name="particles", eye_controls=eye),
             rrb.Vertical(
                 rrb.GraphView(origin=f"{root}/graph", name="module stacks"),
-                rrb.TimeSeriesView(origin=f"{root}/stats", name="stats"),
+                rrb.Tabs(*plots, name="stats"),
                 rrb.TextLogView(origin=f"{root}/log", name="log"),
             ),
             column_shares=[3, 2],
@@ -146,11 +196,15 @@ class Recorder:
         self._sent_messages = 0
         self._meshes: set[str] = set()
         self._warned: set[Any] = set()
+        self._groups: dict[str, list[str]] | None = None
         self._log_static()
 
     def _log_static(self) -> None:
-        ids, labels, edges = graph_of(self.sim.plan)
-        self.rec.log(f"{self.root}/graph", rr.GraphNodes(ids, labels=labels), static=True)
+        self.rec.set_time("frame", sequence=self.sim.frame)  # rows before the first frame
+        self.rec.set_time("sim_time", duration=self.sim.time)  # carry both timelines too
+        ids, labels, edges, pos = graph_of(self.sim.plan)
+        self.rec.log(f"{self.root}/graph", rr.GraphNodes(ids, labels=labels, positions=pos),
+                     static=True)
         self.rec.log(f"{self.root}/graph", rr.GraphEdges(edges, graph_type="directed"),
                      static=True)
 
@@ -178,12 +232,31 @@ class Recorder:
                 if key != "ms":
                     parts = "/".join(part(x) for x in key.split("/"))
                     rec.log(f"{self.root}/stats/{part(name)}/{parts}", rr.Scalars(float(v)))
-            for stage, ms in s.get("ms", {}).items():
-                rec.log(f"{self.root}/stats/{part(name)}/ms/{part(stage)}",
-                        rr.Scalars(ms))
+            if sim.compiled_in_frame:  # JIT time is no frame time: said, not plotted
+                total = sum(s.get("ms", {}).values())
+                self.log_text(f"{name}: frame {sim.frame} compiled its kernels "
+                              f"({total:.0f} ms, not plotted as stage times)")
+            else:
+                for stage, ms in s.get("ms", {}).items():
+                    rec.log(f"{self.root}/stats/{part(name)}/ms/{part(stage)}",
+                            rr.Scalars(ms))
         for msg in sim.messages[self._sent_messages:]:
             rec.log(f"{self.root}/log", rr.TextLog(msg, level="WARN"))
         self._sent_messages = len(sim.messages)
+        groups = self._stat_groups()
+        if groups != self._groups:  # the first frame, or a reload changed the stats
+            self._groups = groups
+            rec.send_blueprint(blueprint(sim.plan, groups))
+
+    def _stat_groups(self) -> dict[str, list[str]]:
+        groups: dict[str, list[str]] = {}
+        for em in self.sim.plan.emitters:
+            for key in self.sim.stats(em.name):
+                if key != "ms":
+                    path = "/".join(part(x) for x in key.split("/"))
+                    groups.setdefault(self.sim.unit_of(key), []).append(
+                        f"{self.root}/stats/{part(em.name)}/{path}")
+        return groups
 
     def _first(self, entity: str) -> bool:
         """True the first time (since refresh_assets) a renderer asks about `entity`."""

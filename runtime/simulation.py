@@ -68,9 +68,12 @@ class Simulation:
         self.messages: list[str] = []
         self._warned: set[tuple[str, str]] = set()
         self._losses = dict(LOSSES)  # stat -> what was lost; modules' declared losses join
+        self.units: dict[str, str] = {}  # stat key -> its declared unit (counts: none)
         self.builds = 0  # emitters bound (each binding compiles its kernels once)
         self._undo: dict[str, Any] | None = None  # what revert() goes back to
         self._sinks: list[Any] = []  # open recordings (Simulation.recording)
+        self.compiled_in_frame = False  # the last frame included compiling kernels
+        self._compiles_pending = False
         backend.register(self)
         t0 = time.perf_counter()
         self._bind_all(plan)
@@ -183,6 +186,7 @@ class Simulation:
             backend.register(self)
         self.plan, self.graph = plan, plan.graph
         self._bind_all(plan)
+        self._compiles_pending = True
         for name, state in states.items():
             self._restore(self._emitters[name], state)
 
@@ -268,6 +272,10 @@ class Simulation:
             first = self.compile_seconds is None
             t0 = time.perf_counter()
             self._frame()
+            # this frame ran Taichi's JIT (the first, or the first after a rebuild): its
+            # stage times are compile times, not frame times
+            self.compiled_in_frame = first or self._compiles_pending
+            self._compiles_pending = False
             self._undo = None  # the reloaded graph has run a frame: it is the good one
             if first:
                 self.compile_seconds = time.perf_counter() - t0
@@ -347,12 +355,18 @@ class Simulation:
         s[name] = v if name not in s else s[name] + v if decl.reduce == "sum" else max(s[name], v)
         if decl.loss:
             self._losses.setdefault(name, decl.loss)
+        if decl.unit:
+            self.units[key] = self.units[name] = decl.unit
+
+    def unit_of(self, key: str) -> str:
+        """A stat's unit ("" for a count), for grouping plots: "ms" for stage times."""
+        return "ms" if key == "ms" else self.units.get(key, "")
 
     def _warn_losses(self, name: str, s: dict, capacity: int) -> None:
         for key, text in self._losses.items():
             if s.get(key) and (name, key) not in self._warned:
                 self._warned.add((name, key))
-                msg = (f"{name}: {s[key]} {key} at frame {self.frame}: "
+                msg = (f"{name}: {s[key]} {key} at frame {self.frame + 1}: "  # as recorded
                        f"{text.format(capacity=capacity)} (warned once; see stats)")
                 log.warning(msg)
                 self.messages.append(msg)

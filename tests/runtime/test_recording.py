@@ -61,7 +61,7 @@ def test_cli_arch_gpu_falls_back_to_cpu_with_one_warning(tmp_path):
                         "--rrd", str(tmp_path / "g.rrd")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     if "arch x64" in r.stdout or "arch arm64" in r.stdout:  # no GPU here
-        assert r.stderr.count("takifx: no GPU backend available") == 1
+        assert r.stderr.count("takifx: no GPU backend (CUDA, Vulkan, Metal) is available") == 1
 
 
 def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
@@ -75,8 +75,18 @@ def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
     sim.step()
     rec.log_frame()
     rec.close()
-    assert [s.kind for s in RrdReader(str(out)).blueprints()] == ["blueprint"]
-    ids, labels, edges = graph_of(sim.plan)
+    assert {s.kind for s in RrdReader(str(out)).blueprints()} == {"blueprint"}
+    ids, labels, edges, pos = graph_of(sim.plan)
+    # laid out: no two nodes within a row's height of each other (they piled up before)
+    p = np.array(pos)
+    d = np.hypot(*(p[:, None, :] - p[None, :, :]).transpose(2, 0, 1))
+    assert len(pos) == len(ids) and d[~np.eye(len(p), dtype=bool)].min() >= 100.0
+    # the stats are grouped by unit for their plots: counts, cm (stage times apart)
+    groups = rec._stat_groups()
+    assert set(groups) == {"", "cm"}
+    assert groups["cm"] == ["/pbd_basic/stats/Spheres/Particle\\ Collisions/pbd_particle_collision/"
+                            "max_overlap", "/pbd_basic/stats/Spheres/max_overlap"]
+    assert "/pbd_basic/stats/Spheres/alive" in groups[""]
     # solve_forces_and_velocity writes Previous.Position, which the PBD stage reads
     solve = next(i for i, lab in zip(ids, labels) if "solve_forces_and_velocity" in lab)
     pbd = next(i for i, lab in zip(ids, labels) if "pbd_particle_collision" in lab)
@@ -88,6 +98,32 @@ def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
         assert any(f"{builtin} (built-in)" in lab for lab in labels), builtin
     nodes = [c for c in __import__("rrd").chunks_of(out) if str(c.entity_path) == "/pbd_basic/graph"]
     assert nodes and all(c.is_static for c in nodes)
+    logged = [v for c in nodes if "GraphNodes:positions" in c.to_record_batch().schema.names
+              for v in c.to_record_batch().column("GraphNodes:positions").to_pylist()]
+    assert np.allclose(np.array(logged[0]), p)
+
+
+def test_viewer_colours_are_srgb_and_log_rows_carry_both_timelines(tmp_path):
+    from takifx.runtime.recorder import pack_colors
+
+    # linear [0.2, 0.4, 1.0] is sRGB (124, 170, 255); alpha stays linear
+    assert hex(pack_colors(np.array([[0.2, 0.4, 1.0, 0.5]]))[0]) == "0x7caaff80"
+    out = tmp_path / "t.rrd"
+    sim = takifx.Simulation.from_file(ASSETS / "pbd_basic.json")
+    rec = Recorder(sim, rrd=out)
+    rec.log_text("takifx run … (the command line)")
+    for _ in range(2):
+        sim.step()
+        rec.log_frame()
+    rec.close()
+    rows = [c.to_record_batch() for c in __import__("rrd").chunks_of(out)
+            if str(c.entity_path) == "/pbd_basic/log"]
+    assert rows and all({"frame", "sim_time"} <= set(b.schema.names) for b in rows)
+    texts = [t for b in rows for t in b.column("TextLog:text").to_pylist()]
+    assert any("frame 1 compiled its kernels" in str(t) for t in texts)
+    ms = __import__("rrd").by_frame(out, "/pbd_basic/stats/Spheres/ms/particle_update",
+                                    "Scalars:scalars")
+    assert sorted(ms) == [2]  # frame 1 was the JIT: not plotted as a stage time
 
 
 def test_usd_bake_matches_the_simulation(tmp_path):
