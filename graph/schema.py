@@ -44,8 +44,17 @@ def json_schema() -> dict[str, Any]:
 
 
 def default_text(v: Any) -> str:
+    """A default as a graph writes it."""
+    import json
+
+    from pydantic import BaseModel
+
     if isinstance(v, Lit):
         v = v.value
+    if isinstance(v, (list, BaseModel)) and not isinstance(v, tuple):
+        items = v if isinstance(v, list) else [v]
+        return json.dumps([x.model_dump(mode="json") if isinstance(x, BaseModel) else x
+                           for x in items], separators=(", ", ": "))
     if isinstance(v, tuple):
         return "[" + ", ".join(f"{x:g}" for x in v) + "]"
     if isinstance(v, bool):

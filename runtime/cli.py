@@ -193,7 +193,9 @@ def run(
         typer.echo(f"wrote {usd} ({frames} frames, metersPerUnit 0.01, z up)")
     if rrd is not None:
         typer.echo(f"wrote {rrd} ({frames} frames, arch {sim.arch}); open it with:\n"
-                   f"  {open_command(rrd)}")
+                   f"  {open_command(rrd)}" + ("" if has_display() else
+                   "   (needs a display; here, serve it to a browser with:\n"
+                   f"  {open_command(rrd, web=True)} )"))
     if viewer is not None:
         _serve_until_interrupted(viewer)
 

@@ -298,6 +298,8 @@ class Recorder:
         self.rec.disconnect()
 
 
-def open_command(rrd: str | Path) -> str:
+def open_command(rrd: str | Path, web: bool = False) -> str:
+    """The command that opens a recording: the native viewer, or (`web`) Rerun's web
+    viewer served on this machine for a browser."""
     exe = "rerun" if shutil.which("rerun") else "python -m rerun"
-    return f"{exe} {rrd}"
+    return f"{exe} --web-viewer {rrd}" if web else f"{exe} {rrd}"
