@@ -248,3 +248,35 @@ def test_an_interrupted_run_keeps_every_finished_frame(tmp_path, sig):
     assert stage.GetPrimAtPath("/fountain/Drops").GetAttribute("points").Get(done) is not None
     f, _ = last_positions(rrd, "/fountain/Drops/particles")
     assert f == done
+
+
+def test_every_sink_gets_every_frame(tmp_path):
+    """A file and a viewer at once (`--web --rrd`, `--connect ADDR --rrd`): both hold all
+    frames. The viewer is a real Rerun gRPC server saving what it receives."""
+    import signal
+    import time
+
+    from takifx.runtime.web import _free_port, _listening, rerun_binary
+
+    port = _free_port("127.0.0.1")
+    got = tmp_path / "viewer.rrd"
+    srv = subprocess.Popen([rerun_binary(), "--port", str(port), "--save", str(got)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        for _ in range(200):
+            if _listening("127.0.0.1", port):
+                break
+            time.sleep(0.05)
+        sim = takifx.Simulation.from_file(ASSETS / "pbd_basic.json")
+        rec = Recorder(sim, rrd=tmp_path / "file.rrd", connect=f"rerun+http://127.0.0.1:{port}/proxy")
+        for _ in range(20):
+            sim.step()
+            rec.log_frame()
+        rec.close()
+        time.sleep(0.5)
+    finally:
+        srv.send_signal(signal.SIGINT)
+        srv.wait(timeout=10)
+    for path in (tmp_path / "file.rrd", got):
+        f, p = last_positions(path, "/pbd_basic/Spheres/particles")
+        assert f == 20 and np.array_equal(p, sim.particles("Spheres")["Position"]), path
