@@ -134,6 +134,10 @@ def describe(p: Plan) -> str:
                 lines.append(f"    {m.name}" + ("  (built-in)" if m.builtin else ""))
                 if reads:
                     lines.append(f"      reads  {', '.join(reads)}")
+                optional = [a + ("" if a in em.attributes else " (absent: its default)")
+                            for a in sorted(set(m.optional_reads) - set(reads))]
+                if optional:
+                    lines.append(f"      reads if present  {', '.join(optional)}")
                 if m.sees_every_attribute:
                     what = getattr(m.inputs, "attributes", None)
                     lines.append("      sees   " + (", ".join(what) if what is not None
@@ -145,6 +149,21 @@ def describe(p: Plan) -> str:
             if k.stage == "end_of_frame":
                 lines.append("    then the removed particles go; the rest keep UniqueID order")
     return "\n".join(lines)
+
+
+def lint(p: Plan) -> list[str]:
+    """What runs but is probably not meant: each a sentence with its emitter (validate,
+    run and preview print them as warnings; none stops a graph)."""
+    out = []
+    for e, em in enumerate(p.emitters):
+        moving = [k for k in em.kernels if k.stage != "particle_spawn"]
+        writes = {a for k in moving for c in k.calls for a in c.module.write_set()}
+        if writes & {"Particles.Velocity", "Particles.PhysicsForce"} and \
+                "Particles.Position" not in writes:
+            out.append(f"emitters[{e}] ({em.name}): velocities or forces change but nothing "
+                       "moves the particles (no module after spawn writes Particles.Position; "
+                       "add solve_forces_and_velocity)")
+    return out
 
 
 def input_reads(m) -> set[str]:

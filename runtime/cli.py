@@ -66,10 +66,15 @@ def _plan(graph: Path, allow_outside: bool = False, max_memory: Optional[int] = 
         os.environ["TAKIFX_MAX_MEMORY"] = str(max_memory)
     for problem in PLUGIN_PROBLEMS:  # a broken plugin is said, once, and changes nothing else
         typer.echo(f"warning: {problem}", err=True)
+    from takifx.graph.plan import lint
+
     try:
-        return compile_file(graph, allow_outside_paths=allow_outside)
+        plan = compile_file(graph, allow_outside_paths=allow_outside)
     except GraphError as e:
         _fail(e)
+    for warning in lint(plan):
+        typer.echo(f"warning: {warning}", err=True)
+    return plan
 
 
 def file_name(name: str) -> str:
@@ -256,12 +261,13 @@ def _serve_until_interrupted(viewer) -> None:
 
     typer.echo("serving the web viewer; Ctrl-C stops")
     try:
-        while viewer.proc.poll() is None:
-            time.sleep(0.5)
-    except KeyboardInterrupt:
-        pass
+        with interrupts() as got:
+            while viewer.proc.poll() is None:
+                time.sleep(0.5)
     finally:
         viewer.close()
+    if got["signal"]:
+        typer.echo(f"stopped serving the web viewer ({got['signal']})", err=True)
 
 
 @contextlib.contextmanager

@@ -241,3 +241,41 @@ def test_the_readme_python_snippet_runs_as_written(tmp_path):
     from rrd import last_positions
 
     assert last_positions(tmp_path / "pbd_basic.rrd", "/pbd_basic/Spheres/particles")[0] == 60
+
+
+def test_lint_warns_of_a_stack_that_never_moves_and_explain_lists_optional_reads(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from conftest import ASSETS
+
+    g = system({"emitter_update": [{"module": "spawn_burst_instantaneous", "count": 4}],
+                "particle_spawn": [{"module": "initialize_particle"}],
+                "particle_update": [{"module": "gravity_force"}]})
+    path = tmp_path / "still.json"
+    path.write_text(json.dumps(g))
+    r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "validate", str(path)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0
+    assert "warning: emitters[0] (E): velocities or forces change but nothing moves the " \
+           "particles" in r.stderr
+    for asset in ASSETS.glob("*.json"):  # the shipped assets are clean
+        r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "validate", str(asset)],
+                           capture_output=True, text=True)
+        assert "warning" not in r.stderr, (asset, r.stderr)
+    from takifx.graph import compile_file, describe
+
+    text = describe(compile_file(ASSETS / "pbd_basic.json"))
+    assert "reads if present  Particles.Mass, Particles.PhysicsDrag (absent: its default)" in text
+
+
+def test_a_loss_warning_names_the_frame_it_is_recorded_at():
+    g = system({"emitter_update": [{"module": "spawn_burst_instantaneous", "count": 8,
+                                    "spawn_time": 0.05}]})
+    g["emitters"][0]["capacity"] = 5
+    sim = takifx.Simulation.from_dict(g)
+    while not sim.messages:
+        sim.step()
+    assert sim.stats("E")["spawn_dropped"] == 3
+    assert f"spawn_dropped at frame {sim.frame}:" in sim.messages[0]  # sim.frame: as recorded
