@@ -16,6 +16,8 @@ from .resolve import resolve
 
 
 def compile_data(data: Any, where: Locator | None = None, allow_outside_paths: bool = False) -> Plan:
+    """Parsed JSON -> a Plan ready to bind, or GraphError with every problem, each placed
+    (`where` maps key paths to lines; files the graph names resolve against its file)."""
     where = where or Locator(None, {})
     problems = scan(data, where)
     if problems:  # non-finite numbers, lone surrogates, deep nesting: nothing else reads it
@@ -79,6 +81,8 @@ PLACEHOLDERS = {"name": "_", "capacity": 1}
 
 
 def compile_file(path: str | Path, allow_outside_paths: bool = False) -> Plan:
+    """A graph file -> a Plan (see compile_data); the file is read as UTF-8, at most
+    load.MAX_FILE_BYTES."""
     return compile_bytes(read_bytes(path), path, allow_outside_paths)
 
 

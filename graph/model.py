@@ -96,6 +96,8 @@ class Limits(_Strict):
 
 
 class SystemGraph(_Strict):
+    """A system graph: its emitters, user parameters, seed, frame length and limits."""
+
     schema_: str | None = Field(None, alias="$schema")
     """path or URL of the JSON Schema (`takifx schema`), for editors"""
     name: str
