@@ -105,7 +105,16 @@ def limit_problems(graph: SystemGraph, where: Locator) -> list[Problem]:
         if em.substeps > lim.substeps:
             out.append(where.problem(("emitters", e, "substeps"),
                                      _over("substeps", em.substeps, "substeps", lim.substeps)))
+        for key in ("emitter_update", "particle_spawn", "particle_update"):
+            n = len(getattr(em, key))
+            if n > lim.modules:
+                out.append(where.problem(("emitters", e, key),
+                                         _over("module calls", n, "modules", lim.modules)))
         for s, stage in enumerate(em.simulation_stages):
+            if len(stage.modules) > lim.modules:
+                out.append(where.problem(("emitters", e, "simulation_stages", s, "modules"),
+                                         _over("module calls", len(stage.modules), "modules",
+                                               lim.modules)))
             if stage.iterations > lim.iterations:
                 out.append(where.problem(
                     ("emitters", e, "simulation_stages", s, "iterations"),

@@ -90,6 +90,8 @@ class Limits(_Strict):
     """most iterations of a simulation stage"""
     substeps: Annotated[int, Field(ge=1)] = 64
     """most substeps of an emitter"""
+    modules: Annotated[int, Field(ge=1)] = 128
+    """most module calls in one stack (each stack compiles to one kernel)"""
     memory_mb: Annotated[int, Field(ge=1)] | None = None
     """memory budget, MB; default: TAKIFX_MAX_MEMORY (MB) if set, else the memory
     available when the graph is checked"""

@@ -15,7 +15,8 @@ d = |xi - xj| > 1e-5 and overlap o = ri + rj - d > 1e-5:
 
 then, for a particle with count > 0 contacts, xi += omega * offset / (count *
 relaxation_amount) and Velocity = (xi - Previous.Position) / dt; an unyielding
-particle's Velocity is 0.
+particle with a contact this iteration gets Velocity 0 (the seed's ConstraintCount > 0
+&& IsMobile: an isolated one keeps moving under its forces).
 
 A contact has one coefficient for both of its spheres, so it conserves momentum: mu_s,
 mu_k (and e below) combine the two particles' inputs by `friction_combine`
@@ -324,8 +325,8 @@ class PbdParticleCollision(Module):
                         xi += omega(i) * offset / share
                         P[i] = xi
                         V[i] = (xi - previ) / dt(i)
-                if ui and simulate(i):
-                    V[i] = ti.Vector([0.0, 0.0, 0.0])
+                        if ui:  # the seed: ConstraintCount > 0 && IsMobile
+                            V[i] = ti.Vector([0.0, 0.0, 0.0])
 
         @ti.func
         def gather_velocity(k):

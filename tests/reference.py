@@ -94,7 +94,7 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
             new_x[i] = x[i] + scale * (off + shift)
             new_prev[i] = prev[i] + scale * shift
             new_v[i] = (new_x[i] - new_prev[i]) / dt
-        if u[i] and simulate:
+        if u[i] and cnt and simulate:  # the seed: ConstraintCount > 0 && IsMobile
             new_v[i] = 0.0
     return new_x, new_v, new_prev, contacts, worst
 

@@ -272,6 +272,8 @@ def _problems(g) -> list[tuple[str, str]]:
      "1,000,000 substeps is over the limit of 64"),
     (lambda g: g["emitters"][0]["data_interfaces"]["Grid"].update(num_cells=[512] * 3),
      "emitters[0].data_interfaces.Grid", "134,217,728 cells is over the limit of 16,777,216"),
+    (lambda g: g["emitters"][0]["particle_update"].extend([{"module": "drag", "drag": 0.1}] * 9000),
+     "emitters[0].particle_update", "9,003 module calls is over the limit of 128"),
     (lambda g: g.update(fixed_dt=1e12), "fixed_dt", "less than or equal to 1"),
     (lambda g: g.update(fixed_dt=1e-9), "fixed_dt", "greater than or equal to 0.000001"),
 ])

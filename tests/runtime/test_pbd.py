@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import reference as ref
-from conftest import system
+from conftest import load_asset, system
 
 import takifx
 
@@ -130,8 +130,32 @@ def test_unyielding_particles_do_not_move_and_have_zero_velocity():
     alone = u & ~np.any(touch & u[None, :], axis=1)
     assert alone.sum() >= 5
     assert np.abs(p["Position"][alone] - x[alone]).max() < 1e-4
-    assert np.all(p["Velocity"][u] == 0.0)
+    assert np.all(p["Velocity"][u & np.any(touch, axis=1)] == 0.0)  # those with contacts
     assert np.abs(p["Position"][~u] - st["Position"][~u]).max() > 0.1
+
+
+def test_an_isolated_unyielding_sphere_keeps_its_velocity():
+    """The seed zeroes an unyielding particle's velocity only in an iteration where it had
+    constraints (ConstraintCount > 0 && IsMobile): away from others it keeps the velocity
+    its forces gave it, exactly as a yielding one (takifx zeroed it every iteration)."""
+    g = load_asset("pbd_unyielding.json")
+    g["emitters"][0]["emitter_update"] = [{"module": "spawn_burst_instantaneous", "count": 3}]
+    got = {}
+    for flag in (False, True):
+        sim = takifx.Simulation.from_dict(g)
+        sim.step(1)
+        st = sim.particles("Spheres")
+        # 0 alone; 1 and 2 overlapping (their contacts do not reach 0)
+        st["Position"] = np.array([[100.0, 0, 0], [-100.0, 0, 0], [-100.0, 1.0, 0]], np.float32)
+        st["Velocity"][:] = 0.0
+        st["Unyielding"] = np.array([flag, False, True])
+        sim.set_particles("Spheres", st)
+        sim.step(30)
+        got[flag] = sim.particles("Spheres")
+    v_free, v_unyielding = got[False]["Velocity"][0], got[True]["Velocity"][0]
+    assert np.linalg.norm(v_free) > 10.0
+    assert np.array_equal(v_unyielding, v_free)
+    assert np.array_equal(got[True]["Position"][0], got[False]["Position"][0])
 
 
 def test_overlap_shrinks_over_frames():
