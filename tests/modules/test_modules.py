@@ -234,3 +234,77 @@ def test_random_cone():
     cos = v[:, 2] / s
     cap = 1 - math.cos(math.radians(20))
     assert np.allclose(cos, 1 - u("add_velocity", "velocity#0", 300) * cap, atol=1e-5)
+
+
+# ---- forces, kills and shapes of the library's first slice (#10) --------------------
+
+def _forces_after(update, st):
+    """PhysicsForce as the stack leaves it: recorded into an attribute before the solver
+    clears it."""
+    sim, p = run(force_graph(update + [{"module": "set_parameters", "values": {
+        "Particles.Seen": {"attribute": "Particles.PhysicsForce"}}},
+        {"module": "solve_forces_and_velocity"}]), state=st)
+    return p["Seen"].astype(np.float64)
+
+
+def test_linear_vortex_and_limit_forces_against_numpy():
+    st = state(n=40, seed=3)
+    x = f64(st["Position"])
+    got = _forces_after([{"module": "linear_force", "force": [5, -3, 2]},
+                         {"module": "vortex_force", "strength": 40.0, "axis": [0, 0, 2],
+                          "origin": [10, 0, 0], "origin_pull": 15.0}], st)
+    a = np.array([0, 0, 1.0])
+    d = x - [10, 0, 0]
+    r = d - (d @ a)[:, None] * a
+    unit = r / np.linalg.norm(r, axis=1)[:, None]
+    want = np.array([5, -3, 2.0]) + 40.0 * np.cross(a, unit) - 15.0 * unit
+    assert np.abs(got - want).max() < 1e-3
+    capped = _forces_after([{"module": "linear_force", "force": [30, 40, 0]},
+                            {"module": "vortex_force", "strength": 40.0},
+                            {"module": "limit_force", "max_force": 25.0}], st)
+    raw = np.array([30, 40, 0.0]) + 40.0 * np.cross([0, 0, 1.0], x * [1, 1, 0] /
+                                                    np.linalg.norm(x[:, :2], axis=1)[:, None])
+    n = np.linalg.norm(raw, axis=1)
+    want = raw * np.minimum(1.0, 25.0 / n)[:, None]
+    assert np.abs(capped - want).max() < 1e-3 and (n > 25).sum() > 20  # most were capped
+
+
+def test_kill_particles_by_expression_and_in_volumes():
+    st = state(n=60, seed=4)
+    x = f64(st["Position"])
+    for module, dead in [
+        ({"module": "kill_particles", "kill": {"expr": "Particles.Position.z < -50"}},
+         x[:, 2] < -50),
+        ({"module": "kill_particles_in_volume", "shape": "sphere", "center": [0, 0, 0],
+          "radius": 150.0}, np.linalg.norm(x, axis=1) < 150),
+        ({"module": "kill_particles_in_volume", "shape": "box", "center": [50, 0, 0],
+          "size": [200, 300, 250], "invert": True},
+         ~(np.abs(x - [50, 0, 0]) < [100, 150, 125]).all(axis=1)),
+        ({"module": "kill_particles_in_volume", "shape": "cylinder", "center": [0, 0, 20],
+          "radius": 120.0, "height": 200.0},
+         (np.linalg.norm(x[:, :2], axis=1) < 120) & (np.abs(x[:, 2] - 20) < 100)),
+    ]:
+        sim, p = run(force_graph([module]), state=st)
+        s = sim.stats("E")
+        assert 0 < dead.sum() < 60, module
+        assert np.array_equal(np.sort(p["UniqueID"]), np.flatnonzero(~dead)), module
+        assert s["died"] == s["killed"] == dead.sum(), (module, s)
+
+
+def test_cylinder_location_is_uniform_inside():
+    n = 4000
+    _, p = run(spawn_graph([{"module": "cylinder_location", "radius": 30.0, "height": 80.0,
+                             "center": [1, 2, 3]}], n=n))
+    d = p["Position"].astype(np.float64) - [1, 2, 3]
+    r = np.linalg.norm(d[:, :2], axis=1)
+    assert (r <= 30.0 + 1e-3).all() and (np.abs(d[:, 2]) <= 40.0 + 1e-3).all()
+    # against the numpy twin of its draws, and uniform: r^2/R^2, the angle and z are U(0, 1)
+    want_r = 30.0 * np.sqrt(u("cylinder_location", 0, n))
+    assert np.abs(r - want_r).max() < 1e-3
+    for sample in ((r / 30.0) ** 2, (np.arctan2(d[:, 1], d[:, 0]) / (2 * np.pi)) % 1.0,
+                   d[:, 2] / 80.0 + 0.5):
+        ks = np.abs(np.sort(sample) - (np.arange(n) + 0.5) / n).max()
+        assert ks < 1.63 / np.sqrt(n)  # Kolmogorov-Smirnov at the 1% level
+    _, p = run(spawn_graph([{"module": "cylinder_location", "radius": 30.0, "height": 80.0,
+                             "surface_only": True}], n=200))
+    assert np.allclose(np.linalg.norm(p["Position"][:, :2], axis=1), 30.0, rtol=1e-5)
