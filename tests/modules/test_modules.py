@@ -308,3 +308,40 @@ def test_cylinder_location_is_uniform_inside():
     _, p = run(spawn_graph([{"module": "cylinder_location", "radius": 30.0, "height": 80.0,
                              "surface_only": True}], n=200))
     assert np.allclose(np.linalg.norm(p["Position"][:, :2], axis=1), 30.0, rtol=1e-5)
+
+
+@pytest.mark.parametrize("radius", [None, 150.0])
+def test_add_velocity_from_point(radius):
+    st = state(n=40, seed=5)
+    x, v = f64(st["Position"]), f64(st["Velocity"])
+    call = {"module": "add_velocity_from_point", "speed": 80.0, "origin": [10, -5, 0],
+            "falloff_exponent": 2.0}
+    if radius is not None:
+        call["radius"] = radius
+    _, p = run(force_graph([call]), state=st)
+    delta = x - [10, -5, 0]
+    d = np.linalg.norm(delta, axis=1)
+    f = np.ones(40) if radius is None else np.where(d < radius, np.clip(1 - d / radius, 0, None) ** 2, 0)
+    want = v + 80.0 * delta / d[:, None] * f[:, None]
+    assert np.abs(p["Velocity"] - want).max() < 1e-3
+    assert radius is None or (d > radius).any()
+
+
+def test_disc_and_grid_locations():
+    n = 3000
+    _, p = run(spawn_graph([{"module": "disc_location", "radius": 40.0, "inner_radius": 10.0,
+                             "center": [0, 0, 5]}], n=n))
+    d = p["Position"].astype(np.float64) - [0, 0, 5]
+    r = np.linalg.norm(d[:, :2], axis=1)
+    assert np.all(d[:, 2] == 0) and r.min() >= 10 - 1e-3 and r.max() <= 40 + 1e-3
+    area = (r ** 2 - 100) / (1600 - 100)  # uniform by area: U(0, 1)
+    assert np.abs(np.sort(area) - (np.arange(n) + 0.5) / n).max() < 1.63 / np.sqrt(n)
+    want = np.sqrt(100 + u("disc_location", 0, n) * 1500)
+    assert np.abs(r - want).max() < 1e-3
+    _, p = run(spawn_graph([{"module": "grid_location", "counts": [4, 3, 2],
+                             "size": [40, 30, 20], "center": [0, 0, 10], "jitter": 0.5}], n=24))
+    k = p["UniqueID"]
+    idx = np.stack([k % 4, (k // 4) % 3, k // 12], 1)
+    jit = np.stack([u("grid_location", a, 24) for a in range(3)], 1) - 0.5
+    want = np.array([0, 0, 10]) - [20, 15, 10] + (idx + 0.5 + 0.5 * jit) * 10.0
+    assert np.abs(p["Position"] - want).max() < 1e-4
