@@ -251,6 +251,16 @@ class Module:
         (an edit that changes it recompiles the emitter)."""
         return ()
 
+    def bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+        """(lo, hi) corners of where it puts particles, cm, if its inputs say (a location
+        module with literal inputs); the viewer's camera frames them."""
+        return None
+
+    def literal(self, name: str) -> Any:
+        """Input `name`'s value if it is a literal, else None."""
+        v = getattr(self.inputs, name, None)
+        return getattr(v, "value", None) if type(v).__name__ == "Lit" else None
+
     def interfaces(self) -> dict[str, str]:
         """input name -> data interface name, for inputs that name one (a grid)."""
         return {}

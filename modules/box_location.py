@@ -17,6 +17,11 @@ class BoxLocation(Module):
         center: Vec3 = Lit((0.0, 0.0, 0.0))
         """cm"""
 
+    def bounds(self):
+        c, s = self.literal("center"), self.literal("size")
+        return None if c is None or s is None else (
+            tuple(x - h / 2 for x, h in zip(c, s)), tuple(x + h / 2 for x, h in zip(c, s)))
+
     def build(self, ctx) -> Piece:
         size, center = ctx.input("size"), ctx.input("center")
         u = [ctx.uniform(ctx.next_draw()) for _ in range(3)]

@@ -24,6 +24,11 @@ class CylinderLocation(Module):
         surface_only: Bool = Lit(False)
         """place on the side surface (r = radius) instead of in the volume"""
 
+    def bounds(self):
+        c, r, h = self.literal("center"), self.literal("radius"), self.literal("height")
+        return None if None in (c, r, h) else (
+            (c[0] - r, c[1] - r, c[2] - h / 2), (c[0] + r, c[1] + r, c[2] + h / 2))
+
     def build(self, ctx) -> Piece:
         radius, height = ctx.input("radius"), ctx.input("height")
         center, surface = ctx.input("center"), ctx.input("surface_only")

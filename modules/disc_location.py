@@ -21,6 +21,11 @@ class DiscLocation(Module):
         center: Vec3 = Lit((0.0, 0.0, 0.0))
         """cm"""
 
+    def bounds(self):
+        c, r = self.literal("center"), self.literal("radius")
+        return None if c is None or r is None else (
+            (c[0] - r, c[1] - r, c[2]), (c[0] + r, c[1] + r, c[2]))
+
     def build(self, ctx) -> Piece:
         radius, inner, center = ctx.input("radius"), ctx.input("inner_radius"), ctx.input("center")
         u0, u1 = (ctx.uniform(ctx.next_draw()) for _ in range(2))

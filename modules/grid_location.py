@@ -32,6 +32,11 @@ class GridLocation(Module):
     def structure(self):
         return tuple(self.inputs.counts)
 
+    def bounds(self):
+        c, s = self.literal("center"), self.literal("size")
+        return None if c is None or s is None else (
+            tuple(x - h / 2 for x, h in zip(c, s)), tuple(x + h / 2 for x, h in zip(c, s)))
+
     def build(self, ctx) -> Piece:
         nx, ny, nz = (int(c) for c in self.inputs.counts)
         size, center, jitter = ctx.input("size"), ctx.input("center"), ctx.input("jitter")

@@ -20,6 +20,11 @@ class SphereLocation(Module):
         surface_only: Bool = Lit(False)
         """place on the surface instead of in the volume"""
 
+    def bounds(self):
+        c, r = self.literal("center"), self.literal("radius")
+        return None if c is None or r is None else (
+            tuple(x - r for x in c), tuple(x + r for x in c))
+
     def build(self, ctx) -> Piece:
         radius, center, surface = ctx.input("radius"), ctx.input("center"), ctx.input("surface_only")
         u0, u1, u2 = (ctx.uniform(ctx.next_draw()) for _ in range(3))

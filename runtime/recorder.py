@@ -99,28 +99,44 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
     return ids, labels, edges, pos
 
 
-def view_bounds(plan) -> tuple[np.ndarray, np.ndarray] | None:
-    """(lo, hi) of what the emitters fill: their neighbour grids' boxes, else None."""
-    boxes = [(np.asarray(di.center, float), np.asarray(di.world_bbox_size, float))
-             for em in plan.emitters for di in em.spec.data_interfaces.values()
-             if hasattr(di, "world_bbox_size")]
+def emitter_boxes(em) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(lo, hi) boxes an emitter fills: its neighbour grids' boxes, else the shapes its
+    spawn modules place particles in (Module.bounds)."""
+    grids = [(np.asarray(di.center, float), np.asarray(di.world_bbox_size, float))
+             for di in em.spec.data_interfaces.values() if hasattr(di, "world_bbox_size")]
+    if grids:
+        return [(c - s / 2, c + s / 2) for c, s in grids]
+    spawn = next((k.calls for k in em.kernels if k.stage == "particle_spawn"), ())
+    return [tuple(np.asarray(x, float) for x in b)
+            for b in (c.module.bounds() for c in spawn) if b is not None]
+
+
+def union(boxes) -> tuple[np.ndarray, np.ndarray] | None:
+    boxes = list(boxes)
     if not boxes:
         return None
-    lo = np.min([c - s / 2 for c, s in boxes], axis=0)
-    hi = np.max([c + s / 2 for c, s in boxes], axis=0)
-    return lo, hi
+    return np.min([lo for lo, _ in boxes], axis=0), np.max([hi for _, hi in boxes], axis=0)
 
 
-def blueprint(plan, stat_groups: "dict[str, list[str]] | None" = None):
+def view_bounds(plan) -> tuple[np.ndarray, np.ndarray] | None:
+    """(lo, hi) of what the emitters fill (emitter_boxes), or None."""
+    return union(b for em in plan.emitters for b in emitter_boxes(em))
+
+
+FRAME_AFTER = 60  # frames after which the camera frames where the particles have been
+
+
+def blueprint(plan, stat_groups: "dict[str, list[str]] | None" = None,
+              bounds: "tuple[np.ndarray, np.ndarray] | None" = None):
     """The viewer layout sent with every recording and preview: the particles (the camera
-    framing the emitters' grid boxes, z up), the module graph, the stats in one plot per
-    unit (counts, cm, …, stage times in ms; `stat_groups`: unit -> entity paths, known
-    after the first frame) and the log."""
+    framing `bounds`, by default the emitters' grid boxes or spawn shapes; z up), the
+    module graph, the stats in one plot per unit (counts, cm, …, stage times in ms;
+    `stat_groups`: unit -> entity paths, known after the first frame) and the log."""
     import rerun.blueprint as rrb
 
     root = f"/{part(plan.graph.name)}"
     eye = None
-    bounds = view_bounds(plan)
+    bounds = bounds if bounds is not None else view_bounds(plan)
     if bounds is not None:
         lo, hi = bounds
         c, size = (lo + hi) / 2, float(np.max(hi - lo))
@@ -197,6 +213,8 @@ class Recorder:
         self._meshes: set[str] = set()
         self._warned: set[Any] = set()
         self._groups: dict[str, list[str]] | None = None
+        self._bounds = None  # what the camera frames once FRAME_AFTER frames are seen
+        self._extent: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._log_static()
 
     def _log_static(self) -> None:
@@ -216,6 +234,15 @@ class Recorder:
             name = em.name
             p = sim.particles(name, needed_attributes(em))  # renderers may change live
             n = sim.alive(name)
+            if n and "Position" in p and not em.spec.data_interfaces and \
+                    sim.frame <= FRAME_AFTER:
+                x = p["Position"][np.isfinite(p["Position"]).all(axis=1)]
+                if len(x):
+                    lo, hi = x.min(axis=0), x.max(axis=0)
+                    if name in self._extent:
+                        lo = np.minimum(lo, self._extent[name][0])
+                        hi = np.maximum(hi, self._extent[name][1])
+                    self._extent[name] = (lo, hi)
             if "Position" not in p:
                 self._warn_once(name, f"{name}: nothing writes Particles.Position, so it is "
                                 "not drawn (its stats are recorded)")
@@ -244,9 +271,17 @@ class Recorder:
             rec.log(f"{self.root}/log", rr.TextLog(msg, level="WARN"))
         self._sent_messages = len(sim.messages)
         groups = self._stat_groups()
-        if groups != self._groups:  # the first frame, or a reload changed the stats
-            self._groups = groups
-            rec.send_blueprint(blueprint(sim.plan, groups))
+        framed = self._seen_bounds() if sim.frame == FRAME_AFTER else None
+        if groups != self._groups or framed is not None:  # the first frame, a reload that
+            self._groups = groups                        # changed the stats, or framing
+            self._bounds = framed if framed is not None else self._bounds
+            rec.send_blueprint(blueprint(sim.plan, groups, self._bounds))
+
+    def _seen_bounds(self):
+        """The grids' boxes and every position recorded so far, for emitters without a
+        grid (a fountain's drops leave their spawn shape far behind)."""
+        return union([b for em in self.sim.plan.emitters if em.spec.data_interfaces
+                      for b in emitter_boxes(em)] + list(self._extent.values()))
 
     def _stat_groups(self) -> dict[str, list[str]]:
         groups: dict[str, list[str]] = {}

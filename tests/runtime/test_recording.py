@@ -280,3 +280,22 @@ def test_every_sink_gets_every_frame(tmp_path):
     for path in (tmp_path / "file.rrd", got):
         f, p = last_positions(path, "/pbd_basic/Spheres/particles")
         assert f == 20 and np.array_equal(p, sim.particles("Spheres")["Position"]), path
+
+
+def test_the_camera_frames_the_grids_or_where_the_particles_went(tmp_path):
+    from takifx.runtime.recorder import FRAME_AFTER, view_bounds
+
+    lo, hi = view_bounds(takifx.graph.compile_file(ASSETS / "pbd_basic.json"))
+    assert np.allclose(lo, -200) and np.allclose(hi, 200)  # its grid's box
+    sim = takifx.Simulation.from_file(ASSETS / "fountain.json")
+    lo, hi = view_bounds(sim.plan)  # before any frame: its spawn sphere
+    assert np.allclose(lo, [-3, -3, 7]) and np.allclose(hi, [3, 3, 13])
+    rec = Recorder(sim, rrd=tmp_path / "f.rrd")
+    top = -np.inf
+    for _ in range(FRAME_AFTER):
+        sim.step()
+        rec.log_frame()
+        top = max(top, sim.particles("Drops")["Position"][:, 2].max())
+    rec.close()
+    lo, hi = rec._bounds  # framed where the drops have been, not their spawn sphere
+    assert hi[2] == pytest.approx(top, abs=1e-3) and hi[2] > 13 + 50
