@@ -258,8 +258,10 @@ class Module:
 
     def literal(self, name: str) -> Any:
         """Input `name`'s value if it is a literal, else None."""
+        from .inputs.lit import Lit  # inputs build on this module: imported when used
+
         v = getattr(self.inputs, name, None)
-        return getattr(v, "value", None) if type(v).__name__ == "Lit" else None
+        return v.value if isinstance(v, Lit) else None
 
     def interfaces(self) -> dict[str, str]:
         """input name -> data interface name, for inputs that name one (a grid)."""
