@@ -8,6 +8,7 @@ from typing import Annotated
 from pydantic import Field
 
 from .api import INT, PARTICLE_SPAWN, VEC3, Float, Lit, Module, ModuleInputs, Piece, Range, Vec3, ti
+from .box_location import BoxLocation
 
 Count = Annotated[int, Field(ge=1, le=100_000)]
 
@@ -32,10 +33,7 @@ class GridLocation(Module):
     def structure(self):
         return tuple(self.inputs.counts)
 
-    def bounds(self):
-        c, s = self.literal("center"), self.literal("size")
-        return None if c is None or s is None else (
-            tuple(x - h / 2 for x, h in zip(c, s)), tuple(x + h / 2 for x, h in zip(c, s)))
+    bounds = BoxLocation.bounds  # the same box: center and size
 
     def build(self, ctx) -> Piece:
         nx, ny, nz = (int(c) for c in self.inputs.counts)
