@@ -345,3 +345,18 @@ def test_disc_and_grid_locations():
     jit = np.stack([u("grid_location", a, 24) for a in range(3)], 1) - 0.5
     want = np.array([0, 0, 10]) - [20, 15, 10] + (idx + 0.5 + 0.5 * jit) * 10.0
     assert np.abs(p["Position"] - want).max() < 1e-4
+
+
+def test_cone_location_is_uniform_inside():
+    n = 4000
+    _, p = run(spawn_graph([{"module": "cone_location", "radius": 20.0, "height": 60.0,
+                             "apex": [0, 0, 10]}], n=n))
+    d = p["Position"].astype(np.float64) - [0, 0, 10]
+    depth, r = d[:, 2], np.linalg.norm(d[:, :2], axis=1)
+    assert (depth >= -1e-4).all() and (depth <= 60 + 1e-3).all()
+    assert (r <= 20.0 * depth / 60.0 + 1e-3).all()  # inside the cone
+    want = 60.0 * np.cbrt(u("cone_location", 0, n))
+    assert np.abs(depth - want).max() < 1e-3
+    ks = lambda s: np.abs(np.sort(s) - (np.arange(n) + 0.5) / n).max()  # noqa: E731
+    assert ks((depth / 60.0) ** 3) < 1.63 / np.sqrt(n)  # volume below a depth: (t)^3
+    assert ks((r / (20.0 * depth / 60.0)) ** 2) < 1.63 / np.sqrt(n)  # uniform in each disc
