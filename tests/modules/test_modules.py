@@ -241,9 +241,11 @@ def test_random_cone():
 def _forces_after(update, st):
     """PhysicsForce as the stack leaves it: recorded into an attribute before the solver
     clears it."""
-    sim, p = run(force_graph(update + [{"module": "set_parameters", "values": {
+    g = force_graph(update + [{"module": "set_parameters", "values": {
         "Particles.Seen": {"attribute": "Particles.PhysicsForce"}}},
-        {"module": "solve_forces_and_velocity"}]), state=st)
+        {"module": "solve_forces_and_velocity"}])
+    g["emitters"][0]["capacity"] = max(64, len(st["Position"]))
+    sim, p = run(g, state=st)
     return p["Seen"].astype(np.float64)
 
 
@@ -360,3 +362,39 @@ def test_cone_location_is_uniform_inside():
     ks = lambda s: np.abs(np.sort(s) - (np.arange(n) + 0.5) / n).max()  # noqa: E731
     assert ks((depth / 60.0) ** 3) < 1.63 / np.sqrt(n)  # volume below a depth: (t)^3
     assert ks((r / (20.0 * depth / 60.0)) ** 2) < 1.63 / np.sqrt(n)  # uniform in each disc
+
+
+def test_curl_noise_force_against_numpy_and_divergence_free():
+    from takifx.modules.curl_noise_force import wave_table
+
+    n = 6 ** 3
+    g = np.stack(np.meshgrid(*[np.linspace(-80, 80, 6)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    h = 0.05  # cm: the divergence by central differences at each lattice point
+    pts = np.concatenate([g] + [g + s * h * e for e in np.eye(3) for s in (1, -1)])
+    st = {"Position": pts, "Velocity": np.zeros_like(pts), "Mass": np.ones(len(pts))}
+    call = {"module": "curl_noise_force", "strength": 50.0, "frequency": 0.02, "octaves": 3,
+            "pan_velocity": [10, 0, 0], "offset": [1, 2, 3], "seed": 11}
+    got = _forces_after([call], st)
+    a, axb, phase, octave = wave_table(11, 3)
+    y = f64(pts) - [1, 2, 3] - np.array([10, 0, 0]) * 0.0  # Engine.Time is 0 in frame 0
+    arg = 2 * np.pi * 0.02 * (2.0 ** octave)[None] * (y @ a.T) + phase[None]
+    want = 50.0 / np.sqrt(len(a)) * (np.cos(arg) * 0.5 ** octave[None]) @ axb
+    assert np.abs(got - want).max() < 1e-3 * 50.0
+    f = got.reshape(7, n, 3)
+    div = sum((f[1 + 2 * k, :, k] - f[2 + 2 * k, :, k]) / (2 * h) for k in range(3))
+    grad = np.abs(f[1] - f[2]).max() / (2 * h)  # the size of one derivative
+    assert np.abs(div).max() < 0.02 * grad  # zero to float32 rounding at this h
+    assert np.sqrt((got ** 2).sum(axis=1).mean()) > 10.0  # and it is not a zero field
+    # the field drifts with pan_velocity: in the second frame, Engine.Time = dt
+    g = force_graph([call, {"module": "set_parameters", "values": {
+        "Particles.Seen": {"attribute": "Particles.PhysicsForce"}}},
+        {"module": "solve_forces_and_velocity"}])
+    g["emitters"][0]["capacity"] = len(pts)
+    sim = takifx.Simulation.from_dict(g)
+    for _ in range(2):
+        sim.set_particles("E", st)
+        sim.step()
+    y = f64(pts) - [1, 2, 3] - np.array([10.0, 0, 0]) * DT
+    arg = 2 * np.pi * 0.02 * (2.0 ** octave)[None] * (y @ a.T) + phase[None]
+    want = 50.0 / np.sqrt(len(a)) * (np.cos(arg) * 0.5 ** octave[None]) @ axb
+    assert np.abs(sim.particles("E")["Seen"] - want).max() < 1e-3 * 50.0
