@@ -398,3 +398,34 @@ def test_curl_noise_force_against_numpy_and_divergence_free():
     arg = 2 * np.pi * 0.02 * (2.0 ** octave)[None] * (y @ a.T) + phase[None]
     want = 50.0 / np.sqrt(len(a)) * (np.cos(arg) * 0.5 ** octave[None]) @ axb
     assert np.abs(sim.particles("E")["Seen"] - want).max() < 1e-3 * 50.0
+
+
+def _qmul(a, b):
+    av, aw, bv, bw = a[..., :3], a[..., 3:], b[..., :3], b[..., 3:]
+    return np.concatenate([aw * bv + bw * av + np.cross(av, bv),
+                           aw * bw - (av * bv).sum(-1, keepdims=True)], -1)
+
+
+def test_mesh_orientation_initialize_and_update_against_numpy():
+    n = 2000
+    _, p = run(spawn_graph([{"module": "initialize_mesh_orientation", "randomize": True}], n=n))
+    q = p["MeshOrientation"].astype(np.float64)
+    u1, u2, u3 = (u("initialize_mesh_orientation", k, n) for k in range(3))
+    a, b = np.sqrt(1 - u1), np.sqrt(u1)
+    want = np.stack([a * np.sin(2 * np.pi * u2), a * np.cos(2 * np.pi * u2),
+                     b * np.sin(2 * np.pi * u3), b * np.cos(2 * np.pi * u3)], 1)
+    assert np.abs(q - want).max() < 1e-5
+    # uniform rotations are uniform unit quaternions: w has density (2/π) sqrt(1 - w²),
+    # so P(|w| < c) = (2/π)(asin c + c sqrt(1 - c²))
+    c = np.abs(q[:, 3])
+    cdf = lambda x: 2 / np.pi * (np.arcsin(x) + x * np.sqrt(1 - x * x))  # noqa: E731
+    ks = np.abs(np.sort(cdf(c)) - (np.arange(n) + 0.5) / n).max()
+    assert ks < 1.63 / np.sqrt(n)
+    # a steady spin: 3 frames at 120 deg/s about z from a rotation of 30 deg about x
+    q0 = [np.sin(np.pi / 12), 0, 0, np.cos(np.pi / 12)]
+    g = spawn_graph([{"module": "initialize_mesh_orientation", "orientation": q0}], n=4,
+                    update=[{"module": "update_mesh_orientation", "rotation_rate": [0, 0, 120]}])
+    _, p = run(g, frames=3)
+    theta = np.radians(120) * DT * 3
+    dq = np.array([0, 0, np.sin(theta / 2), np.cos(theta / 2)])
+    assert np.abs(p["MeshOrientation"] - _qmul(dq, np.array(q0))).max() < 1e-5
