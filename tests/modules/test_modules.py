@@ -429,3 +429,24 @@ def test_mesh_orientation_initialize_and_update_against_numpy():
     theta = np.radians(120) * DT * 3
     dq = np.array([0, 0, np.sin(theta / 2), np.cos(theta / 2)])
     assert np.abs(p["MeshOrientation"] - _qmul(dq, np.array(q0))).max() < 1e-5
+
+
+def _rotate(q, x):
+    qv, w = q[..., :3], q[..., 3:]
+    t = 2.0 * np.cross(qv, x)
+    return x + w * t + np.cross(qv, t)
+
+
+def test_align_to_velocity_points_the_mesh_axis_along_velocity():
+    st = state(n=40, seed=6)
+    st["Velocity"][0] = [-5.0, 0.0, 0.0]  # exactly against the axis: a half turn
+    st["Velocity"][1] = [0.0, 0.0, 0.0]   # at rest: orientation kept (the identity)
+    _, p = run(force_graph([{"module": "align_to_velocity", "mesh_axis": [2, 0, 0]}]), state=st)
+    q = p["MeshOrientation"].astype(np.float64)
+    v = f64(st["Velocity"])
+    moving = np.linalg.norm(v, axis=1) > 1e-3
+    fwd = _rotate(q, np.array([1.0, 0, 0]))
+    want = v[moving] / np.linalg.norm(v[moving], axis=1)[:, None]
+    assert np.abs(fwd[moving] - want).max() < 1e-5
+    assert np.allclose(q[1], [0, 0, 0, 1])
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
