@@ -144,9 +144,9 @@ def blueprint(plan, stat_groups: "dict[str, list[str]] | None" = None,
                                 look_target=c, eye_up=(0.0, 0.0, 1.0))
     emitters = [part(e.name) for e in plan.emitters]
     if stat_groups:
-        plots = [rrb.TimeSeriesView(origin=f"{root}/stats", contents=paths,
-                                    name=f"stats ({unit or 'counts'})")
-                 for unit, paths in sorted(stat_groups.items())]
+        plots = [rrb.TimeSeriesView(origin=f"{root}/stats", contents=paths, name=f"stats ({title})")
+                 for title, paths in sorted(stat_groups.items(), key=lambda t: ("by source" in t[0],
+                                                                                t[0] != "counts", t[0]))]
     else:
         plots = [rrb.TimeSeriesView(origin=f"{root}/stats", name="stats (counts)", contents=[
             f"+ {root}/stats/**", *(f"- {root}/stats/{e}/ms/**" for e in emitters)])]
@@ -284,13 +284,18 @@ class Recorder:
                       for b in emitter_boxes(em)] + list(self._extent.values()))
 
     def _stat_groups(self) -> dict[str, list[str]]:
+        """Plot title -> entity paths: one plot per unit of the combined stats ("counts",
+        "cm", …) and one per unit of the per-source ones ("<grid>/<stat>",
+        "<stage>/<module>/<stat>"), so that each legend stays short."""
         groups: dict[str, list[str]] = {}
         for em in self.sim.plan.emitters:
             for key in self.sim.stats(em.name):
                 if key != "ms":
                     path = "/".join(part(x) for x in key.split("/"))
-                    groups.setdefault(self.sim.unit_of(key), []).append(
-                        f"{self.root}/stats/{part(em.name)}/{path}")
+                    title = self.sim.unit_of(key) or "counts"
+                    if "/" in key:
+                        title += " by source"
+                    groups.setdefault(title, []).append(f"{self.root}/stats/{part(em.name)}/{path}")
         return groups
 
     def _first(self, entity: str) -> bool:

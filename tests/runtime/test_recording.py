@@ -83,10 +83,12 @@ def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
     assert len(pos) == len(ids) and d[~np.eye(len(p), dtype=bool)].min() >= 100.0
     # the stats are grouped by unit for their plots: counts, cm (stage times apart)
     groups = rec._stat_groups()
-    assert set(groups) == {"", "cm"}
-    assert groups["cm"] == ["/pbd_basic/stats/Spheres/Particle\\ Collisions/pbd_particle_collision/"
-                            "max_overlap", "/pbd_basic/stats/Spheres/max_overlap"]
-    assert "/pbd_basic/stats/Spheres/alive" in groups[""]
+    assert set(groups) == {"counts", "cm", "counts by source", "cm by source"}
+    assert groups["cm"] == ["/pbd_basic/stats/Spheres/max_overlap"]
+    assert groups["cm by source"] == [
+        "/pbd_basic/stats/Spheres/Particle\\ Collisions/pbd_particle_collision/max_overlap"]
+    assert "/pbd_basic/stats/Spheres/alive" in groups["counts"]
+    assert all("/" not in p.split("/Spheres/")[1] for p in groups["counts"])  # short legends
     # solve_forces_and_velocity writes Previous.Position, which the PBD stage reads
     solve = next(i for i, lab in zip(ids, labels) if "solve_forces_and_velocity" in lab)
     pbd = next(i for i, lab in zip(ids, labels) if "pbd_particle_collision" in lab)
