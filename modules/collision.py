@@ -1,7 +1,11 @@
-"""Collision: spheres of CollisionRadius against infinite planes, with restitution and friction.
+"""Collision: spheres of CollisionRadius against infinite planes and spheres (an obstacle,
+or with `inside` a bowl or dome that holds particles in), with restitution and friction.
 
 For each plane (unit normal n through `point`), a particle whose centre is closer than
-its radius r (0 where the emitter has no CollisionRadius) is projected out along n.
+its radius r (0 where the emitter has no CollisionRadius) is projected out along n. A
+sphere of `radius` R about `center` is, at the particle, the plane tangent to it: for
+an obstacle depth = R + r - d with n = (x - c)/d, inside it depth = d - (R - r) with
+n = -(x - c)/d (d = |x - c| > 1e-6).
 If it moves into the plane (v.n < 0) the normal velocity becomes -restitution * v.n,
 and Coulomb friction acts on the tangential velocity vt with the normal velocity
 change dvn = (1 + restitution) |v.n| (the plane is an infinite mass): it sticks
@@ -41,10 +45,20 @@ class Plane(BaseModel):
     """any point on the plane, cm"""
 
 
+class Sphere(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """cm"""
+    radius: float = Field(100.0, gt=0)
+    """cm"""
+    inside: bool = False
+    """false: an obstacle particles stay out of; true: a container they stay in"""
+
+
 class Collision(Module):
     name = "collision"
     stages = frozenset({PARTICLE_UPDATE, SIMULATION_STAGE})
-    summary = "collide with planes: projection, restitution, static/kinetic friction"
+    summary = "collide with planes and spheres: projection, restitution, static/kinetic friction"
     reads = {"Particles.Position": VEC3, "Particles.Velocity": VEC3}
     optional_reads = {"Particles.CollisionRadius": FLOAT}
     writes = {"Particles.Position": VEC3, "Particles.Velocity": VEC3}
@@ -52,6 +66,8 @@ class Collision(Module):
     class Inputs(ModuleInputs):
         planes: list[Plane] = Field(default_factory=lambda: [Plane()])
         """infinite planes [{normal, point}]"""
+        spheres: list[Sphere] = []
+        """spheres [{center, radius, inside}]: obstacles, or containers with inside"""
         restitution: Annotated[Float, Range(ge=0, le=1)] = Lit(0.0)
         """0: no bounce, 1: elastic"""
         static_friction: Annotated[Float, Range(ge=0)] = Lit(0.0)
@@ -69,7 +85,12 @@ class Collision(Module):
 
     def params(self):
         return super().params() + [(f"{self.path}.planes[{k}]", v)
-                                   for k, v in enumerate(self.planes())]
+                                   for k, v in enumerate(self.planes())] + [
+            (f"{self.path}.spheres[{k}]", [*sp.center, sp.radius])
+            for k, sp in enumerate(self.inputs.spheres)]
+
+    def structure(self):
+        return tuple(sp.inside for sp in self.inputs.spheres)  # which side: compiled in
 
     def build(self, ctx) -> Piece:
         e, mus, muk = (ctx.input(n) for n in ("restitution", "static_friction", "kinetic_friction"))
@@ -77,8 +98,31 @@ class Collision(Module):
         for k, values in enumerate(self.planes()):
             base = ctx.param(values, f"{self.path}.planes[{k}]")
             planes.append((vec_from(ctx.params, base, 3), vec_from(ctx.params, base + 3, 3)))
+        spheres = []
+        for k, sp in enumerate(self.inputs.spheres):
+            base = ctx.param([*sp.center, sp.radius], f"{self.path}.spheres[{k}]")
+            spheres.append((vec_from(ctx.params, base, 3), vec_from(ctx.params, base + 3, 1),
+                            1.0 if sp.inside else -1.0))
         P, V = ctx.attr("Particles.Position"), ctx.attr("Particles.Velocity")
         radius, dt = ctx.reader("Particles.CollisionRadius"), ctx.reader("Engine.DeltaTime")
+
+        @ti.func
+        def respond(i, depth, n, h):
+            """Out along n by depth; restitution and Coulomb friction (module docstring)."""
+            P[i] += depth * n
+            v = V[i]
+            vn = v.dot(n)
+            if vn < 0.0:
+                vt = v - vn * n
+                dvn = -(1.0 + e(i)) * vn
+                st = vt.norm()
+                vt_new = vt
+                if st < mus(i) * dvn:
+                    vt_new = ti.Vector([0.0, 0.0, 0.0])
+                elif st > 0.0:
+                    vt_new = vt * ti.max(1.0 - muk(i) * dvn / st, 0.0)
+                V[i] = vt_new - e(i) * vn * n
+                P[i] += (vt_new - vt) * h
 
         @ti.func
         def body(i):
@@ -87,18 +131,14 @@ class Collision(Module):
                 n, q = planes[k][0](), planes[k][1]()
                 depth = r - (P[i] - q).dot(n)
                 if depth > 0.0:
-                    P[i] += depth * n
-                    v = V[i]
-                    vn = v.dot(n)
-                    if vn < 0.0:
-                        vt = v - vn * n
-                        dvn = -(1.0 + e(i)) * vn
-                        st = vt.norm()
-                        vt_new = vt
-                        if st < mus(i) * dvn:
-                            vt_new = ti.Vector([0.0, 0.0, 0.0])
-                        elif st > 0.0:
-                            vt_new = vt * ti.max(1.0 - muk(i) * dvn / st, 0.0)
-                        V[i] = vt_new - e(i) * vn * n
-                        P[i] += (vt_new - vt) * h
+                    respond(i, depth, n, h)
+            for k in ti.static(range(len(spheres))):
+                c, big, side = spheres[k][0](), spheres[k][1](), spheres[k][2]
+                delta = P[i] - c
+                d = delta.norm()
+                if d > 1e-6:
+                    # side -1 (obstacle): depth = R + r - d, n out; +1 (inside): d - R + r, n in
+                    depth = side * (d - big) + r
+                    if depth > 0.0:
+                        respond(i, depth, -side * delta / d, h)
         return Piece(body)

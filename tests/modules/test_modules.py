@@ -450,3 +450,41 @@ def test_align_to_velocity_points_the_mesh_axis_along_velocity():
     assert np.abs(fwd[moving] - want).max() < 1e-5
     assert np.allclose(q[1], [0, 0, 0, 1])
     assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("inside", [False, True])
+def test_collision_against_spheres(inside):
+    """A sphere collider is, at each particle, the plane tangent to it: the plane
+    reference per particle (an obstacle pushes out; inside, a bowl holds in)."""
+    rng = np.random.default_rng(9)
+    n, c, big = 60, np.array([5.0, -3.0, 2.0]), 40.0
+    dirs = rng.normal(size=(n, 3))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    st = {"Position": c + dirs * rng.uniform(big - 4, big + 4, n)[:, None],
+          "Velocity": rng.uniform(-200, 200, (n, 3)), "CollisionRadius": rng.uniform(1, 3, n)}
+    g = system({"particle_spawn": [{"module": "set_parameters", "values": {
+        "Particles.Position": [0, 0, 0], "Particles.Velocity": [0, 0, 0],
+        "Particles.CollisionRadius": 1.0}}],
+        "particle_update": [{"module": "collision", "planes": [],
+                             "spheres": [{"center": list(c), "radius": big, "inside": inside}],
+                             "restitution": 0.4, "static_friction": 0.3, "kinetic_friction": 0.2}]})
+    _, p = run(g, state=st)
+    x0, v0, r = f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"])
+    xs, vs = x0.copy(), v0.copy()
+    for i in range(n):
+        d = x0[i] - c
+        unit = d / np.linalg.norm(d)
+        normal = -unit if inside else unit
+        point = c + unit * big
+        xi, vi = collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
+                                     0.4, 0.3, 0.2)
+        xs[i], vs[i] = xi[0], vi[0]
+    assert np.abs(p["Position"] - xs).max() < 1e-3
+    assert np.abs(p["Velocity"] - vs).max() < 1e-2
+    touched = np.abs(xs - x0).max(axis=1) > 1e-6
+    assert 10 < touched.sum() < n
+    # out of the surface, but for the friction's tangential step on a curved surface
+    # (second order: |step|^2 / 2R, here < 0.25 cm)
+    dist = np.linalg.norm(p["Position"] - c, axis=1)
+    ok = dist <= big - r + 0.25 if inside else dist >= big + r - 0.25
+    assert ok[touched].all()
