@@ -5,7 +5,11 @@ For each plane (unit normal n through `point`), a particle whose centre is close
 its radius r (0 where the emitter has no CollisionRadius) is projected out along n. A
 sphere of `radius` R about `center` is, at the particle, the plane tangent to it: for
 an obstacle depth = R + r - d with n = (x - c)/d, inside it depth = d - (R - r) with
-n = -(x - c)/d (d = |x - c| > 1e-6).
+n = -(x - c)/d (d = |x - c| > 1e-6). A box (half extents h about `center`, turned by the
+quaternion `orientation`) likewise, by its signed distance s (negative inside) and its
+gradient g in the box's frame (q = |p| - h; outside: g = sign(p) max(q, 0)/|max(q, 0)|,
+inside: the axis of the largest q): an obstacle has depth = r - s along g, a container
+(`inside`, an open-topped bin is a box container with a plane) depth = s + r along -g.
 If it moves into the plane (v.n < 0) the normal velocity becomes -restitution * v.n,
 and Coulomb friction acts on the tangential velocity vt with the normal velocity
 change dvn = (1 + restitution) |v.n| (the plane is an infinite mass): it sticks
@@ -32,6 +36,7 @@ from .api import (
     ModuleInputs,
     Piece,
     Range,
+    func,
     ti,
     vec_from,
 )
@@ -55,6 +60,18 @@ class Sphere(BaseModel):
     """false: an obstacle particles stay out of; true: a container they stay in"""
 
 
+class Box(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """cm"""
+    size: tuple[float, float, float] = (100.0, 100.0, 100.0)
+    """edge lengths, cm"""
+    orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    """quaternion [x, y, z, w] turning the box (normalised)"""
+    inside: bool = False
+    """false: an obstacle particles stay out of; true: a container they stay in"""
+
+
 class Collision(Module):
     name = "collision"
     stages = frozenset({PARTICLE_UPDATE, SIMULATION_STAGE})
@@ -68,6 +85,8 @@ class Collision(Module):
         """infinite planes [{normal, point}]"""
         spheres: list[Sphere] = []
         """spheres [{center, radius, inside}]: obstacles, or containers with inside"""
+        boxes: list[Box] = []
+        """oriented boxes [{center, size, orientation, inside}]"""
         restitution: Annotated[Float, Range(ge=0, le=1)] = Lit(0.0)
         """0: no bounce, 1: elastic"""
         static_friction: Annotated[Float, Range(ge=0)] = Lit(0.0)
@@ -87,10 +106,12 @@ class Collision(Module):
         return super().params() + [(f"{self.path}.planes[{k}]", v)
                                    for k, v in enumerate(self.planes())] + [
             (f"{self.path}.spheres[{k}]", [*sp.center, sp.radius])
-            for k, sp in enumerate(self.inputs.spheres)]
+            for k, sp in enumerate(self.inputs.spheres)] + [
+            (f"{self.path}.boxes[{k}]", box_values(b)) for k, b in enumerate(self.inputs.boxes)]
 
-    def structure(self):
-        return tuple(sp.inside for sp in self.inputs.spheres)  # which side: compiled in
+    def structure(self):  # which side of each shape: compiled in
+        return (tuple(sp.inside for sp in self.inputs.spheres),
+                tuple(b.inside for b in self.inputs.boxes))
 
     def build(self, ctx) -> Piece:
         e, mus, muk = (ctx.input(n) for n in ("restitution", "static_friction", "kinetic_friction"))
@@ -103,8 +124,35 @@ class Collision(Module):
             base = ctx.param([*sp.center, sp.radius], f"{self.path}.spheres[{k}]")
             spheres.append((vec_from(ctx.params, base, 3), vec_from(ctx.params, base + 3, 1),
                             1.0 if sp.inside else -1.0))
+        boxes = []
+        for k, b in enumerate(self.inputs.boxes):
+            base = ctx.param(box_values(b), f"{self.path}.boxes[{k}]")
+            boxes.append((vec_from(ctx.params, base, 3), vec_from(ctx.params, base + 3, 3),
+                          vec_from(ctx.params, base + 6, 4), 1.0 if b.inside else -1.0))
         P, V = ctx.attr("Particles.Position"), ctx.attr("Particles.Velocity")
         radius, dt = ctx.reader("Particles.CollisionRadius"), ctx.reader("Engine.DeltaTime")
+
+        @ti.func
+        def box_distance(p, half):
+            """Signed distance and unit gradient of a box at the origin (box frame)."""
+            q = ti.abs(p) - half
+            out = ti.max(q, 0.0)
+            lo = out.norm()
+            s = 0.0
+            g = ti.Vector([0.0, 0.0, 0.0])
+            sign = ti.Vector([1.0 if p[a] >= 0.0 else -1.0 for a in ti.static(range(3))])
+            if lo > 0.0:
+                s = lo
+                g = sign * out / lo
+            else:
+                a = 0
+                if q[1] > q[a]:
+                    a = 1
+                if q[2] > q[a]:
+                    a = 2
+                s = q[a]
+                g[a] = sign[a]
+            return s, g
 
         @ti.func
         def respond(i, depth, n, h):
@@ -141,4 +189,30 @@ class Collision(Module):
                     depth = side * (d - big) + r
                     if depth > 0.0:
                         respond(i, depth, -side * delta / d, h)
+            for k in ti.static(range(len(boxes))):
+                c, half, q, side = boxes[k][0](), boxes[k][1](), boxes[k][2](), boxes[k][3]
+                local = rotate(conjugate(q), P[i] - c)
+                s, g = box_distance(local, half)
+                depth = side * s + r  # obstacle (-1): r - s; inside (+1): s + r
+                if depth > 0.0:
+                    respond(i, depth, -side * rotate(q, g), h)
         return Piece(body)
+
+
+def box_values(b: Box) -> list[float]:
+    """center, half extents, unit quaternion: 10 numbers."""
+    norm = sum(x * x for x in b.orientation) ** 0.5 or 1.0
+    return [*b.center, *(x / 2 for x in b.size), *(x / norm for x in b.orientation)]
+
+
+@func
+def conjugate(q):
+    return ti.Vector([-q[0], -q[1], -q[2], q[3]])
+
+
+@func
+def rotate(q, x):
+    """x turned by the unit quaternion q [x, y, z, w]."""
+    u = ti.Vector([q[0], q[1], q[2]])
+    t = 2.0 * u.cross(x)
+    return x + q[3] * t + u.cross(t)

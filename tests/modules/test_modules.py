@@ -488,3 +488,50 @@ def test_collision_against_spheres(inside):
     dist = np.linalg.norm(p["Position"] - c, axis=1)
     ok = dist <= big - r + 0.25 if inside else dist >= big + r - 0.25
     assert ok[touched].all()
+
+
+def _box_sdf(p, half):
+    q = np.abs(p) - half
+    out = np.maximum(q, 0.0)
+    lo = np.linalg.norm(out)
+    sign = np.where(p >= 0, 1.0, -1.0)
+    if lo > 0:
+        return lo, sign * out / lo
+    a = int(np.argmax(q))
+    g = np.zeros(3)
+    g[a] = sign[a]
+    return q[a], g
+
+
+@pytest.mark.parametrize("inside", [False, True])
+def test_collision_against_oriented_boxes(inside):
+    rng = np.random.default_rng(10)
+    n, c, size = 64, np.array([3.0, -2.0, 10.0]), np.array([60.0, 40.0, 30.0])
+    angle = np.radians(30)
+    quat = np.array([0, 0, np.sin(angle / 2), np.cos(angle / 2)])  # 30 degrees about z
+    st = {"Position": c + rng.uniform(-1, 1, (n, 3)) * (size / 2 + 4),
+          "Velocity": rng.uniform(-200, 200, (n, 3)), "CollisionRadius": rng.uniform(1, 3, n)}
+    g = system({"particle_spawn": [{"module": "set_parameters", "values": {
+        "Particles.Position": [0, 0, 0], "Particles.Velocity": [0, 0, 0],
+        "Particles.CollisionRadius": 1.0}}],
+        "particle_update": [{"module": "collision", "planes": [], "boxes": [
+            {"center": list(c), "size": list(size), "orientation": list(quat), "inside": inside}],
+            "restitution": 0.4, "static_friction": 0.3, "kinetic_friction": 0.2}]})
+    _, p = run(g, state=st)
+    x0, v0, r = f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"])
+    inv = quat * [-1, -1, -1, 1]
+    xs, vs = x0.copy(), v0.copy()
+    for i in range(n):
+        s, grad = _box_sdf(_rotate(inv, x0[i] - c), size / 2)
+        depth = s + r[i] if inside else r[i] - s
+        if depth > 0:
+            normal = _rotate(quat, -grad if inside else grad)
+            # the tangent plane through the particle's surface point: depth = r - (x - q).n
+            point = x0[i] - normal * (r[i] - depth)
+            xi, vi = collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
+                                         0.4, 0.3, 0.2)
+            xs[i], vs[i] = xi[0], vi[0]
+    touched = np.abs(xs - x0).max(axis=1) > 1e-6
+    assert 5 < touched.sum() < n
+    assert np.abs(p["Position"] - xs).max() < 1e-3
+    assert np.abs(p["Velocity"] - vs).max() < 1e-2
