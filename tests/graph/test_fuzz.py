@@ -44,7 +44,7 @@ def test_validate_raises_only_graph_errors_with_places(folder, seed):
     _validate(folder, seed)
 
 
-@settings(max_examples=12, deadline=None, derandomize=True,
+@settings(max_examples=6, deadline=None, derandomize=True,  # each accepted one compiles
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(seed=SEEDS)
 def test_what_validate_accepts_steps(folder, seed):
