@@ -62,7 +62,7 @@ def check_path(rel: str, base: Path, allow_outside: bool) -> str | None:
 def file_problems(plan) -> list[Problem]:
     """Every file `plan` references, checked again as at load (the preview runs this on
     each change of one: a file may have been replaced by a link to somewhere else)."""
-    base = Path(plan.source).resolve().parent if plan.source else Path.cwd()
+    base = graph_folder(plan.source)
     out = []
     for e, em in enumerate(plan.emitters):
         for r, ren in enumerate(em.spec.renderers):
@@ -176,16 +176,16 @@ def check_emitters(emitters: list[tuple[int, Any]], emitter_calls: list[dict[str
     """Check the given (index, Emitter) pairs; also used on the valid parts of a graph
     that failed elsewhere, so that one run reports every problem."""
     problems: list[Problem] = []
-    base = graph_folder(where)
+    base = graph_folder(where.file)
     for e, em in emitters:
         problems += _check_emitter(e, em, emitter_calls[e], users, user_values or {}, where, base,
                                    allow_outside)
     return problems
 
 
-def graph_folder(where: Locator) -> Path:
+def graph_folder(file: str | None) -> Path:
     """Files a graph names are relative to its file (the working folder for a dict)."""
-    return Path(where.file).resolve().parent if where.file else Path.cwd()
+    return Path(file).resolve().parent if file else Path.cwd()
 
 
 def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: Path,

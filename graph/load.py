@@ -11,6 +11,8 @@ from typing import Any
 from json_source_map import calculate
 from pydantic import BaseModel, ValidationError
 
+from takifx.modules.api import FLOAT32_MAX
+
 from .errors import GraphError, Problem, did_you_mean, format_path
 from .model import SystemGraph
 
@@ -59,7 +61,6 @@ MAX_DEPTH = 64
 MAX_ITEMS = 10_000
 """a list or object with more entries is refused (a stack, a curve, the user parameters)"""
 MAX_INT_DIGITS = 30
-FLOAT32_MAX = 3.4028234663852886e38
 
 
 class _LongInt(ValueError):

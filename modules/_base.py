@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 FLOAT, VEC3, VEC4, BOOL, INT = "float", "vec3", "vec4", "bool", "int"
 KINDS = (FLOAT, VEC3, VEC4, BOOL, INT)
 WIDTH = {FLOAT: 1, VEC3: 3, VEC4: 4, BOOL: 1, INT: 1}
+FLOAT32_MAX = 3.4028234663852886e38  # every value is simulated as a float32
 
 # Niagara stage names as they appear in the JSON.
 EMITTER_UPDATE = "emitter_update"

@@ -19,7 +19,7 @@ from typing import Callable
 from lark import Lark, Token, Tree
 from lark.exceptions import UnexpectedInput
 
-from ._base import BOOL, FLOAT, INT, VEC3, VEC4
+from ._base import BOOL, FLOAT, FLOAT32_MAX, INT, VEC3, VEC4
 from ._ti import func, ti
 
 GRAMMAR = r"""
@@ -424,7 +424,7 @@ def _node(t: Tree, args: list[tuple[str, int | None]], prog: _Program, resolve: 
     d = t.data
     if d == "number":
         v = float(t.children[0])
-        if not v <= 3.4028234663852886e38:
+        if not v <= FLOAT32_MAX:
             raise ExprError(f"{t.children[0]!s} is beyond float32 (at most 3.4e38)",
                             t.children[0].column)
         return FLOAT, prog.const(v)

@@ -34,6 +34,7 @@ from ._base import (
     END_OF_FRAME,
     ENGINE,
     FLOAT,
+    FLOAT32_MAX,
     INT,
     KINDS,
     PARTICLE_SPAWN,
@@ -165,7 +166,7 @@ class HostContext(Protocol):
 
 __all__ = [
     "ATTRIBUTES", "Attribute", "BOOL", "Block", "Bool", "DATA_INTERFACES", "DataInterface",
-    "EMITTER_UPDATE", "END_OF_FRAME", "ENGINE", "FLOAT", "Float", "Helper", "HostContext",
+    "EMITTER_UPDATE", "END_OF_FRAME", "ENGINE", "FLOAT", "FLOAT32_MAX", "Float", "Helper", "HostContext",
     "INPUT_KINDS", "INT", "InputKind", "Int", "KINDS", "KIND_WORDS", "Lit", "Module",
     "ModuleContext", "ModuleInputs", "PARTICLE_SPAWN", "PARTICLE_STAGES", "PARTICLE_UPDATE",
     "PLUGIN_PROBLEMS", "ParamBlock", "Piece", "REGISTRY", "RENDERERS", "Range", "ReadFunc",

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from takifx.graph.check import check_path
+from takifx.graph.check import check_path, graph_folder
 from takifx.modules.api import RENDERERS, RenderOut
 
 from .web import WebViewer
@@ -257,16 +257,14 @@ class Recorder:
             s = sim.stats(name)
             for key, v in s.items():  # the runtime's counters, then modules' ("<stage>/<module>/<stat>")
                 if key != "ms":
-                    parts = "/".join(part(x) for x in key.split("/"))
-                    rec.log(f"{self.root}/stats/{part(name)}/{parts}", rr.Scalars(float(v)))
+                    rec.log(self._stat_entity(name, key), rr.Scalars(float(v)))
             if sim.compiled_in_frame:  # JIT time is no frame time: said, not plotted
                 total = sum(s.get("ms", {}).values())
                 self.log_text(f"{name}: frame {sim.frame} compiled its kernels "
                               f"({total:.0f} ms, not plotted as stage times)")
             else:
                 for stage, ms in s.get("ms", {}).items():
-                    rec.log(f"{self.root}/stats/{part(name)}/ms/{part(stage)}",
-                            rr.Scalars(ms))
+                    rec.log(self._stat_entity(name, "ms", stage=stage), rr.Scalars(ms))
         for msg in sim.messages[self._sent_messages:]:
             rec.log(f"{self.root}/log", rr.TextLog(msg, level="WARN"))
         self._sent_messages = len(sim.messages)
@@ -291,12 +289,17 @@ class Recorder:
         for em in self.sim.plan.emitters:
             for key in self.sim.stats(em.name):
                 if key != "ms":
-                    path = "/".join(part(x) for x in key.split("/"))
                     title = self.sim.unit_of(key) or "counts"
                     if "/" in key:
                         title += " by source"
-                    groups.setdefault(title, []).append(f"{self.root}/stats/{part(em.name)}/{path}")
+                    groups.setdefault(title, []).append(self._stat_entity(em.name, key))
         return groups
+
+    def _stat_entity(self, emitter: str, key: str, stage: str | None = None) -> str:
+        """/<system>/stats/<emitter>/<key> (a stat key's "/" separates path parts), or
+        …/ms/<stage> for a stage time; each part escaped (names and labels are free text)."""
+        parts = key.split("/") if stage is None else [key, stage]
+        return "/".join([self.root, "stats", part(emitter), *(part(x) for x in parts)])
 
     def _first(self, entity: str) -> bool:
         """True the first time (since refresh_assets) a renderer asks about `entity`."""
@@ -313,7 +316,7 @@ class Recorder:
         """A referenced file's path, checked as at load at the moment it is read (it may
         have been replaced by a link to outside the graph's folder since)."""
         plan = self.sim.plan
-        base = Path(plan.source).resolve().parent if plan.source else Path.cwd()
+        base = graph_folder(plan.source)
         problem = check_path(rel, base, plan.allow_outside_paths)
         if problem:
             raise FileRefused(problem)

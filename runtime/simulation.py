@@ -19,7 +19,7 @@ import numpy as np
 
 from takifx.graph import Plan, compile_data, compile_file
 from takifx.graph.load import Locator
-from takifx.modules.api import BOOL, INT, WIDTH, default_of
+from takifx.modules.api import BOOL, FLOAT32_MAX, INT, WIDTH, default_of
 
 from . import backend
 from .bind import CompiledEmitter, SystemFields
@@ -230,7 +230,7 @@ class Simulation:
             new = tuple(float(x) for x in value)
             if len(new) != len(old):
                 raise TypeError(f"User.{name} has {len(old)} components; got {len(new)}")
-        if not all(math.isfinite(float(x)) and abs(float(x)) <= 3.4028234e38
+        if not all(abs(float(x)) <= FLOAT32_MAX  # false for NaN and infinities too
                    for x in (new if isinstance(new, tuple) else (new,))):
             raise ValueError(f"User.{name} must be finite (and fit float32); got {value!r}")
         user[name] = new
