@@ -16,7 +16,7 @@ from takifx.modules.api import ATTRIBUTES, ENGINE, UserRef
 
 from .errors import Problem, did_you_mean, format_path
 from .load import Locator
-from .model import SystemGraph
+from .model import STAGE_LISTS, SystemGraph
 
 STAGE_ORDER = ("particle_spawn", "particle_update", "simulation_stage")
 
@@ -105,16 +105,14 @@ def limit_problems(graph: SystemGraph, where: Locator) -> list[Problem]:
         if em.substeps > lim.substeps:
             out.append(where.problem(("emitters", e, "substeps"),
                                      _over("substeps", em.substeps, "substeps", lim.substeps)))
-        for key in ("emitter_update", "particle_spawn", "particle_update"):
-            n = len(getattr(em, key))
-            if n > lim.modules:
-                out.append(where.problem(("emitters", e, key),
-                                         _over("module calls", n, "modules", lim.modules)))
+        stacks = [((key,), getattr(em, key)) for key in STAGE_LISTS] + [
+            (("simulation_stages", s, "modules"), st.modules)
+            for s, st in enumerate(em.simulation_stages)]
+        for loc, calls in stacks:
+            if len(calls) > lim.modules:
+                out.append(where.problem(("emitters", e, *loc),
+                                         _over("module calls", len(calls), "modules", lim.modules)))
         for s, stage in enumerate(em.simulation_stages):
-            if len(stage.modules) > lim.modules:
-                out.append(where.problem(("emitters", e, "simulation_stages", s, "modules"),
-                                         _over("module calls", len(stage.modules), "modules",
-                                               lim.modules)))
             if stage.iterations > lim.iterations:
                 out.append(where.problem(
                     ("emitters", e, "simulation_stages", s, "iterations"),
@@ -151,21 +149,19 @@ def memory_problems(plan, where: Locator) -> list[Problem]:
     from takifx.modules.api import WIDTH
 
     budget, source = memory_budget(plan.graph)
-    need, biggest = [], (0, 0)
+    need = []  # (bytes, emitter index, values per particle)
     for e, em in enumerate(plan.emitters):
-        per = sum(WIDTH[k] for k in em.attributes.values()) + 1  # + the dead flag
-        n = em.spec.capacity * per * 4 + sum(di.memory_bytes(em.spec.capacity)
-                                             for di in em.spec.data_interfaces.values())
-        need.append(n)
-        biggest = max(biggest, (n, e))
-    total = sum(need)
+        values = sum(WIDTH[k] for k in em.attributes.values())
+        n = em.spec.capacity * (values + 1) * 4 + sum(  # + 1: the dead flag
+            di.memory_bytes(em.spec.capacity) for di in em.spec.data_interfaces.values())
+        need.append((n, e, values))
+    total = sum(n for n, _, _ in need)
     if total <= budget:
         return []
-    n, e = biggest
-    em = plan.emitters[e]
+    n, e, values = max(need)
     return [where.problem(("emitters", e, "capacity"), (
         f"the graph needs at least {total / 1e9:.1f} GB (this emitter {n / 1e9:.1f} GB: "
-        f"{em.spec.capacity:,} particles × {sum(WIDTH[k] for k in em.attributes.values())} "
+        f"{plan.emitters[e].spec.capacity:,} particles × {values} "
         f"values, plus its data interfaces) but the budget is {budget / 1e9:.1f} GB "
         f"({source}; set TAKIFX_MAX_MEMORY or \"limits\": {{\"memory_mb\": …}} to change it)"))]
 

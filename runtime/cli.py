@@ -188,7 +188,7 @@ def run(
                       else "nothing was written"), err=True)
         if viewer is not None:
             viewer.close()
-        raise typer.Exit(130 if got["signal"] == "SIGINT" else 143)
+        raise typer.Exit(128 + signal.Signals[got["signal"]])  # the shell's code: 130, 143
     for name in sim.emitter_names:
         s = sim.stats(name)
         shown = [f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in s.items()
@@ -245,7 +245,7 @@ def preview(
     if got["signal"]:
         typer.echo(f"preview stopped ({got['signal']}) after frame {sim.frame}"
                    + (f"; wrote {rrd}" if rrd is not None else ""), err=True)
-        raise typer.Exit(130 if got["signal"] == "SIGINT" else 143)
+        raise typer.Exit(128 + signal.Signals[got["signal"]])  # the shell's code: 130, 143
 
 
 def _web_viewer(bind: str):

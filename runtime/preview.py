@@ -145,12 +145,13 @@ class Live:
             self._apply(*good)
 
     def _compile(self, raw: bytes | None):
+        if raw is None:  # gone between the save and both reads
+            self._reject([f"{self.path}: could not be read"])
+            return None
         try:
-            if raw is None:
-                raise GraphError([])
             return compile_bytes(raw, self.path, allow_outside_paths=self.allow_outside)
         except GraphError as e:
-            self._reject([str(p) for p in e.problems] or [f"{self.path}: could not be read"])
+            self._reject([str(p) for p in e.problems])
         except Exception as e:  # a bug of ours or of a plugin: reported, never fatal
             self._reject([f"{self.path}: the graph could not be compiled: {describe(e)}"])
         return None
