@@ -116,9 +116,9 @@ def _init(arch: str, cpu_threads: int | None) -> str:
                 unrolling_limit=0, **kw)  # expressions unroll by design (modules/_expr.py)
     actual = ti.lang.impl.current_cfg().arch.name
     if arch not in ("cpu", "x64", "arm64") and actual in ("x64", "arm64"):
-        asked = "no GPU backend (CUDA, Vulkan, Metal)" if arch == "gpu" else f"{arch} is not"
-        log.warning("takifx: %s available on this machine; running on the CPU (%s)",
-                    asked + (" is" if arch == "gpu" else ""), actual)
+        what = "no GPU backend (CUDA, Vulkan, Metal) is" if arch == "gpu" else f"{arch} is not"
+        log.warning("takifx: %s available on this machine; running on the CPU (%s)", what,
+                    actual)
     _state.update(key=key, arch=actual, generation=_state["generation"] + 1)
     _users.clear()
     return actual

@@ -362,6 +362,12 @@ def test_cone_location_is_uniform_inside():
     ks = lambda s: np.abs(np.sort(s) - (np.arange(n) + 0.5) / n).max()  # noqa: E731
     assert ks((depth / 60.0) ** 3) < 1.63 / np.sqrt(n)  # volume below a depth: (t)^3
     assert ks((r / (20.0 * depth / 60.0)) ** 2) < 1.63 / np.sqrt(n)  # uniform in each disc
+    _, p = run(spawn_graph([{"module": "cone_location", "radius": 20.0, "height": 60.0,
+                             "surface_only": True}], n=n))
+    d = p["Position"].astype(np.float64)
+    depth, r = d[:, 2], np.linalg.norm(d[:, :2], axis=1)
+    assert np.abs(r - 20.0 * depth / 60.0).max() < 1e-3  # on the side surface
+    assert ks((depth / 60.0) ** 2) < 1.63 / np.sqrt(n)  # its area below a depth: depth^2
 
 
 def test_curl_noise_force_against_numpy_and_divergence_free():
@@ -439,12 +445,14 @@ def _rotate(q, x):
 
 def test_align_to_velocity_points_the_mesh_axis_along_velocity():
     st = state(n=40, seed=6)
-    st["Velocity"][0] = [-5.0, 0.0, 0.0]  # exactly against the axis: a half turn
-    st["Velocity"][1] = [0.0, 0.0, 0.0]   # at rest: orientation kept (the identity)
-    _, p = run(force_graph([{"module": "align_to_velocity", "mesh_axis": [2, 0, 0]}]), state=st)
+    st["Velocity"][0] = [-50.0, 0.0, 0.0]  # exactly against the axis: a half turn
+    st["Velocity"][1] = [3.0, 0.0, 4.0]    # slower than min_speed: orientation kept
+    _, p = run(force_graph([{"module": "align_to_velocity", "mesh_axis": [2, 0, 0],
+                             "min_speed": 10.0}]), state=st)
     q = p["MeshOrientation"].astype(np.float64)
     v = f64(st["Velocity"])
-    moving = np.linalg.norm(v, axis=1) > 1e-3
+    moving = np.linalg.norm(v, axis=1) > 10.0
+    assert moving.sum() > 30
     fwd = _rotate(q, np.array([1.0, 0, 0]))
     want = v[moving] / np.linalg.norm(v[moving], axis=1)[:, None]
     assert np.abs(fwd[moving] - want).max() < 1e-5

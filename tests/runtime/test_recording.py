@@ -179,6 +179,29 @@ def test_usd_bake_matches_the_simulation(tmp_path):
     assert [e.GetMessage() for e in errors] == []
 
 
+def test_the_usd_layer_is_saved_as_the_bake_goes(tmp_path):
+    """Every save_every frames the stage is on disk, valid, without close() (read in
+    another process: this one's layer registry would hand back the open layer)."""
+    from takifx.runtime.usd import UsdBake
+
+    def on_disk() -> float:
+        r = subprocess.run([sys.executable, "-c", "import sys; from pxr import Usd; "
+                            "print(Usd.Stage.Open(sys.argv[1]).GetEndTimeCode())", str(out)],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        return float(r.stdout)
+
+    out = tmp_path / "p.usdc"
+    sim = takifx.Simulation.from_file(ASSETS / "fountain.json")
+    bake = UsdBake(sim, out, save_every=5)
+    for _ in range(7):
+        sim.step()
+        bake.log_frame()
+    assert on_disk() == 5  # the last save: frames 1-5
+    bake.close()
+    assert on_disk() == 7
+
+
 def test_frame_rates_are_exact():
     from takifx.runtime.usd import frame_rate
 
