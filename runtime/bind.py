@@ -48,7 +48,7 @@ class SystemFields:
         self.user = ParamBlock()
         self.user_kinds: dict[str, str] = {}
         for name, v in graph.user.items():
-            vals = [float(v)] if isinstance(v, (bool, float)) else list(v)
+            vals = user_floats(v)
             self.user.add(vals, "User." + name)
             self.user_kinds["User." + name] = (BOOL if isinstance(v, bool) else FLOAT
                                                if isinstance(v, float) else VEC3 if len(v) == 3
@@ -64,6 +64,11 @@ class SystemFields:
             ef[0], ef[1] = t, dt
             ei[0], ei[1] = frame, seed
         self.set_engine = set_engine
+
+
+def user_floats(v) -> list[float]:
+    """A user parameter's value as the floats its slot holds (a bool is 0 or 1)."""
+    return [float(x) for x in v] if isinstance(v, tuple) else [float(v)]
 
 
 def _f32(values):

@@ -22,7 +22,7 @@ from takifx.graph.load import Locator
 from takifx.modules.api import BOOL, FLOAT32_MAX, INT, WIDTH, default_of
 
 from . import backend
-from .bind import CompiledEmitter, SystemFields
+from .bind import CompiledEmitter, SystemFields, user_floats
 
 log = logging.getLogger("takifx")
 
@@ -163,8 +163,7 @@ class Simulation:
     def _write_values(self, plan: Plan) -> None:
         """Write `plan`'s numbers into the parameter fields (its kernels are ours)."""
         user = self.system.user
-        values = [float(x) for v in plan.graph.user.values()
-                  for x in ((v,) if isinstance(v, (bool, float)) else v)]
+        values = [x for v in plan.graph.user.values() for x in user_floats(v)]
         if values:
             user.values = values
             user.field.from_numpy(np.asarray(values, np.float32))
@@ -230,12 +229,11 @@ class Simulation:
             new = tuple(float(x) for x in value)
             if len(new) != len(old):
                 raise TypeError(f"User.{name} has {len(old)} components; got {len(new)}")
-        if not all(abs(float(x)) <= FLOAT32_MAX  # false for NaN and infinities too
-                   for x in (new if isinstance(new, tuple) else (new,))):
+        vals = user_floats(new)
+        if not all(abs(x) <= FLOAT32_MAX for x in vals):  # false for NaN and infinities too
             raise ValueError(f"User.{name} must be finite (and fit float32); got {value!r}")
         user[name] = new
         base, width = self.system.user.slots["User." + name]
-        vals = list(new) if isinstance(new, tuple) else [float(new)]
         self.system.user.values[base:base + width] = vals
         self.system.user.field.from_numpy(np.asarray(self.system.user.values, np.float32))
 
