@@ -248,6 +248,98 @@ def preview(
         raise typer.Exit(128 + signal.Signals[got["signal"]])  # the shell's code: 130, 143
 
 
+@app.command()
+def wedge(
+    graph: Path = typer.Argument(..., help="system graph JSON"),
+    set_: list[str] = typer.Option([], "--set", metavar="PATH=VALUES",
+                                   help="an axis: User.Name, an input's JSON path "
+                                        "(emitters.Spheres.particle_update[3].static_friction) "
+                                        "or frames, = a list (1,2,4), a range a:b:n or both"),
+    seeds: Optional[str] = typer.Option(None, "--seeds", help="seeds: 1-8, 1,5,9 (default: "
+                                        "the graph's)"),
+    frames: int = typer.Option(240, "--frames", min=0, help="frames per variant"),
+    out: Optional[Path] = typer.Option(None, "--out", help="folder for the variants and the "
+                                       "table (default: <graph file name>_wedge)"),
+    zip_: bool = typer.Option(False, "--zip", help="zip the axes (equal lengths) instead of "
+                              "taking their product; seeds still multiply"),
+    threads: int = typer.Option(1, "--threads", min=1, help="CPU threads (Ray CPUs) per variant"),
+    ray: Optional[str] = typer.Option(None, "--ray", metavar="ADDRESS",
+                                      help="run on this Ray cluster (default: RAY_ADDRESS, "
+                                           "else a local Ray on every core)"),
+    ship: Optional[bool] = typer.Option(None, "--ship/--no-ship",
+                                        help="upload the graph's folder to the cluster "
+                                             "(default: with --ray or RAY_ADDRESS)"),
+    usd: bool = typer.Option(False, "--usd", help="also bake each variant to USD"),
+    sheet_frames: Optional[str] = typer.Option(None, "--sheet-frames", metavar="F,F",
+                                               help="frames the contact sheet shows "
+                                                    "(default: the last)"),
+    sheet: bool = typer.Option(True, "--sheet/--no-sheet", help="draw contact_sheet.png"),
+    arch: Arch = ARCH,
+    allow_outside: bool = OUTSIDE,
+) -> None:
+    """Run variants of GRAPH (a product of --set axes and --seeds) as Ray tasks: each
+    writes its .rrd, graph.json, particles and stats into OUT, and OUT/wedge.parquet
+    (+ .csv) gets a row per variant. Re-running skips the variants already done."""
+    from takifx.runtime.wedge import WedgeError, parse_frames
+    from takifx.runtime.wedge import wedge as run_wedge
+
+    out = out or Path(f"{file_name(graph.stem)}_wedge")
+    counts = {"ok": 0, "unstable": 0, "failed": 0, "resumed": 0}
+    bar = None
+    if sys.stderr.isatty():
+        from rich.progress import Progress
+
+        bar = Progress()
+
+    def progress(row: dict, done: int, total: int) -> None:
+        counts[row["status"] if row["status"] in counts else "failed"] += 1
+        counts["resumed"] += bool(row.get("resumed"))
+        if bar is not None:
+            if not bar.tasks:
+                bar.add_task("variants", total=total)
+            bar.update(bar.tasks[0].id, completed=done)
+            return
+        how = " (done before)" if row.get("resumed") else (
+            f" in {row['wall_s']:.1f} s" if row.get("wall_s") else "")
+        line = f"[{done}/{total}] variant {row['variant']} {row['status']}{how}: {row['label']}"
+        if row.get("error"):
+            line += f"\n    {row['error']}"
+        typer.echo(line, err=True)
+
+    from takifx.modules.api import PLUGIN_PROBLEMS
+
+    for problem in PLUGIN_PROBLEMS:
+        typer.echo(f"warning: {problem}", err=True)
+    try:
+        sheet_at = None if sheet_frames is None else parse_frames(sheet_frames)
+        with contextlib.ExitStack() as stack:
+            if bar is not None:
+                stack.enter_context(bar)
+            got = stack.enter_context(interrupts())
+            table = run_wedge(graph, set_, seeds, frames, out, ray, zip_axes=zip_, threads=threads,
+                              arch=arch.value, usd=usd, sheet_frames=sheet_at, sheet=sheet,
+                              ship=ship, allow_outside_paths=allow_outside, progress=progress)
+    except GraphError as e:
+        _fail(e)
+    except WedgeError as e:
+        for p in e.problems:
+            typer.echo(p, err=True)
+        typer.echo("nothing was run.", err=True)
+        raise typer.Exit(EXIT_GRAPH) from None
+    if got["signal"]:
+        typer.echo(f"interrupted ({got['signal']}): {counts['ok']} variant(s) finished and kept "
+                   f"in {out}; the same command resumes", err=True)
+        raise typer.Exit(128 + signal.Signals[got["signal"]])
+    wrote = [out / "wedge.parquet", out / "wedge.csv"] + (
+        [out / "contact_sheet.png"] if sheet else [])
+    typer.echo(f"{table.num_rows} variant(s): {counts['ok']} ok"
+               + (f" ({counts['resumed']} done before)" if counts["resumed"] else "")
+               + (f", {counts['unstable']} unstable (NaN)" if counts["unstable"] else "")
+               + f", {counts['failed']} failed; wrote {', '.join(map(str, wrote))}")
+    if counts["failed"]:
+        raise typer.Exit(1)
+
+
 def _web_viewer(bind: str):
     from takifx.runtime.web import WebViewer
 

@@ -356,6 +356,11 @@ class Simulation:
         if decl.unit:
             self.units[key] = self.units[name] = decl.unit
 
+    @property
+    def losses(self) -> list[str]:
+        """The stats that count something lost (spawn_dropped, nan_count, grid_overflow …)."""
+        return list(self._losses)
+
     def unit_of(self, key: str) -> str:
         """A stat's unit ("" for a count), for grouping plots: "ms" for stage times."""
         return "ms" if key == "ms" else self.units.get(key, "")

@@ -1,0 +1,227 @@
+"""Wedges (runtime/wedge.py): axes and paths parsed, variants patched into the graph, and
+the real thing on Ray: a two-node cluster on 127.0.0.1 started here (`ray start`), a
+wedge run by the `takifx wedge` command on it, its variants compared bitwise with single
+runs of their graphs, a failing and an unstable variant, resume; a local Ray instance
+(the default) with a worker killed twice and Ctrl-C."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rrd import last_positions
+
+from takifx.runtime.wedge import Axis, WedgeError, parse_axis, parse_path, parse_seeds, parse_values, variants
+
+ROOT = Path(__file__).resolve().parents[2]
+BASIC = ROOT / "assets" / "pbd_basic.json"
+TAKIFX = str(Path(sys.executable).with_name("takifx"))
+ENV = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", PYTHONUNBUFFERED="1")
+FRICTION = "emitters.Spheres.simulation_stages[Particle Collisions].modules[0].static_friction"
+
+
+# ---- axes, paths, variants (no Ray) -------------------------------------------------
+def test_values_ranges_and_seeds():
+    assert parse_values("100,200,400") == [100, 200, 400]
+    assert parse_values("0:1:5") == [0.0, 0.25, 0.5, 0.75, 1.0]
+    assert parse_values("1000:4000:4") == [1000, 2000, 3000, 4000]  # integers stay integers
+    assert parse_values("0:1:2,7") == [0.0, 1.0, 7]
+    assert parse_values("[0,0,-980],[0,0,-490]") == [[0, 0, -980], [0, 0, -490]]
+    assert parse_values("true,false,sphere") == [True, False, "sphere"]
+    assert parse_seeds("1-4,10") == [1, 2, 3, 4, 10]
+    axis = parse_axis("User.A = 1,2")
+    assert (axis.path, axis.values) == ("User.A", [1, 2])
+    for bad in ("1,,2", "0:1:0"):
+        with pytest.raises(WedgeError):
+            parse_values(bad)
+    with pytest.raises(WedgeError, match="backwards"):
+        parse_seeds("8-1")
+    with pytest.raises(WedgeError, match="PATH=VALUES"):
+        parse_axis("User.A")
+
+
+def test_paths_name_places_and_say_what_is_wrong():
+    assert parse_path(FRICTION) == ["emitters", "Spheres", "simulation_stages",
+                                    "Particle Collisions", "modules", 0, "static_friction"]
+    assert parse_path('emitters[0]["a.b"].x') == ["emitters", 0, "a.b", "x"]
+    data = json.loads(BASIC.read_text())
+    vs = variants(data, [Axis("User.AttractionStrength", [100, 200]), Axis(FRICTION, [0, 0.5]),
+                         Axis("emitters.Spheres.particle_update.point_attraction_force.radius",
+                              [500])], [3, 4], 30)
+    assert len(vs) == 8 and [v.seed for v in vs[:2]] == [3, 4]  # product, seeds fastest
+    v = vs[-1]
+    assert v.data["user"]["AttractionStrength"] == 200 and v.data["seed"] == 4
+    em = v.data["emitters"][0]
+    assert em["simulation_stages"][1]["modules"][0]["static_friction"] == 0.5
+    assert em["particle_update"][1]["radius"] == 500
+    assert data["user"]["AttractionStrength"] == 400.0  # the graph itself is untouched
+    zipped = variants(data, [Axis("User.AttractionStrength", [1, 2]), Axis("frames", [10, 20])],
+                      None, 30, zip_axes=True)
+    assert [(v.params["User.AttractionStrength"], v.frames, v.seed) for v in zipped] == \
+        [(1, 10, 1), (2, 20, 1)]
+    with pytest.raises(WedgeError) as e:
+        variants(data, [Axis("User.AtractionStrength", [1]), Axis("emitters.Sphres.capacity", [1]),
+                        Axis("emitters[3].capacity", [1]), Axis("frames", [-1]),
+                        Axis("User.AttractionStrength", [1, 2]), Axis("fixed_dt", [1, 2, 3])],
+                 None, 30, zip_axes=True)
+    text = "\n".join(e.value.problems)
+    assert "did you mean 'User.AttractionStrength'?" in text
+    assert "no element named 'Sphres'; did you mean 'Spheres'?" in text
+    assert "emitters has 1 element(s); [3] is not one" in text
+    assert "frame counts are integers" in text and "--zip: the axes have different lengths" in text
+    assert len(e.value.problems) == 5  # every problem at once
+
+
+# ---- Ray ------------------------------------------------------------------------------
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ray_start(args: list[str]) -> subprocess.Popen:
+    p = subprocess.Popen(["ray", "start", "--node-ip-address", "127.0.0.1", "--num-cpus", "1",
+                          "--disable-usage-stats", "--block", *args], env=ENV, text=True,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
+                         executable=str(Path(sys.executable).with_name("ray")))
+    seen = []
+    for line in p.stdout:
+        seen.append(line)
+        if "Ray runtime started" in line:
+            return p
+    raise RuntimeError("ray start failed:\n" + "".join(seen))
+
+
+@pytest.fixture
+def cluster():
+    """A head node and a worker node (one CPU each) on 127.0.0.1, as `ray start` makes
+    them on two machines."""
+    port = _free_port()
+    nodes = [_ray_start(["--head", "--port", str(port), "--include-dashboard", "false"])]
+    try:
+        nodes.append(_ray_start(["--address", f"127.0.0.1:{port}"]))
+        yield f"127.0.0.1:{port}"
+    finally:
+        for p in reversed(nodes):
+            p.send_signal(signal.SIGTERM)
+            p.wait(60)
+
+
+def _wedge(*args, **kw):
+    return subprocess.run([TAKIFX, "wedge", *map(str, args)], env=ENV, capture_output=True,
+                          text=True, timeout=300, **kw)
+
+
+def test_a_wedge_on_a_cluster_equals_single_runs_and_resumes(cluster, tmp_path):
+    import pyarrow.parquet as pq
+    from PIL import Image
+
+    from takifx import Simulation
+
+    out = tmp_path / "w"
+    args = [BASIC, "--set", "User.AttractionStrength=100,400,3e38", "--set", f"{FRICTION}=0.5,-1",
+            "--seeds", "1-2", "--frames", 25, "--out", out, "--ray", cluster]
+    r = _wedge(*args)
+    assert r.returncode == 1, r.stderr  # some variants failed: the others ran
+    assert "12 variant(s): 4 ok, 2 unstable (NaN), 6 failed" in r.stdout, r.stdout + r.stderr
+    t = pq.read_table(out / "wedge.parquet").to_pylist()
+    assert [row["variant"] for row in t] == list(range(12))
+    status = {(row["User.AttractionStrength"], row[FRICTION], row["seed"]): row for row in t}
+    for (strength, friction, _), row in status.items():
+        if friction == -1:  # out of range: its graph's problem, with its place
+            assert row["status"] == "failed" and "static_friction: must be >= 0, got -1" in row["error"]
+            assert row["folder"] is None
+        elif strength == 3e38:  # blew up: ran to the end, NaN particles removed and counted
+            assert row["status"] == "unstable" and "nan_count" in row["error"]
+            assert row["Spheres.nan_count.total"] == 10
+        else:
+            assert row["status"] == "ok" and row["error"] is None and row["Spheres.alive"] == 10
+    ok = [row for row in t if row["status"] == "ok"]
+    assert len({row["ray_node"] for row in ok + [r for r in t if r["status"] == "unstable"]}) == 2
+    # each variant's particles are bitwise those of its graph.json run alone (2 threads here,
+    # 1 in the tasks; the tasks after a worker's first reuse its Simulation)
+    assert any(not row["compiled"] for row in ok)
+    for row in ok:
+        d = out / row["folder"]
+        sim = Simulation.from_file(d / "graph.json", cpu_threads=2)
+        sim.step(25)
+        saved = np.load(d / "particles.npz")
+        for attr, a in sim.particles("Spheres").items():
+            assert np.array_equal(saved[f"Spheres/{attr}"], a), (row["label"], attr)
+    # and its recording is the one `takifx run` writes
+    d = out / ok[-1]["folder"]
+    rrd = tmp_path / "alone.rrd"
+    run = subprocess.run([TAKIFX, "run", d / "graph.json", "--frames", "25", "--rrd", rrd],
+                         env=ENV, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    f1, p1 = last_positions(d / "recording.rrd", "/pbd_basic/Spheres/particles")
+    f2, p2 = last_positions(rrd, "/pbd_basic/Spheres/particles")
+    assert f1 == f2 == 25 and np.array_equal(p1, p2)
+    csv = (out / "wedge.csv").read_text().splitlines()
+    assert len(csv) == 13 and csv[0].startswith("variant,key,status,label,User.AttractionStrength")
+    with Image.open(out / "contact_sheet.png") as im:
+        assert im.size[0] >= 4 * 200 and im.size[1] >= 3 * 200  # 12 thumbnails, 4 x 3
+    # resume: the same command skips every variant that ran to its end
+    t0 = time.perf_counter()
+    again = _wedge(*args)
+    assert again.returncode == 1 and "4 ok (6 done before), 2 unstable" in again.stdout, again.stdout
+    assert again.stderr.count("(done before)") == 6
+    assert time.perf_counter() - t0 < 30
+    assert pq.read_table(out / "wedge.parquet").num_rows == 12
+
+
+def _wait_for(cond, timeout=120.0, what=""):
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < timeout:
+        v = cond()
+        if v:
+            return v
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _task_pids() -> set[int]:
+    ps = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout
+    return {int(line.split()[0]) for line in ps.splitlines() if "ray::run_variant" in line}
+
+
+def test_a_killed_worker_fails_its_variant_and_ctrl_c_keeps_the_finished(tmp_path):
+    """On the default local Ray: the worker of a long variant is killed (and its one
+    retry too): that variant fails with Ray's error, the others go on; then Ctrl-C
+    cancels what is left, exits 130 and leaves the table and the finished variants."""
+    import pyarrow.parquet as pq
+
+    out = tmp_path / "w"
+    log = tmp_path / "log"
+    with open(log, "w") as err:
+        p = subprocess.Popen([TAKIFX, "wedge", str(BASIC), "--set", "frames=20,1000000,1000000",
+                              "--out", str(out), "--no-sheet"], env=ENV, stderr=err,
+                             stdout=subprocess.PIPE, text=True)
+        try:
+            _wait_for(lambda: "[1/3] variant 0 ok" in log.read_text(), what="the short variant")
+            first = _wait_for(lambda: _task_pids() if len(_task_pids()) == 2 else None,
+                              what="two long tasks")
+            victim = min(first)
+            os.kill(victim, signal.SIGKILL)
+            retry = _wait_for(lambda: _task_pids() - first, what="the retry")
+            os.kill(retry.pop(), signal.SIGKILL)
+            _wait_for(lambda: "[2/3]" in log.read_text(), what="the failed variant")
+            p.send_signal(signal.SIGINT)
+            p.wait(60)
+        finally:
+            if p.poll() is None:
+                p.kill()
+    text = log.read_text()
+    assert p.returncode == 130, text
+    assert "WorkerCrashedError" in text and "interrupted (SIGINT)" in text
+    rows = pq.read_table(out / "wedge.parquet").to_pylist()
+    assert [r["status"] for r in rows][0] == "ok"
+    assert sorted(r["status"] for r in rows[1:]) == ["cancelled", "failed"]
+    assert (out / rows[0]["folder"] / "recording.rrd").stat().st_size > 0
+    _wait_for(lambda: not _task_pids(), timeout=30, what="Ray's workers to go")
