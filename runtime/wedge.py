@@ -307,6 +307,9 @@ def _key(v: Variant, arch: str, usd: bool, sheet_frames: Sequence[int]) -> str:
 
 # ---- the task (runs in a Ray worker) ------------------------------------------------
 _WORKER: dict = {}  # this worker process's Simulation, kept across tasks
+COMPILED_S = 0.5
+"""seconds of Taichi compilation in a program above which kernels were compiled rather
+than loaded from the offline cache (measured: ~7 s cold, ~0.04 s cached for pbd_basic)"""
 
 
 def _simulation(plan, arch: str, threads: int):
@@ -325,6 +328,22 @@ def _simulation(plan, arch: str, threads: int):
     sim = Simulation(plan, arch=arch, cpu_threads=threads)
     _WORKER.update(sim=sim, settings=(arch, threads))
     return sim
+
+
+def _persist_cache() -> None:
+    """Write what this program compiled to Taichi's offline cache: Taichi writes it when
+    its program ends, and Ray ends its workers without running atexit, so without this
+    every wedge (and every run after it) would compile cold. Ending the program drops
+    this worker's Simulation; the next variant rebuilds it from the cache (~2 s, where a
+    cold compile takes ~10). Only where Taichi compiled (not loaded) kernels."""
+    import taichi as ti
+
+    from takifx.runtime import backend
+
+    if ti.lang.impl.get_runtime().prog.get_total_compilation_time() < COMPILED_S:
+        return  # the kernels came from the cache
+    _WORKER.clear()
+    backend.restart()
 
 
 def run_variant(job: dict) -> dict:
@@ -373,6 +392,8 @@ def run_variant(job: dict) -> dict:
         files["particles.npz"] = _npz({f"{name}/{attr}": a for name in sim.emitter_names
                                        for attr, a in sim.particles(name).items()})
         files["thumbs.npz"] = _npz(thumbs)
+        if compiled:
+            _persist_cache()
         res["compiled"] = compiled
         res["ms_per_frame"] = float(np.mean(frame_ms)) if frame_ms else None
         res["stats"] = {name: _summary(rows, sim.losses) for name, rows in series.items()}

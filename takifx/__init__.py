@@ -17,6 +17,10 @@ def __getattr__(name: str):
         from takifx.runtime.simulation import Simulation
 
         return Simulation
+    if name == "wedge":  # parameter sweeps on Ray (the "wedge" extra)
+        from takifx.runtime.wedge import wedge
+
+        return wedge
     raise AttributeError(name)
 
 
@@ -24,4 +28,4 @@ def __dir__() -> list[str]:
     return sorted(__all__)
 
 
-__all__ = ["GraphError", "Problem", "Simulation", "__version__"]
+__all__ = ["GraphError", "Problem", "Simulation", "wedge", "__version__"]
