@@ -174,6 +174,13 @@ def test_a_wedge_on_a_cluster_equals_single_runs_and_resumes(cluster, tmp_path):
     assert again.stderr.count("(done before)") == 6
     assert time.perf_counter() - t0 < 30
     assert pq.read_table(out / "wedge.parquet").num_rows == 12
+    # the Python API is the same wedge: its keys find the command's variants
+    import takifx
+
+    table = takifx.wedge(BASIC, ["User.AttractionStrength=100,400,3e38", f"{FRICTION}=0.5,-1"],
+                         seeds="1-2", frames=25, out=out, address=cluster, sheet=False)
+    assert table.column("resumed").to_pylist().count(True) == 6
+    assert table.column("status").to_pylist() == [row["status"] for row in t]
 
 
 def _wait_for(cond, timeout=120.0, what=""):
