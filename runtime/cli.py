@@ -294,17 +294,19 @@ def wedge(
     def progress(row: dict, done: int, total: int) -> None:
         counts[row["status"] if row["status"] in counts else "failed"] += 1
         counts["resumed"] += bool(row.get("resumed"))
-        if bar is not None:
-            if not bar.tasks:
-                bar.add_task("variants", total=total)
-            bar.update(bar.tasks[0].id, completed=done)
-            return
         how = " (done before)" if row.get("resumed") else (
             f" in {row['wall_s']:.1f} s" if row.get("wall_s") else "")
         line = f"[{done}/{total}] variant {row['variant']} {row['status']}{how}: {row['label']}"
         if row.get("error"):
             line += f"\n    {row['error']}"
-        typer.echo(line, err=True)
+        if bar is None:
+            typer.echo(line, err=True)
+            return
+        if not bar.tasks:
+            bar.add_task("variants", total=total)
+        bar.update(bar.tasks[0].id, completed=done)
+        if row["status"] != "ok":  # a terminal shows the bar, and what went wrong
+            bar.console.print(line, markup=False, highlight=False)
 
     from takifx.modules.api import PLUGIN_PROBLEMS
 

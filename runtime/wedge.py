@@ -259,9 +259,12 @@ def variants(data: dict, axes: Sequence[Axis], seeds: Sequence[int] | None, fram
     paths = [a.path for a in axes]
     for p in {p for p in paths if paths.count(p) > 1}:
         problems.append(f"--set {p}: given more than once")
+    seed_axis = "seed" in paths  # the seed as an axis (to zip it with others)
+    if seed_axis and seeds:
+        problems.append("--set seed and --seeds: give the seeds one way")
     if problems:
         raise WedgeError(problems)
-    seeds = list(seeds) if seeds else [int(data.get("seed", 0))]
+    seeds = [None] if seed_axis else list(seeds) if seeds else [int(data.get("seed", 0))]
     combos = zip(*(a.values for a in axes)) if zip_axes else itertools.product(
         *(a.values for a in axes))
     out = []
@@ -276,9 +279,9 @@ def variants(data: dict, axes: Sequence[Axis], seeds: Sequence[int] | None, fram
                 else:
                     holder, key = _place(d, a.path)
                     holder[key] = value
-            d["seed"] = seed
-            params["seed"] = seed
-            out.append(Variant(len(out), params, seed, n, d))
+            if seed is not None:
+                d["seed"] = params["seed"] = seed
+            out.append(Variant(len(out), params, d["seed"], n, d))
     return out
 
 

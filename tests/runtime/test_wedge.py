@@ -65,17 +65,22 @@ def test_paths_name_places_and_say_what_is_wrong():
                       None, 30, zip_axes=True)
     assert [(v.params["User.AttractionStrength"], v.frames, v.seed) for v in zipped] == \
         [(1, 10, 1), (2, 20, 1)]
+    seeded = variants(data, [Axis("seed", [5, 6]), Axis("User.AttractionStrength", [1, 2])],
+                      None, 30, zip_axes=True)  # the seed as an axis, zipped
+    assert [(v.seed, v.data["seed"], v.data["user"]["AttractionStrength"]) for v in seeded] == \
+        [(5, 5, 1), (6, 6, 2)]
     with pytest.raises(WedgeError) as e:
         variants(data, [Axis("User.AtractionStrength", [1]), Axis("emitters.Sphres.capacity", [1]),
                         Axis("emitters[3].capacity", [1]), Axis("frames", [-1]),
-                        Axis("User.AttractionStrength", [1, 2]), Axis("fixed_dt", [1, 2, 3])],
-                 None, 30, zip_axes=True)
+                        Axis("User.AttractionStrength", [1, 2]), Axis("fixed_dt", [1, 2, 3]),
+                        Axis("seed", [1])], [1, 2], 30, zip_axes=True)
     text = "\n".join(e.value.problems)
     assert "did you mean 'User.AttractionStrength'?" in text
     assert "no element named 'Sphres'; did you mean 'Spheres'?" in text
     assert "emitters has 1 element(s); [3] is not one" in text
     assert "frame counts are integers" in text and "--zip: the axes have different lengths" in text
-    assert len(e.value.problems) == 5  # every problem at once
+    assert "give the seeds one way" in text
+    assert len(e.value.problems) == 6  # every problem at once
 
 
 # ---- Ray ------------------------------------------------------------------------------
@@ -126,7 +131,7 @@ def test_a_wedge_on_a_cluster_equals_single_runs_and_resumes(cluster, tmp_path):
 
     out = tmp_path / "w"
     args = [BASIC, "--set", "User.AttractionStrength=100,400,3e38", "--set", f"{FRICTION}=0.5,-1",
-            "--seeds", "1-2", "--frames", 25, "--out", out, "--ray", cluster]
+            "--seeds", "1-2", "--frames", 25, "--out", out, "--ray", cluster, "--usd"]
     r = _wedge(*args)
     assert r.returncode == 1, r.stderr  # some variants failed: the others ran
     assert "12 variant(s): 4 ok, 2 unstable (NaN), 6 failed" in r.stdout, r.stdout + r.stderr
@@ -163,6 +168,10 @@ def test_a_wedge_on_a_cluster_equals_single_runs_and_resumes(cluster, tmp_path):
     f1, p1 = last_positions(d / "recording.rrd", "/pbd_basic/Spheres/particles")
     f2, p2 = last_positions(rrd, "/pbd_basic/Spheres/particles")
     assert f1 == f2 == 25 and np.array_equal(p1, p2)
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(d / "recording.usdc"))
+    assert stage.GetEndTimeCode() == 25 and stage.GetPrimAtPath("/pbd_basic/Spheres")
     csv = (out / "wedge.csv").read_text().splitlines()
     assert len(csv) == 13 and csv[0].startswith("variant,key,status,label,User.AttractionStrength")
     with Image.open(out / "contact_sheet.png") as im:
@@ -178,7 +187,7 @@ def test_a_wedge_on_a_cluster_equals_single_runs_and_resumes(cluster, tmp_path):
     import takifx
 
     table = takifx.wedge(BASIC, ["User.AttractionStrength=100,400,3e38", f"{FRICTION}=0.5,-1"],
-                         seeds="1-2", frames=25, out=out, address=cluster, sheet=False)
+                         seeds="1-2", frames=25, out=out, address=cluster, usd=True, sheet=False)
     assert table.column("resumed").to_pylist().count(True) == 6
     assert table.column("status").to_pylist() == [row["status"] for row in t]
 
