@@ -28,11 +28,11 @@ sys.path.insert(0, str(ROOT / "tests"))
 from fuzzing import CATEGORIES, mutant  # noqa: E402
 
 WORKER = r"""
-import json, shutil, sys, traceback
+import json, sys, traceback
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
-from fuzzing import ASSETS, mutant
-folder = Path(sys.argv[2]); shutil.copytree(ASSETS / "meshes", folder / "meshes", dirs_exist_ok=True)
+from fuzzing import mutant, prepare
+folder = Path(sys.argv[2]); prepare(folder)
 from takifx.graph import GraphError, compile_file
 import takifx
 for line in sys.stdin:

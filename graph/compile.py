@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 from pydantic import ValidationError
 
@@ -13,15 +14,26 @@ from .load import Locator, decode, read_bytes, read_json, scan, validate
 from .model import Emitter, SystemGraph
 from .plan import Plan, plan
 from .resolve import resolve
+from .reuse import expand
 
 
-def compile_data(data: Any, where: Locator | None = None, allow_outside_paths: bool = False) -> Plan:
+def compile_data(data: Any, where: Locator | None = None, allow_outside_paths: bool = False,
+                 library: Iterable[str | Path] = ()) -> Plan:
     """Parsed JSON -> a Plan ready to bind, or GraphError with every problem, each placed
-    (`where` maps key paths to lines; files the graph names resolve against its file)."""
+    (`where` maps key paths to lines; files the graph names resolve against its file).
+    Parents and module scripts are found next to the file that names them, then on the
+    `library` path (graph/reuse.py); `Plan.dependencies` lists the files they came from."""
     where = where or Locator(None, {})
     problems = scan(data, where)
     if problems:  # non-finite numbers, lone surrogates, deep nesting: nothing else reads it
         raise GraphError(problems)
+    data, where, dependencies, problems = expand(data, where, allow_outside_paths, library)
+    if problems:
+        raise GraphError(problems)
+    if dependencies:  # what the parents and scripts brought in is scanned like the graph
+        problems = scan(data, where)
+        if problems:
+            raise GraphError(problems)
     try:
         graph = validate(data, where)
     except GraphError as e:
@@ -40,6 +52,8 @@ def compile_data(data: Any, where: Locator | None = None, allow_outside_paths: b
     problems = memory_problems(p, where)
     if problems:
         raise GraphError(problems)
+    if dependencies:
+        p = dataclasses.replace(p, dependencies=tuple(dependencies), flat=data)
     return p
 
 
@@ -80,14 +94,16 @@ def _repaired(raw: Any) -> Emitter | None:
 PLACEHOLDERS = {"name": "_", "capacity": 1}
 
 
-def compile_file(path: str | Path, allow_outside_paths: bool = False) -> Plan:
+def compile_file(path: str | Path, allow_outside_paths: bool = False,
+                 library: Iterable[str | Path] = ()) -> Plan:
     """A graph file -> a Plan (see compile_data); the file is read as UTF-8, at most
     load.MAX_FILE_BYTES."""
-    return compile_bytes(read_bytes(path), path, allow_outside_paths)
+    return compile_bytes(read_bytes(path), path, allow_outside_paths, library)
 
 
-def compile_bytes(raw: bytes, path: str | Path, allow_outside_paths: bool = False) -> Plan:
+def compile_bytes(raw: bytes, path: str | Path, allow_outside_paths: bool = False,
+                  library: Iterable[str | Path] = ()) -> Plan:
     """A graph file's contents as read (by the preview's watcher, at the moment of a save);
     `path` places its problems and resolves the files it references."""
     data, where = read_json(decode(raw, str(path)), str(path))
-    return compile_data(data, where, allow_outside_paths)
+    return compile_data(data, where, allow_outside_paths, library)

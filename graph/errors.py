@@ -14,12 +14,14 @@ class Problem:
     line: int | None = None    # 1-based
     column: int | None = None  # 1-based
     file: str | None = None
+    via: tuple = ()  # the uses that brought this text into the graph (parents, scripts)
 
     def __str__(self) -> str:
         where = self.file or "<graph>"
         if self.line is not None:
             where += f":{self.line}:{self.column}"
-        return f"{where}: {self.path or '(top level)'}: {self.message}"
+        chain = f" (via {'; '.join(self.via)})" if self.via else ""
+        return f"{where}: {self.path or '(top level)'}: {self.message}{chain}"
 
 
 class GraphError(Exception):

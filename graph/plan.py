@@ -10,7 +10,7 @@ emitter_update calls stay on the host as spawn scripts.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from takifx.modules.api import shape_of
@@ -51,6 +51,9 @@ class Plan:
     emitters: tuple[EmitterPlan, ...]
     source: str | None = None
     allow_outside_paths: bool = False  # files outside the graph's folder were allowed
+    dependencies: tuple[str, ...] = ()  # parent and module-script files it was built from
+    flat: Any = field(default=None, compare=False)  # the JSON with parents and scripts
+    # expanded (None: it had neither)
 
 
 def structure(em: EmitterPlan) -> tuple:

@@ -35,12 +35,37 @@ def json_schema() -> dict[str, Any]:
         key = f"module.{name}"
         defs[key] = sub
         refs.append({"$ref": f"#/$defs/{key}"})
+    refs.append({"type": "object", "required": ["module"], "title": "module script",
+                 "properties": {"module": {"type": "string", "not": {"enum": sorted(REGISTRY)}}},
+                 "description": "a module script NAME.json next to the graph, in its library/ "
+                                "folder or on the library path; its inputs as keys"})
     defs["ModuleCall"] = {"oneOf": refs, "description": "a module call: {\"module\": name, inputs...}"}
     for model, keys in CALL_LISTS.items():
         for key in keys:
             defs[model]["properties"][key]["items"] = {"$ref": "#/$defs/ModuleCall"}
+    _inheritance(defs["Emitter"])
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     return schema
+
+
+def _inheritance(emitter: dict) -> None:
+    """An emitter with a parent (graph/reuse.py) needs neither name nor capacity."""
+    emitter["properties"].update({
+        "parent": {"type": "string", "description": "FILE#EMITTER, FILE (one emitter) or "
+                   "#EMITTER (this file): the emitter this one inherits from"},
+        "set": {"type": "object", "description": "{PATH: value}: inputs and keys of the "
+                "parent's emitter set by path (particle_update.drag.drag)"},
+        "remove": {"type": "array", "items": {"type": "string"},
+                   "description": "paths of the parent's calls or keys to remove"},
+        "insert": {"type": "array", "description": "[{into: PATH, items: [...], before | "
+                   "after | at}]: calls added to the parent's stacks",
+                   "items": {"type": "object", "required": ["into", "items"],
+                             "properties": {"into": {"type": "string"},
+                                            "items": {"type": "array"}, "before": {},
+                                            "after": {}, "at": {}},
+                             "additionalProperties": False}}})
+    required = emitter.pop("required", [])
+    emitter["anyOf"] = [{"required": ["parent"]}, {"required": required}]
 
 
 def default_text(v: Any) -> str:

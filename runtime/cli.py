@@ -52,18 +52,23 @@ ARCH = typer.Option(Arch.cpu, "--arch", case_sensitive=False,
 BIND = typer.Option("127.0.0.1", "--bind", help="address the web viewer serves on")
 OUTSIDE = typer.Option(False, "--allow-outside-paths",
                        help="let the graph reference files outside its folder")
+LIBRARY = typer.Option([], "--library", metavar="DIR",
+                       help="a folder of parent emitters and module scripts (repeatable; "
+                            "searched after the graph's folder, before TAKIFX_LIBRARY)")
 MAX_MEMORY = typer.Option(None, "--max-memory", min=1, metavar="MB",
                           help="memory budget the graph is checked against (default: "
                                "TAKIFX_MAX_MEMORY, else the memory available)")
 
 
-def _plan(graph: Path, allow_outside: bool = False, max_memory: Optional[int] = None):
+def _plan(graph: Path, allow_outside: bool = False, max_memory: Optional[int] = None,
+          library: Optional[list[Path]] = None):
     import os
 
     from takifx.modules.api import PLUGIN_PROBLEMS
 
     if max_memory is not None:  # reloads in preview read it too
         os.environ["TAKIFX_MAX_MEMORY"] = str(max_memory)
+    use_library(library)
     for problem in PLUGIN_PROBLEMS:  # a broken plugin is said, once, and changes nothing else
         typer.echo(f"warning: {problem}", err=True)
     from takifx.graph.plan import lint
@@ -75,6 +80,17 @@ def _plan(graph: Path, allow_outside: bool = False, max_memory: Optional[int] = 
     for warning in lint(plan):
         typer.echo(f"warning: {warning}", err=True)
     return plan
+
+
+def use_library(library: Optional[list[Path]]) -> None:
+    """--library folders go first on the library path (TAKIFX_LIBRARY), which every
+    later compile in this process reads (preview's reloads, a wedge's variants)."""
+    import os
+
+    if library:
+        old = os.environ.get("TAKIFX_LIBRARY", "")
+        os.environ["TAKIFX_LIBRARY"] = os.pathsep.join(
+            [str(Path(d).resolve()) for d in library] + ([old] if old else []))
 
 
 def file_name(name: str) -> str:
@@ -99,17 +115,19 @@ def _simulation(plan, arch: str, seed):
 
 @app.command()
 def validate(graph: Path = typer.Argument(..., help="system graph JSON"),
-             allow_outside: bool = OUTSIDE, max_memory: Optional[int] = MAX_MEMORY) -> None:
+             allow_outside: bool = OUTSIDE, max_memory: Optional[int] = MAX_MEMORY,
+             library: list[Path] = LIBRARY) -> None:
     """Check a graph: exit 0, or print every problem with its place and exit 2."""
-    plan = _plan(graph, allow_outside, max_memory)
+    plan = _plan(graph, allow_outside, max_memory, library)
     typer.echo(f"{graph}: ok ({len(plan.emitters)} emitter(s))")
 
 
 @app.command()
 def explain(graph: Path = typer.Argument(..., help="system graph JSON"),
-            allow_outside: bool = OUTSIDE, max_memory: Optional[int] = MAX_MEMORY) -> None:
+            allow_outside: bool = OUTSIDE, max_memory: Optional[int] = MAX_MEMORY,
+            library: list[Path] = LIBRARY) -> None:
     """Print the compiled plan: stages, kernels, attributes, reads and writes."""
-    typer.echo(describe(_plan(graph, allow_outside, max_memory)))
+    typer.echo(describe(_plan(graph, allow_outside, max_memory, library)))
 
 
 @app.command()
@@ -156,12 +174,13 @@ def run(
     bind: str = BIND,
     allow_outside: bool = OUTSIDE,
     max_memory: Optional[int] = MAX_MEMORY,
+    library: list[Path] = LIBRARY,
 ) -> None:
     """Simulate GRAPH for N frames and record it for Rerun (and/or bake it to USD).
     With --web the viewer keeps serving after the run until Ctrl-C."""
     from takifx.runtime.recorder import Recorder, has_display, open_command
 
-    plan = _plan(graph, allow_outside, max_memory)
+    plan = _plan(graph, allow_outside, max_memory, library)
     if spawn and not has_display():
         typer.echo("--spawn needs a display and none was found; use --rrd OUT.rrd", err=True)
         raise typer.Exit(1)
@@ -219,13 +238,15 @@ def preview(
     bind: str = BIND,
     allow_outside: bool = OUTSIDE,
     max_memory: Optional[int] = MAX_MEMORY,
+    library: list[Path] = LIBRARY,
 ) -> None:
     """Run GRAPH live: value edits apply in place, structural edits recompile, bad saves
-    are reported while the last good graph keeps running."""
+    are reported while the last good graph keeps running; a save of a parent or a module
+    script it uses reloads it too."""
     from takifx.runtime.preview import Live
     from takifx.runtime.recorder import Recorder, has_display
 
-    plan = _plan(graph, allow_outside, max_memory)
+    plan = _plan(graph, allow_outside, max_memory, library)
     if spawn and not has_display():
         typer.echo("--spawn needs a display and none was found; use --rrd OUT.rrd", err=True)
         raise typer.Exit(1)
@@ -276,6 +297,7 @@ def wedge(
     sheet: bool = typer.Option(True, "--sheet/--no-sheet", help="draw contact_sheet.png"),
     arch: Arch = ARCH,
     allow_outside: bool = OUTSIDE,
+    library: list[Path] = LIBRARY,
 ) -> None:
     """Run variants of GRAPH (a product of --set axes and --seeds) as Ray tasks: each
     writes its .rrd, graph.json, particles and stats into OUT, and OUT/wedge.parquet
@@ -284,6 +306,7 @@ def wedge(
     from takifx.runtime.wedge import wedge as run_wedge
 
     out = out or Path(f"{file_name(graph.stem)}_wedge")
+    use_library(library)
     counts = {"ok": 0, "unstable": 0, "failed": 0, "resumed": 0}
     bar = None
     if sys.stderr.isatty():

@@ -1,11 +1,12 @@
 """`takifx preview`: run a graph in real time and re-load it on every save.
 
-A watchfiles thread watches the folders of the graph and of the files it references
-(editors save atomically: write a temp file, rename it over the graph, which arrives as
-an *added* event, so folders are watched and events filtered by name). It reads the
-graph's bytes at the moment of each save, so every save is judged, even those that a
-later one supersedes while a structural edit compiles. Between frames the simulation
-thread takes the saves in order:
+A watchfiles thread watches the folders of the graph, of the files it references and of
+the parents and module scripts it is built from (a save of one of those is a save of
+the graph, rebuilt on it; editors save atomically: write a temp file, rename it over
+the graph, which arrives as an *added* event, so folders are watched and events
+filtered by name). It reads the graph's bytes at the moment of each save, so every
+save is judged, even those that a later one supersedes while a structural edit
+compiles. Between frames the simulation thread takes the saves in order:
 - each that does not load (bad bytes, bad JSON, a GraphError, any other exception in
   load, check or compile) is reported with its places on the terminal and in
   /<system>/log; the last good graph keeps running;
@@ -81,6 +82,11 @@ def referenced_files(plan) -> set[Path]:
             for _, rel in r.files()}
 
 
+def dependencies(plan) -> set[Path]:
+    """The parent and module-script files a plan was built from (graph/reuse.py)."""
+    return {_norm(p) for p in plan.dependencies}
+
+
 def describe(e: BaseException) -> str:
     """One line for an unexpected exception: its type, message and where it was raised."""
     text = " ".join(str(e).split())
@@ -132,6 +138,8 @@ class Live:
                 break
             if changed == self.path:
                 saves.append((seen, raw if raw is not None else _read(changed)))
+            elif changed in dependencies(self.sim.plan):  # a parent or a script: the graph
+                saves.append((seen, _read(self.path)))  # as it is now, built on the new one
             elif changed not in assets:
                 assets.append(changed)
         if assets:
@@ -236,8 +244,8 @@ class Live:
         self.events.put(seen)
 
     def run(self, frames: int | None = None, realtime: bool = True) -> None:
-        watcher = watch(lambda: {self.path} | referenced_files(self.sim.plan), self.events,
-                        self.stop, read={self.path})
+        watcher = watch(lambda: {self.path} | referenced_files(self.sim.plan)
+                        | dependencies(self.sim.plan), self.events, self.stop, read={self.path})
         dt = self.sim.dt
         start = time.perf_counter()
         n = 0

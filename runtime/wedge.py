@@ -1,6 +1,8 @@
 """Wedges: many variants of one graph (parameter sweeps), each variant one Ray task.
 
-A wedge is the product (or, with `zip_axes`, the zip) of its axes, times its seeds.
+A wedge is the product (or, with `zip_axes`, the zip) of its axes, times its seeds. Axes
+name places of the flat graph (parents and module scripts expanded, graph/reuse.py), and
+each variant's graph.json is that flat graph: it runs without the library.
 An axis sets one place of the graph to each of its values: a user parameter
 (`User.AttractionStrength`), any input or setting by its JSON path
 (`emitters.Spheres.particle_update[3].static_friction`, `emitters[0].capacity`,
@@ -37,10 +39,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
-from takifx.graph import GraphError
+from takifx.graph import GraphError, paths
 from takifx.graph.compile import compile_data
-from takifx.graph.errors import did_you_mean, format_path
+from takifx.graph.errors import did_you_mean
 from takifx.graph.load import decode, read_bytes, read_json
+from takifx.graph.reuse import expand
 
 THUMB_POINTS = 4000
 """points per emitter and frame kept for the contact sheet (an even subsample)"""
@@ -141,27 +144,10 @@ def parse_frames(text: str) -> list[int]:
 
 
 def parse_path(text: str) -> list:
-    """"emitters.Spheres.particle_update[3].static_friction" -> ["emitters", "Spheres",
-    "particle_update", 3, "static_friction"]; `["a name"]` quotes a name with dots."""
-    parts: list = []
-    pos = 0
-    for m in re.finditer(r'\[\s*"([^"]*)"\s*\]|\[([^\]]*)\]|([^.\[\]]+)|(\.)', text):
-        if m.start() != pos:
-            break
-        quoted, bracket, name, dot = m.groups()
-        pos = m.end()
-        if dot:
-            continue
-        if quoted is not None:
-            parts.append(quoted)
-        elif bracket is not None:
-            b = bracket.strip()
-            parts.append(int(b) if re.fullmatch(r"-?\d+", b) else b)
-        else:
-            parts.append(name)
-    if pos != len(text) or not parts:
-        raise WedgeError([f"--set {text}: cannot read the path at column {pos + 1}"])
-    return parts
+    try:
+        return paths.parse_path(text)
+    except paths.PathError as e:
+        raise WedgeError([f"--set {text}: {e}"]) from None
 
 
 def _place(data: dict, path: str) -> tuple[Any, Any]:
@@ -176,46 +162,11 @@ def _place(data: dict, path: str) -> tuple[Any, Any]:
             raise WedgeError([f"--set {path}: no user parameter of that name"
                               f"{did_you_mean(path, known)}; the graph has "
                               f"{', '.join(known) or 'none'}"])
-    node: Any = data
-    done: list = []
-    for k, part in enumerate(parts):
-        last = k == len(parts) - 1
-        here = format_path(done) or "the graph"
-        if isinstance(node, list):
-            index = _element(node, part, path, here)
-            if last:
-                return node, index
-            node = node[index]
-            done.append(index)
-        elif isinstance(node, dict):
-            if last:
-                return node, str(part)
-            if str(part) not in node:
-                raise WedgeError([f"--set {path}: {here} has no {part!r}"
-                                  f"{did_you_mean(str(part), node)}"])
-            node = node[str(part)]
-            done.append(str(part))
-        else:
-            raise WedgeError([f"--set {path}: {here} is a value, not an object or a list"])
-    raise AssertionError("unreachable")
-
-
-def _element(items: list, part: Any, path: str, here: str) -> int:
-    if isinstance(part, int):
-        if not -len(items) <= part < len(items):
-            raise WedgeError([f"--set {path}: {here} has {len(items)} element(s); "
-                              f"[{part}] is not one"])
-        return part % len(items)
-    for key in ("name", "module"):
-        hits = [i for i, x in enumerate(items) if isinstance(x, dict) and x.get(key) == part]
-        if len(hits) == 1:
-            return hits[0]
-        if len(hits) > 1:
-            raise WedgeError([f"--set {path}: {here} has {len(hits)} elements with {key} "
-                              f"{part!r} (at {', '.join(map(str, hits))}); use the index"])
-    known = [str(x.get("name", x.get("module"))) for x in items if isinstance(x, dict)]
-    raise WedgeError([f"--set {path}: {here} has no element named {part!r}"
-                      f"{did_you_mean(str(part), known)}; it has {', '.join(known) or 'none'}"])
+    try:
+        holder, key, _ = paths.place(data, parts)
+    except paths.PathError as e:
+        raise WedgeError([f"--set {path}: {e}"]) from None
+    return holder, key
 
 
 # ---- variants -------------------------------------------------------------------------
@@ -496,6 +447,10 @@ def wedge(graph: str | Path, axes: Sequence[str | Axis] | dict | None = None,
     """
     path = Path(graph)
     data, where = read_json(decode(read_bytes(path), str(path)), str(path))
+    # Axes name places of the flat graph (a parent's calls too); variants run it as is.
+    data, where, _, problems = expand(data, where, allow_outside_paths)
+    if problems:
+        raise GraphError(problems)
     compile_data(data, where, allow_outside_paths)  # GraphError: nothing to wedge
     axes = _axes(axes)
     seeds = parse_seeds(seeds) if isinstance(seeds, str) else seeds

@@ -1,5 +1,4 @@
 import copy
-import json
 import os
 import sys
 from pathlib import Path
@@ -27,4 +26,13 @@ def system(emitter: dict, **top) -> dict:
 
 
 def load_asset(name: str) -> dict:
-    return json.loads((ASSETS / name).read_text())
+    """A shipped graph as JSON, its parents and module scripts expanded (graph/reuse.py):
+    the flat graph that runs, which tests may edit as a dict."""
+    from takifx.graph.load import read_json
+    from takifx.graph.reuse import expand
+
+    path = ASSETS / name
+    data, where = read_json(path.read_text(), str(path))
+    flat, _, _, problems = expand(data, where)
+    assert not problems, problems
+    return flat

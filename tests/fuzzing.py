@@ -20,9 +20,25 @@ CATEGORIES = ("wrong_type", "deleted_key", "extra_key", "extreme_number", "hosti
 _cache: dict[str, Any] = {}
 
 
+def prepare(folder: Path) -> None:
+    """What the assets' mutants read besides themselves: the meshes, the library (module
+    scripts, parents) and pbd_basic.json (pbd_unyielding's parent)."""
+    import shutil
+
+    shutil.copytree(ASSETS / "meshes", folder / "meshes", dirs_exist_ok=True)
+    shutil.copytree(ASSETS / "library", folder / "library", dirs_exist_ok=True)
+    shutil.copy(ASSETS / "pbd_basic.json", folder / "pbd_basic.json")
+
+
 def asset(name: str) -> Any:
+    """A shipped graph, flat (parents and module scripts expanded: mutants need stacks)."""
     if name not in _cache:
-        _cache[name] = json.loads((ASSETS / name).read_text())
+        from takifx.graph.load import read_json
+        from takifx.graph.reuse import expand
+
+        path = ASSETS / name
+        data, where = read_json(path.read_text(), str(path))
+        _cache[name] = expand(data, where)[0]
     return json.loads(json.dumps(_cache[name]))
 
 

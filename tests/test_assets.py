@@ -1,16 +1,22 @@
 """Every shipped asset loads, compiles and steps 120 frames headless without NaN."""
 
+import json
+
 import numpy as np
 import pytest
 from conftest import ASSETS
 
 import takifx
 
-ALL = sorted(p.name for p in ASSETS.glob("*.json"))
+# the graphs in assets/ and those of its library (parents; module scripts are not graphs)
+ALL = sorted(p.name for p in ASSETS.glob("*.json")) + sorted(
+    f"library/{p.name}" for p in (ASSETS / "library").glob("*.json")
+    if "emitters" in json.loads(p.read_text()))
 
 
 def test_the_four_issue_assets_ship():
-    assert {"pbd_basic.json", "pbd_unyielding.json", "pbd_10k.json", "fountain.json"} <= set(ALL)
+    assert {"pbd_basic.json", "pbd_unyielding.json", "pbd_10k.json", "fountain.json",
+            "library/grains.json"} <= set(ALL)
 
 
 @pytest.mark.parametrize("name", ALL)

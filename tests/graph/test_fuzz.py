@@ -3,10 +3,9 @@ nothing but GraphError, each problem with a place; what it accepts steps 2 frame
 without any other exception. benchmarks/fuzz.py runs many more, in worker processes
 that also catch hangs and crashes."""
 
-import shutil
 
 import pytest
-from fuzzing import ASSETS, mutant
+from fuzzing import mutant, prepare
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -19,7 +18,7 @@ SEEDS = st.integers(min_value=0, max_value=2**32)
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     d = tmp_path_factory.mktemp("fuzz")
-    shutil.copytree(ASSETS / "meshes", d / "meshes")
+    prepare(d)
     return d
 
 
@@ -31,8 +30,9 @@ def _validate(folder, seed):
         return compile_file(path)
     except GraphError as e:
         assert e.problems, (seed, category, name)
-        for p in e.problems:
-            assert p.file == str(path) and str(p).startswith(str(path)), (seed, p)
+        for p in e.problems:  # in the graph, or in a parent or script it names (with the chain)
+            assert p.file == str(path) or (p.via and p.file.startswith(str(folder))), (seed, p)
+            assert str(p).startswith(p.file), (seed, p)
             assert p.message, (seed, p)
         return None
 

@@ -177,11 +177,11 @@ def test_a_wedge_on_a_cluster_equals_single_runs_and_resumes(cluster, tmp_path):
     with Image.open(out / "contact_sheet.png") as im:
         assert im.size[0] >= 4 * 200 and im.size[1] >= 3 * 200  # 12 thumbnails, 4 x 3
     # resume: the same command skips every variant that ran to its end
-    t0 = time.perf_counter()
+    before = {p: p.read_bytes() for p in out.glob("v*/result.json")}
     again = _wedge(*args)
     assert again.returncode == 1 and "4 ok (6 done before), 2 unstable" in again.stdout, again.stdout
     assert again.stderr.count("(done before)") == 6
-    assert time.perf_counter() - t0 < 30
+    assert {p: p.read_bytes() for p in out.glob("v*/result.json")} == before  # none ran again
     assert pq.read_table(out / "wedge.parquet").num_rows == 12
     # the Python API is the same wedge: its keys find the command's variants
     import takifx
