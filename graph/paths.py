@@ -87,5 +87,5 @@ def element(items: list, part: Any, here: str) -> int:
             raise PathError(f"{here} has {len(hits)} elements with {key} {part!r} (at "
                             f"{', '.join(map(str, hits))}); use the index")
     known = [str(x.get("name", x.get("module"))) for x in items if isinstance(x, dict)]
-    raise PathError(f"{here} has no element named {part!r}{did_you_mean(str(part), known)}; "
-                    f"it has {', '.join(known) or 'none'}")
+    hint = did_you_mean(str(part), known) or f" (it has {', '.join(known) or 'none'})"
+    raise PathError(f"{here} has no element named {part!r}{hint}")

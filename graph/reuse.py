@@ -81,7 +81,9 @@ class Composite(Locator):
 
     def problem(self, loc: tuple, message: str, at_key: bool = False) -> Problem:
         loc = tuple(loc)
-        for k in range(len(loc), -1, -1):
+        # a key belongs to the object that holds it, not to its value (which may have been
+        # substituted from elsewhere)
+        for k in range(len(loc) - 1 if at_key and loc else len(loc), -1, -1):
             o = self.origins.get(loc[:k])
             if o is not None:
                 p = o.where.problem(o.loc + loc[k:], message, at_key)
@@ -194,6 +196,7 @@ class _Ctx:
         return None, False
 
     def known_scripts(self, user: Origin) -> list[str]:
+        """The names (file stems) of the JSON files where `user`'s names are looked up."""
         base = Path(user.where.file).resolve().parent if user.where.file else Path.cwd()
         names = []
         for d in [base, base / "library"] + self.library:
@@ -326,8 +329,8 @@ def _flatten(ctx: _Ctx, raw: Any, chain: tuple) -> Any:
         return None
     parent_raw, key = found
     if key in chain:
-        ctx.problem(origin, ("parent",), "emitters inherit in a cycle: "
-                    + " -> ".join(list(chain[chain.index(key):]) + [key]))
+        names = [f"{Path(f).name}#{n}" for f, n in list(chain[chain.index(key):]) + [key]]
+        ctx.problem(origin, ("parent",), "emitters inherit in a cycle: " + " -> ".join(names))
         return None
     if len(chain) >= MAX_NESTING:
         ctx.problem(origin, ("parent",), f"more than {MAX_NESTING} levels of parents")
@@ -355,9 +358,11 @@ def _parent(ctx: _Ctx, raw: dict, ref: str, origin: Origin) -> tuple[dict, tuple
         path, said = ctx.find(file_part, origin, "parent file", ("parent",))
         if path is None:
             if not said:
+                near = [f"{n}.json" for n in ctx.known_scripts(origin)]
                 ctx.problem(origin, ("parent",), f"no parent file {file_part!r} next to "
                             f"{Path(origin.where.file).name if origin.where.file else 'the graph'}"
-                            ", in its library/ folder or on the library path")
+                            f", in its library/ folder or on the library path"
+                            f"{did_you_mean(Path(file_part).name, near)}")
             return None
         got = ctx.read(path)
         if got is None:
@@ -456,7 +461,7 @@ def _set(ctx: _Ctx, em: dict, values: Any, origin: Origin) -> None:
         try:
             holder, key, _ = place(em, parse_path(text), new_key=True)
         except PathError as e:
-            ctx.problem(origin, ("set", text), f"{text}: {e}", at_key=True)
+            ctx.problem(origin, ("set", text), str(e), at_key=True)
             continue
         holder[key] = ctx.copy(v)
         if not isinstance(v, (dict, list)):

@@ -1,0 +1,240 @@
+"""Reuse in JSON (graph/reuse.py): module scripts (used in two graphs, nested, in a
+cycle, missing with a did-you-mean, found twice), emitter inheritance (overrides by
+path, removals, inserts, a cycle), problems placed in the file they come from with the
+chain of uses, the library path, and expansion bitwise equal to writing calls inline."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ASSETS, load_asset
+
+import takifx
+from takifx.graph import GraphError, compile_file
+
+SCRIPT = {
+    "module_script": "heavy_init",
+    "doc": "mass, colour and a velocity kick",
+    "inputs": {"mass": {"type": "float", "default": 2.0, "min": 0, "unit": "g"},
+               "kick": {"type": "vec3", "default": [0, 0, 100]}},
+    "modules": [{"module": "initialize_particle", "mass": {"input": "mass"}, "lifetime": 10.0},
+                {"module": "add_velocity", "velocity": {"input": "kick"}}],
+}
+
+
+def _write(path, data):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=2))
+    return path
+
+
+def _graph(particle_spawn, name="g", **emitter):
+    return {"name": name, "seed": 3, "fixed_dt": 1 / 60, "emitters": [{
+        "name": "E", "capacity": 64,
+        "emitter_update": [{"module": "spawn_burst_instantaneous", "count": 20}],
+        "particle_spawn": particle_spawn + [{"module": "sphere_location", "radius": 10.0}],
+        "particle_update": [{"module": "gravity_force"}, {"module": "solve_forces_and_velocity"}],
+        **emitter}]}
+
+
+def _problems(path, **kw):
+    with pytest.raises(GraphError) as e:
+        compile_file(path, **kw)
+    return [str(p) for p in e.value.problems], e.value.problems
+
+
+def _modules(plan, stage="particle_spawn"):
+    return [c["module"] for c in getattr(plan.emitters[0].spec, stage)]
+
+
+def test_a_script_is_used_like_a_module_in_two_graphs(tmp_path):
+    _write(tmp_path / "library" / "heavy_init.json", SCRIPT)
+    a = _write(tmp_path / "a.json", _graph([{"module": "heavy_init", "mass": 5.0}]))
+    b = _write(tmp_path / "shots" / "b.json", _graph([{"module": "heavy_init"}]))
+    pa = compile_file(a)
+    assert _modules(pa) == ["initialize_particle", "add_velocity", "sphere_location"]
+    assert pa.emitters[0].spec.particle_spawn[0]["mass"] == 5.0
+    assert pa.dependencies == (str(tmp_path / "library" / "heavy_init.json"),)
+    # b is in another folder: the script comes from the library path
+    problems, _ = _problems(b)
+    assert "unknown module 'heavy_init'" in problems[0]
+    pb = compile_file(b, library=[tmp_path / "library"])
+    assert pb.emitters[0].spec.particle_spawn[0]["mass"] == 2.0  # the default
+    cli = subprocess.run([str(Path(sys.executable).with_name("takifx")), "validate", str(b),
+                          "--library", str(tmp_path / "library")], capture_output=True, text=True)
+    assert cli.returncode == 0 and "ok (1 emitter(s))" in cli.stdout, cli.stderr
+    os.environ["TAKIFX_LIBRARY"] = str(tmp_path / "library")
+    try:
+        assert compile_file(b).emitters[0].spec.particle_spawn[1]["velocity"] == [0, 0, 100]
+    finally:
+        del os.environ["TAKIFX_LIBRARY"]
+
+
+def test_expanding_a_script_is_bitwise_writing_its_calls_inline(tmp_path):
+    _write(tmp_path / "heavy_init.json", SCRIPT)
+    with_script = _write(tmp_path / "s.json", _graph([
+        {"module": "heavy_init", "mass": {"random_range": [1.0, 3.0]}, "kick": [5, 0, 50]}]))
+    inline = _write(tmp_path / "i.json", _graph([
+        {"module": "initialize_particle", "mass": {"random_range": [1.0, 3.0]}, "lifetime": 10.0},
+        {"module": "add_velocity", "velocity": [5, 0, 50]}]))
+    runs = []
+    for path in (with_script, inline):
+        sim = takifx.Simulation.from_file(path)
+        sim.step(10)
+        runs.append(sim.particles("E"))
+    assert np.unique(runs[0]["Mass"]).size > 10  # the random draws are there
+    for k in runs[1]:
+        assert np.array_equal(runs[0][k], runs[1][k]), k
+
+
+def test_scripts_nest_and_a_cycle_is_reported_with_its_chain(tmp_path):
+    outer = {"module_script": "outer", "inputs": {"m": {"type": "float", "default": 1.0}},
+             "modules": [{"module": "heavy_init", "mass": {"input": "m"}}]}
+    _write(tmp_path / "outer.json", outer)
+    _write(tmp_path / "heavy_init.json", SCRIPT)
+    g = _write(tmp_path / "g.json", _graph([{"module": "outer", "m": 7.0}]))
+    p = compile_file(g)
+    assert _modules(p)[:2] == ["initialize_particle", "add_velocity"]
+    assert p.emitters[0].spec.particle_spawn[0]["mass"] == 7.0
+    _write(tmp_path / "heavy_init.json", {**SCRIPT, "modules": [{"module": "outer"}]})
+    problems, _ = _problems(g)
+    assert len(problems) == 1 and "module scripts use each other in a cycle: outer -> " \
+        "heavy_init -> outer" in problems[0], problems
+    assert "heavy_init.json" in problems[0]  # placed where the cycle closes
+
+
+def test_a_mistyped_script_gets_a_did_you_mean_and_a_name_found_twice_names_both(tmp_path):
+    _write(tmp_path / "heavy_init.json", SCRIPT)
+    g = _write(tmp_path / "g.json", _graph([{"module": "heavy_int"}]))
+    problems, found = _problems(g)
+    assert problems == [f"{g}:{found[0].line}:{found[0].column}: emitters[0].particle_spawn[0]"
+                        ".module: unknown module or module script 'heavy_int'; did you mean "
+                        "module script 'heavy_init'?"]
+    lib = _write(tmp_path / "lib" / "heavy_init.json", SCRIPT).parent
+    _write(g, _graph([{"module": "heavy_init"}]))
+    problems, _ = _problems(g, library=[lib])
+    assert "module script 'heavy_init.json' is found twice" in problems[0]
+    assert str(tmp_path / "heavy_init.json") in problems[0] and str(lib / "heavy_init.json") \
+        in problems[0]
+
+
+def test_a_problem_inside_a_script_is_placed_in_the_script_with_the_chain(tmp_path):
+    bad = {**SCRIPT, "modules": [{"module": "initialize_particle", "mass": {"input": "mass"},
+                                  "lifetime": -1.0},
+                                 {"module": "add_velocity", "velocty": {"input": "kick"}}]}
+    script = _write(tmp_path / "heavy_init.json", bad)
+    g = _write(tmp_path / "g.json", _graph([{"module": "heavy_init", "mass": -3.0, "kik": 1}]))
+    problems, found = _problems(g)
+    text = "\n".join(problems)
+    # the caller's own mistakes: in the graph, at the caller
+    assert f"{g}:" in text and "module script heavy_init has no input 'kik'; did you mean " \
+        "'kick'?" in text
+    assert "heavy_init.mass: must be >= 0, got -3.0" in text
+    # fix the caller: now the script's own problems show, in the script's file, each with
+    # the place of the use that brought it in
+    _write(g, _graph([{"module": "heavy_init", "mass": 3.0}]))
+    problems, found = _problems(g)
+    assert len(found) == 2, problems
+    for p in found:
+        assert p.file == str(script) and p.line is not None
+        assert p.via and "g.json:" in p.via[0] and "emitters[0].particle_spawn[0] uses module " \
+            "script heavy_init" in p.via[0]
+    assert {p.path for p in found} == {"modules[0].lifetime", "modules[1].velocty"}
+    assert any("did you mean 'velocity'" in s for s in problems)
+
+
+def test_an_emitter_inherits_with_overrides_removals_and_inserts(tmp_path):
+    parent = _graph([{"module": "initialize_particle", "mass": 1.0, "lifetime": 10.0}],
+                    name="lib", data_interfaces={})
+    parent["emitters"][0]["particle_update"].insert(1, {"module": "drag", "drag": 0.5})
+    _write(tmp_path / "library" / "base.json", parent)
+    child = {"name": "c", "emitters": [
+        {"name": "Child", "parent": "base.json#E", "capacity": 128,
+         "set": {"particle_spawn.initialize_particle.mass": 4.0,
+                 "particle_spawn[1].radius": 25.0,
+                 "emitter_update.spawn_burst_instantaneous.count": 40},
+         "remove": ["particle_update.drag"],
+         "insert": [{"into": "particle_update", "before": "solve_forces_and_velocity",
+                     "items": [{"module": "linear_force", "force": [0, 10, 0]}]}]},
+        {"name": "Twin", "parent": "#Child", "set": {"particle_spawn.initialize_particle.mass": 9.0}}]}
+    p = compile_file(_write(tmp_path / "c.json", child))
+    a, b = (em.spec for em in p.emitters)
+    assert a.name == "Child" and a.capacity == 128
+    assert a.particle_spawn[0]["mass"] == 4.0 and a.particle_spawn[1]["radius"] == 25.0
+    assert a.emitter_update[0]["count"] == 40
+    assert [c["module"] for c in a.particle_update] == ["gravity_force", "linear_force",
+                                                         "solve_forces_and_velocity"]
+    assert b.name == "Twin" and b.capacity == 128 and b.particle_spawn[0]["mass"] == 9.0  # this file
+    assert p.dependencies == (str(tmp_path / "library" / "base.json"),)
+    # the flat graph is what runs (and what a wedge varies)
+    assert p.flat["emitters"][1]["particle_update"][1]["module"] == "linear_force"
+
+
+def test_bad_inheritance_is_placed_in_the_child(tmp_path):
+    _write(tmp_path / "base.json", _graph([], name="lib"))
+    g = _write(tmp_path / "c.json", {"name": "c", "emitters": [
+        {"parent": "base.json#EE"},
+        {"parent": "bsae.json"},
+        {"parent": "base.json", "set": {"particle_spawn.sphere_locaton.radius": 1},
+         "remove": ["particle_update[7]"]},
+        {"name": "X", "parent": "#Y"}, {"name": "Y", "parent": "#X"}]})
+    problems, found = _problems(g)
+    text = "\n".join(problems)
+    assert all(p.file == str(g) for p in found), text
+    assert "base.json has no emitter named 'EE'; did you mean 'E'?" in text
+    assert "no parent file 'bsae.json'" in text and "did you mean 'base.json'?" in text
+    assert "has no element named 'sphere_locaton'; did you mean 'sphere_location'?" in text
+    assert "particle_update has 2 element(s); [7] is not one" in text
+    assert "emitters inherit in a cycle" in text
+    outside = _write(tmp_path.parent / f"{tmp_path.name}_out" / "o.json", _graph([]))
+    _write(g, {"name": "c", "emitters": [{"parent": f"../{outside.parent.name}/o.json"}]})
+    problems, _ = _problems(g)
+    assert "is outside the graph's folder" in problems[0]
+    assert compile_file(g, allow_outside_paths=True).emitters[0].spec.name == "E"
+
+
+def test_shipped_assets_use_the_library(tmp_path):
+    """pbd_unyielding is pbd_basic's emitter with a few changes; grain_piles derives two
+    emitters from library/grains.json, which uses the size_and_radius_from_mass script."""
+    p = compile_file(ASSETS / "pbd_unyielding.json")
+    assert p.dependencies == (str(ASSETS / "pbd_basic.json"),)
+    flat = load_asset("pbd_unyielding.json")
+    assert flat["emitters"][0]["particle_spawn"][0]["values"] == {
+        "Particles.Unyielding": {"random_chance": 0.33}}
+    piles = compile_file(ASSETS / "grain_piles.json")
+    assert set(piles.dependencies) == {str(ASSETS / "library" / "grains.json"),
+                                       str(ASSETS / "library" / "size_and_radius_from_mass.json")}
+    sand, marbles = (em.spec for em in piles.emitters)
+    assert [c["module"] for c in sand.particle_spawn][1:3] == [
+        "calculate_size_and_rotational_inertia_by_mass", "set_parameters"]
+    assert marbles.particle_spawn[1]["density"] == 0.012 and sand.particle_spawn[1]["density"] == 0.03
+
+
+def test_preview_reloads_when_a_parent_is_saved(tmp_path):
+    from takifx.runtime.preview import Live, _norm
+    from takifx.runtime.recorder import Recorder
+
+    shutil.copy(ASSETS / "pbd_basic.json", tmp_path / "pbd_basic.json")
+    child = tmp_path / "pbd_unyielding.json"
+    shutil.copy(ASSETS / "pbd_unyielding.json", child)
+    sim = takifx.Simulation.from_file(child)
+    rec = Recorder(sim, rrd=tmp_path / "live.rrd")
+    said: list[str] = []
+    live = Live(child, sim, rec, say=said.append)
+    assert live.frame()
+    parent = json.loads((tmp_path / "pbd_basic.json").read_text())
+    parent["user"]["AttractionStrength"] = 5.0  # the child has its own user block: unchanged
+    parent["emitters"][0]["particle_update"][1]["radius"] = 777.0  # a value the child inherits
+    (tmp_path / "pbd_basic.json").write_text(json.dumps(parent))
+    live.events.put((time.perf_counter(), _norm(tmp_path / "pbd_basic.json"), None))
+    assert live.frame()
+    assert live.reloads and live.reloads[-1]["kind"] == "values"  # in place: no recompile
+    assert live.sim.plan.emitters[0].spec.particle_update[1]["radius"] == 777.0
+    assert live.sim.graph.user["AttractionStrength"] == 400.0
+    rec.close()
