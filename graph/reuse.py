@@ -1,4 +1,5 @@
-"""Reuse in JSON: emitters that inherit from a parent emitter, and module scripts.
+"""Reuse in JSON: emitters that inherit from a parent emitter, module scripts and
+dynamic-input scripts.
 
 `expand` runs before everything else and returns the flat graph that the rest of the
 compiler sees (and that runs), with a locator that places every problem in the file
@@ -34,6 +35,10 @@ is replaced by the script's calls, each `{"input": X}` by the value given (or th
 default). Scripts nest; a cycle is an error with its chain. Expanding gives the same
 calls (and random streams) as writing them inline.
 
+Dynamic-input scripts: a file `NAME.json` holding {"dynamic_input": "NAME", "inputs":
+{…}, "value": <any input form>} is used wherever an input is, as {"NAME": {args}}; in
+expression text `Input.X` is the argument written as an expression (docs/reuse.md).
+
 Where names are found: the folder of the file that uses them, its `library/` folder,
 then the library path (`--library DIR`, `TAKIFX_LIBRARY`, os.pathsep-separated), then
 folders that plugins ship (entry-point group `takifx.library`, each a folder path or a
@@ -45,6 +50,7 @@ found by a relative path may not leave the graph's folder without
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterable
@@ -56,6 +62,7 @@ from .paths import PathError, element, parse_path, place
 STACKS = ("emitter_update", "particle_spawn", "particle_update")
 EMITTER_REUSE_KEYS = ("parent", "set", "remove", "insert")
 SCRIPT_KEYS = ("$schema", "module_script", "doc", "inputs", "modules")
+DYNAMIC_KEYS = ("$schema", "dynamic_input", "doc", "inputs", "value")
 INPUT_KEYS = ("type", "default", "min", "max", "unit", "doc")
 TYPES = ("float", "int", "bool", "vec3", "vec4", "any")
 MAX_NESTING = 32
@@ -253,6 +260,29 @@ def uses_reuse(data: Any) -> bool:
                 if isinstance(call, dict) and isinstance(call.get("module"), str) \
                         and call["module"] not in REGISTRY:
                     return True
+                if isinstance(call, dict) and any(_maybe_dynamic(v) for k, v in call.items()
+                                                  if k != "module"):
+                    return True
+    return False
+
+
+def _maybe_dynamic(v: Any) -> bool:
+    """Whether a value holds {NAME: {...}} with NAME no input kind: a dynamic-input script
+    (or a mistake that the module's check reports)."""
+    from takifx.modules.api import INPUT_KINDS
+
+    todo = [v]
+    while todo:
+        n = todo.pop()
+        if isinstance(n, dict):
+            if len(n) == 1:
+                (k, arg), = n.items()
+                if isinstance(k, str) and "." not in k and k not in INPUT_KINDS \
+                        and isinstance(arg, dict):
+                    return True
+            todo += list(n.values())
+        elif isinstance(n, list):
+            todo += n
     return False
 
 
@@ -477,6 +507,8 @@ def _expand_stack(ctx: _Ctx, calls: list, chain: tuple) -> list:
     for call in calls:
         name = call.get("module") if isinstance(call, dict) else None
         if not isinstance(name, str) or name in REGISTRY:
+            if isinstance(call, dict):
+                _dynamic_inputs(ctx, call, chain)
             out.append(call)
             continue
         body = _script_calls(ctx, call, name, chain)
@@ -532,38 +564,48 @@ def _script_calls(ctx: _Ctx, call: dict, name: str, chain: tuple) -> list | None
     if not isinstance(modules, list):
         ctx.problem(sorigin, ("modules",), "a list of module calls")
         return []
-    for k, v in call.items():
-        if k == "module":
-            continue
+    args = {k: v for k, v in call.items() if k != "module"}
+    use = f"{ctx.place_text(origin)} uses module script {name}"
+    values = _arguments(ctx, f"module script {name}", inputs, args, origin, swhere, use)
+    if bad or values is None:
+        return []
+    body = ctx.copy(modules, via=origin.via + (use,))
+    _substitute(ctx, body, values, name)
+    return _expand_stack(ctx, body, chain + (str(path),))
+
+
+def _arguments(ctx: _Ctx, what: str, inputs: dict, args: dict, origin: Origin,
+               swhere: Locator, use: str) -> dict | None:
+    """{input: (value, its origin)} for a script's call with `args` (at `origin`); None
+    if the call gives an unknown input, a literal that does not fit, or misses one."""
+    bad = False
+    for k, v in args.items():
         if k not in inputs:
             names = list(inputs)
-            ctx.problem(origin, (k,), f"module script {name} has no input {k!r}"
+            ctx.problem(origin, (k,), f"{what} has no input {k!r}"
                         f"{did_you_mean(k, names) or ' (inputs: ' + (', '.join(names) or 'none') + ')'}",
                         at_key=True)
             bad = True
         elif isinstance(inputs[k], dict):
             why = _literal_problem(inputs[k], v)
             if why:
-                ctx.problem(origin, (k,), f"{name}.{k}: {why}")
+                ctx.problem(origin, (k,), f"{what.split()[-1]}.{k}: {why}")
                 bad = True
     for iname, spec in inputs.items():
-        if iname not in call and isinstance(spec, dict) and "default" not in spec:
-            ctx.problem(origin, (), f"module script {name} needs input {iname!r} (it has no default)")
+        if iname not in args and isinstance(spec, dict) and "default" not in spec:
+            ctx.problem(origin, (), f"{what} needs input {iname!r} (it has no default)")
             bad = True
     if bad:
-        return []
-    use = f"{ctx.place_text(origin)} uses module script {name}"
-    body = ctx.copy(modules, via=origin.via + (use,))
+        return None
     values = {}
     for iname, spec in inputs.items():
-        if iname in call:
-            values[iname] = (call[iname], ctx.origin_of.get(id(call[iname])) or
+        if iname in args:
+            values[iname] = (args[iname], ctx.origin_of.get(id(args[iname])) or
                              Origin(origin.where, origin.loc + (iname,), origin.via))
         else:
             values[iname] = (spec["default"], Origin(swhere, ("inputs", iname, "default"),
                                                      origin.via + (use,)))
-    _substitute(ctx, body, values, name)
-    return _expand_stack(ctx, body, chain + (str(path),))
+    return values
 
 
 def _check_input_spec(ctx: _Ctx, sorigin: Origin, iname: str, spec: Any) -> bool:
@@ -619,13 +661,16 @@ def _literal_problem(spec: dict, v: Any) -> str | None:
 
 
 def _substitute(ctx: _Ctx, body: Any, values: dict, name: str) -> None:
-    """Replace every {"input": X} in `body` by X's value (a copy keeping its origin)."""
+    """Replace every {"input": X} in `body` by X's value (a copy keeping its origin), and
+    `Input.X` in expression text by X as an expression."""
     todo = [body]
     while todo:
         n = todo.pop()
         items = list(n.items()) if isinstance(n, dict) else list(enumerate(n))
         for k, v in items:
-            if isinstance(v, dict) and set(v) == {"input"}:
+            if k == "expr" and isinstance(v, str) and "Input." in v:
+                n[k] = _expr_text(ctx, v, values, name, ctx.origin_of.get(id(n)))
+            elif isinstance(v, dict) and set(v) == {"input"}:
                 x = v["input"]
                 o = ctx.origin_of.get(id(v))
                 if x not in values:
@@ -642,3 +687,133 @@ def _substitute(ctx: _Ctx, body: Any, values: dict, name: str) -> None:
                     ctx.value_origin[(id(n), k)] = vorigin
             elif isinstance(v, (dict, list)):
                 todo.append(v)
+
+
+_INPUT_NAME = re.compile(r"\bInput\.([A-Za-z_][A-Za-z0-9_]*)")
+
+
+def _expr_text(ctx: _Ctx, text: str, values: dict, name: str, origin: Origin | None) -> str:
+    """`Input.X` in an expression, replaced by X's value written as an expression: a
+    number, a vector (vec3/vec4), a user parameter, an attribute or an expression."""
+    def one(m: re.Match) -> str:
+        x = m.group(1)
+        if x not in values:
+            if origin is not None:
+                ctx.problem(origin, ("expr",), f"{name} has no input {x!r}{did_you_mean(x, values)}")
+            return m.group(0)
+        v = values[x][0]
+        as_expr = _as_expression(v)
+        if as_expr is None and origin is not None:
+            ctx.problem(values[x][1], (), f"input {x!r} is used in an expression of {name}: give "
+                        "a number, a vector, {\"user\": …}, {\"attribute\": …} or {\"expr\": …}")
+            return m.group(0)
+        return as_expr or m.group(0)
+    return _INPUT_NAME.sub(one, text)
+
+
+def _as_expression(v: Any) -> str | None:
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, (int, float)):
+        return repr(float(v))
+    if isinstance(v, list) and len(v) in (3, 4) and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        return f"vec{len(v)}({', '.join(repr(float(x)) for x in v)})"
+    if isinstance(v, dict) and len(v) == 1:
+        (k, a), = v.items()
+        if k == "user" and isinstance(a, str):
+            return a if a.startswith("User.") else f"User.{a}"
+        if k == "attribute" and isinstance(a, str):
+            return a if a.startswith("Particles.") else f"Particles.{a}"
+        if k == "expr" and isinstance(a, str):
+            return f"({a})"
+    return None
+
+
+# ---- dynamic-input scripts ------------------------------------------------------------
+def _dynamic_inputs(ctx: _Ctx, call: dict, chain: tuple) -> None:
+    """Replace each {NAME: {args}} in `call`'s inputs, where NAME.json is a dynamic-input
+    script, by the script's value with the arguments set (recursively)."""
+    from takifx.modules.api import INPUT_KINDS
+
+    todo = [call]
+    while todo:
+        n = todo.pop()
+        items = list(n.items()) if isinstance(n, dict) else list(enumerate(n))
+        for k, v in items:
+            if n is call and k == "module":
+                continue
+            if isinstance(v, dict) and len(v) == 1:
+                (dname, args), = v.items()
+                if isinstance(dname, str) and "." not in dname and dname not in INPUT_KINDS \
+                        and isinstance(args, dict):
+                    new = _dynamic_value(ctx, v, dname, args, chain)
+                    if new is not _NOT_FOUND:
+                        n[k] = new
+                        if not isinstance(new, (dict, list)):
+                            o = ctx.origin_of.get(id(v))
+                            if o is not None:
+                                ctx.value_origin[(id(n), k)] = o
+                        continue  # (its own dynamic inputs are expanded already)
+            if isinstance(v, (dict, list)):
+                todo.append(v)
+
+
+_NOT_FOUND = object()
+
+
+def _dynamic_value(ctx: _Ctx, node: dict, dname: str, args: dict, chain: tuple) -> Any:
+    origin = ctx.origin_of.get(id(node))
+    if origin is None:
+        return _NOT_FOUND
+    path, said = ctx.find(f"{dname}.json", origin, "dynamic-input script", (dname,))
+    if path is None:
+        return None if said else _NOT_FOUND
+    got = ctx.read(path)
+    if got is None:
+        return None
+    script, swhere = got
+    sorigin = Origin(swhere, ())
+    if not isinstance(script, dict) or script.get("dynamic_input") != dname:
+        return _NOT_FOUND  # another kind of file of that name: the module's check says
+    if str(path) in chain:
+        names = [Path(c).stem for c in chain[chain.index(str(path)):]] + [dname]
+        ctx.problem(origin, (dname,), "dynamic-input scripts use each other in a cycle: "
+                    + " -> ".join(names))
+        return None
+    if len(chain) >= MAX_NESTING:
+        ctx.problem(origin, (dname,), f"dynamic-input scripts nest more than {MAX_NESTING} deep")
+        return None
+    bad = False
+    for k in script:
+        if k not in DYNAMIC_KEYS:
+            ctx.problem(sorigin, (k,), f"a dynamic-input script has no key {k!r}"
+                        f"{did_you_mean(k, DYNAMIC_KEYS)}", at_key=True)
+            bad = True
+    inputs = script.get("inputs", {})
+    if not isinstance(inputs, dict):
+        ctx.problem(sorigin, ("inputs",), "an object {name: {\"type\": …, \"default\": …}}")
+        return None
+    for iname, spec in inputs.items():
+        bad |= not _check_input_spec(ctx, sorigin, iname, spec)
+    if "value" not in script:
+        ctx.problem(sorigin, (), "a dynamic-input script needs \"value\": the input it stands for")
+        return None
+    aorigin = ctx.origin_of.get(id(args)) or Origin(origin.where, origin.loc + (dname,), origin.via)
+    use = f"{ctx.place_text(origin)} uses dynamic-input script {dname}"
+    values = _arguments(ctx, f"dynamic-input script {dname}", inputs, args, aorigin, swhere, use)
+    if bad or values is None:
+        return None
+    holder = {"value": ctx.copy(script["value"], via=origin.via + (use,))}
+    vo = Origin(swhere, ("value",), origin.via + (use,))
+    if not isinstance(holder["value"], (dict, list)):
+        ctx.value_origin[(id(holder), "value")] = vo
+    ctx.origin_of[id(holder)] = Origin(swhere, (), origin.via + (use,))
+    ctx.keep.append(holder)
+    _substitute(ctx, holder, values, dname)
+    # nested dynamic inputs inside the value
+    inner = {"module": None, "value": holder["value"]}
+    ctx.origin_of[id(inner)] = ctx.origin_of[id(holder)]
+    ctx.keep.append(inner)
+    _dynamic_inputs(ctx, inner, chain + (str(path),))
+    return inner["value"]

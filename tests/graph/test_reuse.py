@@ -238,3 +238,44 @@ def test_preview_reloads_when_a_parent_is_saved(tmp_path):
     assert live.sim.plan.emitters[0].spec.particle_update[1]["radius"] == 777.0
     assert live.sim.graph.user["AttractionStrength"] == 400.0
     rec.close()
+
+
+def test_a_dynamic_input_script_stands_for_an_input_anywhere(tmp_path):
+    shutil.copy(ASSETS / "library" / "color_by_speed.json", tmp_path / "color_by_speed.json")
+    _write(tmp_path / "warm.json", {   # a dynamic input whose value uses another one
+        "dynamic_input": "warm", "inputs": {"top": {"type": "float", "default": 100.0}},
+        "value": {"color_by_speed": {"max_speed": {"input": "top"}, "fast": [1, 0.8, 0, 1]}}})
+    update = [{"module": "gravity_force"}, {"module": "solve_forces_and_velocity"},
+              {"module": "set_parameters", "values": {"Particles.Color": {
+                  "color_by_speed": {"max_speed": 200, "slow": [0, 0, 1, 1]}}}},
+              {"module": "set_parameters", "values": {"Particles.Heat": {
+                  "expr": "length({})".format("Particles.Velocity")}}}]
+    g = _write(tmp_path / "g.json", _graph([], particle_update=update))
+    p = compile_file(g)
+    color = p.emitters[0].spec.particle_update[2]["values"]["Particles.Color"]
+    assert color == {"expr": "lerp(vec4(0.0, 0.0, 1.0, 1.0), vec4(1.0, 0.35, 0.1, 1.0), "
+                             "clamp(length(Particles.Velocity) / 200.0, 0.0, 1.0))"}
+    update[2]["values"]["Particles.Color"] = {"warm": {"top": 50}}
+    _write(g, _graph([], particle_update=update))
+    color = compile_file(g).emitters[0].spec.particle_update[2]["values"]["Particles.Color"]
+    assert "vec4(1.0, 0.8, 0.0, 1.0)" in color["expr"] and "/ 50.0" in color["expr"]
+    # the caller's mistakes are the caller's, with did-you-mean and the script input's range
+    update[2]["values"]["Particles.Color"] = {"color_by_speed": {"max_sped": 1, "slow": [2, 0, 0, 1]}}
+    _write(g, _graph([], particle_update=update))
+    problems, found = _problems(g)
+    assert all(p.file == str(g) for p in found)
+    text = "\n".join(problems)
+    assert "dynamic-input script color_by_speed has no input 'max_sped'; did you mean " \
+        "'max_speed'?" in text
+    assert "color_by_speed.slow: must be <= 1, got 2" in text
+    # a form that has no expression spelling, used in the script's expression
+    update[2]["values"]["Particles.Color"] = {"color_by_speed": {"max_speed": {
+        "random_range": [1.0, 2.0]}}}
+    _write(g, _graph([], particle_update=update))
+    problems, _ = _problems(g)
+    assert "input 'max_speed' is used in an expression of color_by_speed" in problems[0]
+    # and the shipped asset that uses it runs
+    sim = takifx.Simulation.from_file(ASSETS / "grain_piles.json")
+    sim.step(30)
+    c = sim.particles("Marbles")["Color"]
+    assert len(c) and np.all(c >= 0) and np.all(c <= 1) and np.unique(c[:, 0]).size > 1
