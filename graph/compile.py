@@ -53,8 +53,27 @@ def compile_data(data: Any, where: Locator | None = None, allow_outside_paths: b
     if problems:
         raise GraphError(problems)
     if dependencies:
-        p = dataclasses.replace(p, dependencies=tuple(dependencies), flat=data)
+        p = dataclasses.replace(p, dependencies=tuple(dependencies), flat=data,
+                                sources=_sources(p, where))
     return p
+
+
+def _sources(p: Plan, where: Locator) -> dict:
+    """{call loc: (where its text is: "file:line path", the module script it came from or
+    None)} for the calls a parent or a module script brought in (explain, the viewer)."""
+    out = {}
+    for em in p.emitters:
+        for call in list(em.spawn_scripts) + [c for k in em.kernels for c in k.calls]:
+            if call.module.builtin:
+                continue
+            got = where.problem(call.loc, "")
+            if got.file == where.file and not got.via:
+                continue
+            at = f"{Path(got.file).name if got.file else '<graph>'}:{got.line} {got.path}"
+            script = next((v.rsplit(" ", 1)[-1] for v in reversed(got.via)
+                           if " uses module script " in v), None)
+            out[call.loc] = (at, script)
+    return out
 
 
 def _check_valid_parts(data: Any, calls, where: Locator, allow_outside_paths: bool) -> list:

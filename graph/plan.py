@@ -54,6 +54,8 @@ class Plan:
     dependencies: tuple[str, ...] = ()  # parent and module-script files it was built from
     flat: Any = field(default=None, compare=False)  # the JSON with parents and scripts
     # expanded (None: it had neither)
+    sources: dict = field(default_factory=dict, compare=False)  # call loc -> (where its
+    # text is, the module script it came from): the calls parents and scripts brought in
 
 
 def structure(em: EmitterPlan) -> tuple:
@@ -135,6 +137,10 @@ def describe(p: Plan) -> str:
                 m = c.module
                 reads = sorted(set(m.read_set()) | input_reads(m))
                 lines.append(f"    {m.name}" + ("  (built-in)" if m.builtin else ""))
+                if c.loc in p.sources:
+                    at, script = p.sources[c.loc]
+                    lines.append(f"      from   {at}"
+                                 + (f"  (module script {script})" if script else ""))
                 if reads:
                     lines.append(f"      reads  {', '.join(reads)}")
                 optional = [a + ("" if a in em.attributes else " (absent: its default)")

@@ -230,6 +230,29 @@ def library_path(extra: Iterable[str | Path] = ()) -> list[Path]:
     return out
 
 
+def library_scripts(folders: Iterable[Path]) -> list[dict]:
+    """The module and dynamic-input scripts in `folders` (for `takifx modules`): kind,
+    name, file, doc and inputs of each, in folder order, then by name."""
+    import json
+
+    out = []
+    for d in folders:
+        for f in sorted(Path(d).glob("*.json")):
+            try:
+                data = json.loads(f.read_text())
+            except (OSError, ValueError):
+                continue
+            if not isinstance(data, dict):
+                continue
+            for kind, key in (("module script", "module_script"),
+                              ("dynamic-input script", "dynamic_input")):
+                if data.get(key) == f.stem:
+                    inputs = data.get("inputs") if isinstance(data.get("inputs"), dict) else {}
+                    out.append({"kind": kind, "name": f.stem, "file": str(f),
+                                "doc": str(data.get("doc", "")), "inputs": inputs})
+    return out
+
+
 def _plugin_folders() -> list[Path]:
     from importlib.metadata import entry_points
 

@@ -145,11 +145,26 @@ def schema(out: Optional[Path] = typer.Option(None, "-o", "--output",
 
 
 @app.command()
-def modules() -> None:
-    """List the module library with each module's stages, inputs and defaults."""
-    from takifx.graph.schema import module_table
+def modules(library: list[Path] = LIBRARY) -> None:
+    """List the module library with each module's stages, inputs and defaults, then the
+    module and dynamic-input scripts on the library path (--library, TAKIFX_LIBRARY,
+    plugins)."""
+    from takifx.graph.reuse import library_path, library_scripts
+    from takifx.graph.schema import default_text, module_table
 
     typer.echo(module_table())
+    for s in library_scripts(library_path(library)):
+        typer.echo(f"\n{s['name']}  [{s['kind']}]  ({s['file']})")
+        if s["doc"]:
+            typer.echo(f"    {s['doc']}")
+        for name, spec in s["inputs"].items():
+            spec = spec if isinstance(spec, dict) else {}
+            rng = "" if "min" not in spec and "max" not in spec else \
+                f" in [{spec.get('min', '-inf')}, {spec.get('max', 'inf')}]"
+            default = default_text(spec["default"]) if "default" in spec else "required"
+            typer.echo(f"    {name:<28} {spec.get('type', 'any'):<6} {default}{rng}"
+                       f"{'  ' + spec['unit'] if spec.get('unit') else ''}"
+                       f"{'  ' + spec['doc'] if spec.get('doc') else ''}")
 
 
 @app.command()

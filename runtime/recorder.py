@@ -75,7 +75,9 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
                 row_of[node] = (row * ROW, 0)
                 row += 1
                 builtin = " (built-in)" if call.module.builtin else ""
-                labels.append(f"{em.name}: {call.module.name}{builtin}\n[{label}]")
+                script = plan.sources.get(call.loc, (None, None))[1]
+                group = f"\n⟨{script}⟩" if script else ""  # a module script's calls
+                labels.append(f"{em.name}: {call.module.name}{builtin}\n[{label}]{group}")
                 if prev is not None:
                     edges.append((prev, node))
                 prev = node

@@ -208,12 +208,26 @@ def test_shipped_assets_use_the_library(tmp_path):
     assert flat["emitters"][0]["particle_spawn"][0]["values"] == {
         "Particles.Unyielding": {"random_chance": 0.33}}
     piles = compile_file(ASSETS / "grain_piles.json")
-    assert set(piles.dependencies) == {str(ASSETS / "library" / "grains.json"),
-                                       str(ASSETS / "library" / "size_and_radius_from_mass.json")}
+    assert set(piles.dependencies) == {str(ASSETS / "library" / n) for n in (
+        "grains.json", "size_and_radius_from_mass.json", "color_by_speed.json")}
     sand, marbles = (em.spec for em in piles.emitters)
     assert [c["module"] for c in sand.particle_spawn][1:3] == [
         "calculate_size_and_rotational_inertia_by_mass", "set_parameters"]
     assert marbles.particle_spawn[1]["density"] == 0.012 and sand.particle_spawn[1]["density"] == 0.03
+    # explain says where each call came from; the viewer's graph groups a script's calls
+    from takifx.graph import describe
+    from takifx.runtime.recorder import graph_of
+
+    text = describe(piles)
+    assert "from   size_and_radius_from_mass.json:11 modules[0]  (module script " \
+        "size_and_radius_from_mass)" in text and "from   grains.json:" in text
+    labels = graph_of(piles)[1]
+    assert sum("⟨size_and_radius_from_mass⟩" in label for label in labels) == 4  # 2 x 2 emitters
+    cli = subprocess.run([str(Path(sys.executable).with_name("takifx")), "modules", "--library",
+                          str(ASSETS / "library")], capture_output=True, text=True)
+    assert "size_and_radius_from_mass  [module script]" in cli.stdout
+    assert "color_by_speed  [dynamic-input script]" in cli.stdout
+    assert "max_speed                    float  300 in [0.001, inf]  cm/s" in cli.stdout
 
 
 def test_preview_reloads_when_a_parent_is_saved(tmp_path):
