@@ -88,6 +88,9 @@ def install(tmp: Path, dist: str, files: dict[str, str], entry_points: dict[str,
 
         [tool.setuptools]
         packages = ["{pkg}"]
+
+        [tool.setuptools.package-data]
+        "{pkg}" = ["*.json"]
         """) + eps)
     target = tmp / "site"
     r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
@@ -329,3 +332,25 @@ def test_renderer_and_data_interface_from_a_distribution(tmp_path):
     assert r.returncode == 2
     assert "data_interfaces.Count.type: unknown type 'taly'; did you mean 'tally'?" in r.stderr, \
         r.stderr
+
+
+def test_a_plugin_ships_module_scripts_on_the_library_path(tmp_path):
+    """A distribution's `takifx.library` entry point names a folder of scripts: graphs
+    use them by name, `takifx modules` lists them."""
+    script = {"module_script": "plugin_heavy", "doc": "heavy particles from a plugin",
+              "inputs": {"mass": {"type": "float", "default": 5.0, "min": 0}},
+              "modules": [{"module": "initialize_particle", "mass": {"input": "mass"}}]}
+    target = install(tmp_path, "takifx-scriptlib", {
+        "plugin_heavy.json": json.dumps(script),
+        "lib.py": "from pathlib import Path\nFOLDER = str(Path(__file__).parent)\n"},
+        {"takifx.library": {"scriptlib": "takifx_scriptlib.lib:FOLDER"}})
+    graph = {"name": "p", "emitters": [{"name": "E", "capacity": 8,
+             "emitter_update": [{"module": "spawn_burst_instantaneous", "count": 4}],
+             "particle_spawn": [{"module": "plugin_heavy", "mass": 2.0}]}]}
+    (tmp_path / "g.json").write_text(json.dumps(graph))
+    r = takifx(target, "validate", "g.json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    r = takifx(target, "modules", cwd=tmp_path)
+    assert "plugin_heavy  [module script]" in r.stdout and "takifx_scriptlib" in r.stdout
+    r = takifx(Path(tmp_path / "nowhere"), "validate", "g.json", cwd=tmp_path)
+    assert r.returncode == 2 and "unknown module 'plugin_heavy'" in r.stderr  # not installed
