@@ -39,13 +39,15 @@ def all_calls(calls: dict[str, Any]) -> list:
     return out + list(calls.get("end_of_frame", ()))
 
 
-def check_path(rel: str, base: Path, allow_outside: bool) -> str | None:
+def check_path(rel: str, base: Path, allow_outside: bool, roots: tuple = ()) -> str | None:
     """A problem with a file a graph references, or None. Paths are relative to the graph
-    file and may not leave its folder unless allowed; symlinks are followed first, so a
-    link inside the folder to a file outside it is outside."""
+    file and may not leave its folder unless allowed, or lead into one of `roots` (the
+    library folders, for a parent's mesh); symlinks are followed first, so a link inside
+    the folder to a file outside it is outside."""
     try:
         p = (base / rel).resolve()
-        if not allow_outside and not p.is_relative_to(base.resolve()):
+        if not allow_outside and not any(p.is_relative_to(Path(d).resolve())
+                                         for d in (base, *roots)):
             return f"{rel!r} is outside the graph's folder (allow it with --allow-outside-paths)"
         if p.is_dir():
             return f"{rel!r} is a folder, not a file"
@@ -67,7 +69,7 @@ def file_problems(plan) -> list[Problem]:
     for e, em in enumerate(plan.emitters):
         for r, ren in enumerate(em.spec.renderers):
             for key, rel in ren.files():
-                problem = check_path(rel, base, plan.allow_outside_paths)
+                problem = check_path(rel, base, plan.allow_outside_paths, plan.roots)
                 if problem:
                     out.append(Problem(f"emitters[{e}].renderers[{r}].{key}", problem,
                                        file=plan.source))
@@ -323,7 +325,7 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
             elif kind_of(v) != want:
                 report(loc, f"{v} is a {kind_of(v)}, a {ren.type} renderer's {key} needs a {want}")
         for key, rel in ren.files():
-            problem = check_path(rel, base, allow_outside)
+            problem = check_path(rel, base, allow_outside, getattr(where, "roots", ()))
             if problem:
                 report(("emitters", e, "renderers", r, key), problem)
     return out

@@ -54,7 +54,7 @@ def compile_data(data: Any, where: Locator | None = None, allow_outside_paths: b
         raise GraphError(problems)
     if dependencies:
         p = dataclasses.replace(p, dependencies=tuple(dependencies), flat=data,
-                                sources=_sources(p, where))
+                                sources=_sources(p, where), roots=where.roots)
     return p
 
 

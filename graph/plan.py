@@ -52,6 +52,7 @@ class Plan:
     source: str | None = None
     allow_outside_paths: bool = False  # files outside the graph's folder were allowed
     dependencies: tuple[str, ...] = ()  # parent and module-script files it was built from
+    roots: tuple[str, ...] = ()  # library folders: a parent's files (meshes) may be there
     flat: Any = field(default=None, compare=False)  # the JSON with parents and scripts
     # expanded (None: it had neither)
     sources: dict = field(default_factory=dict, compare=False)  # call loc -> (where its

@@ -79,12 +79,14 @@ class Origin:
 
 
 class Composite(Locator):
-    """Places problems of the flat graph in the files its parts came from."""
+    """Places problems of the flat graph in the files its parts came from; `roots` are
+    the library folders, where files that parents name (meshes) may be."""
 
-    def __init__(self, base: Locator):
+    def __init__(self, base: Locator, roots: tuple[str, ...] = ()):
         super().__init__(base.file, base.entries, base.text)
         self.base = base
         self.origins: dict[tuple, Origin] = {}
+        self.roots = roots
 
     def problem(self, loc: tuple, message: str, at_key: bool = False) -> Problem:
         loc = tuple(loc)
@@ -337,7 +339,7 @@ def expand(data: Any, where: Locator, allow_outside: bool = False,
         emitters.append(em)
     flat["emitters"] = emitters
     ctx.origin_of[id(flat)] = Origin(where, ())
-    comp = Composite(where)
+    comp = Composite(where, tuple(str(d) for d in ctx.library))
     _register(ctx, flat, (), comp.origins)
     return flat, comp, [str(p) for p in ctx.files], ctx.problems
 
@@ -399,10 +401,33 @@ def _flatten(ctx: _Ctx, raw: Any, chain: tuple) -> Any:
         em[k] = ctx.copy(v)
         if not isinstance(v, (dict, list)):
             ctx.value_origin[(id(em), k)] = Origin(origin.where, origin.loc + (k,), origin.via)
+    _rebase_files(ctx, em)
     _remove(ctx, em, raw.get("remove", []), origin)
     _insert(ctx, em, raw.get("insert", []), origin)
     _set(ctx, em, raw.get("set", {}), origin)
     return em
+
+
+def _rebase_files(ctx: _Ctx, em: dict) -> None:
+    """Files a parent's renderers name (meshes) are relative to the parent's file: written
+    relative to the graph's folder, so that the rest of takifx finds them."""
+    from takifx.modules.api import RENDERERS
+
+    for r in em.get("renderers") or []:
+        o = ctx.origin_of.get(id(r))
+        cls = RENDERERS.get(r.get("type")) if isinstance(r, dict) else None
+        if o is None or cls is None or not o.where.file:
+            continue
+        folder = Path(o.where.file).resolve().parent
+        if folder == ctx.root:
+            continue
+        try:
+            files = cls.model_validate(r).files()
+        except Exception:  # the check reports a bad renderer with its place
+            continue
+        for key, rel in files:
+            if isinstance(rel, str) and not Path(rel).is_absolute():
+                r[key] = os.path.relpath(folder / rel, ctx.root)
 
 
 def _parent(ctx: _Ctx, raw: dict, ref: str, origin: Origin) -> tuple[dict, tuple] | None:

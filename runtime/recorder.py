@@ -319,7 +319,7 @@ class Recorder:
         have been replaced by a link to outside the graph's folder since)."""
         plan = self.sim.plan
         base = graph_folder(plan.source)
-        problem = check_path(rel, base, plan.allow_outside_paths)
+        problem = check_path(rel, base, plan.allow_outside_paths, plan.roots)
         if problem:
             raise FileRefused(problem)
         return str((base / rel).resolve())

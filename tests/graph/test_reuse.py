@@ -293,3 +293,32 @@ def test_a_dynamic_input_script_stands_for_an_input_anywhere(tmp_path):
     sim.step(30)
     c = sim.particles("Marbles")["Color"]
     assert len(c) and np.all(c >= 0) and np.all(c <= 1) and np.unique(c[:, 0]).size > 1
+
+
+def test_files_a_parent_names_are_relative_to_the_parent(tmp_path):
+    """debris.json as a parent in a library folder outside the graph's, its mesh next to
+    it: the child finds the mesh (the library is trusted), the recorder logs it."""
+    lib = tmp_path / "studio_lib"
+    shutil.copytree(ASSETS / "meshes", lib / "meshes")
+    shutil.copy(ASSETS / "debris.json", lib / "debris.json")
+    shot = tmp_path / "shot"
+    g = _write(shot / "g.json", {"name": "shot", "emitters": [
+        {"parent": "debris.json#Chunks", "capacity": 50}]})
+    problems, _ = _problems(g)
+    assert "no parent file 'debris.json'" in problems[0]
+    p = compile_file(g, library=[lib])
+    assert p.emitters[0].spec.renderers[0].mesh == os.path.relpath(lib / "meshes" / "cube.obj",
+                                                                     shot)
+    from takifx.graph.check import file_problems
+
+    assert file_problems(p) == []
+    sim = takifx.Simulation(p)
+    with sim.recording(rrd=tmp_path / "shot.rrd"):
+        sim.step(3)
+    from rrd import entities
+
+    assert "/shot/Chunks/mesh" in entities(tmp_path / "shot.rrd")
+    # a library folder is trusted, a relative path out of the graph's folder is not
+    _write(g, {"name": "shot", "emitters": [{"parent": "../studio_lib/debris.json#Chunks"}]})
+    problems, _ = _problems(g)
+    assert "is outside the graph's folder" in problems[0]
