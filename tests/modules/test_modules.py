@@ -271,6 +271,23 @@ def test_linear_vortex_and_limit_forces_against_numpy():
     assert np.abs(capped - want).max() < 1e-3 and (n > 25).sum() > 20  # most were capped
 
 
+def test_wind_force_against_numpy():
+    """a = k (wind - v) as a force m a, k capped at 1/dt; it ends at the wind's speed."""
+    st = state(n=40, seed=5)
+    v, m = f64(st["Velocity"]), f64(st["Mass"])
+    wind = np.array([120.0, -40.0, 10.0])
+    for k in (2.0, 500.0):  # 500/s > 1/dt = 60/s: capped
+        got = _forces_after([{"module": "wind_force", "wind_velocity": wind.tolist(),
+                              "air_resistance": k}], st)
+        want = m[:, None] * min(k, 60.0) * (wind - v)
+        assert np.abs(got - want).max() < 1e-3 * np.abs(want).max()
+    g = force_graph([{"module": "wind_force", "wind_velocity": wind.tolist(),
+                      "air_resistance": 500.0}, {"module": "solve_forces_and_velocity"}])
+    g["emitters"][0]["capacity"] = 64
+    _, p = run(g, state=st, frames=2)
+    assert np.abs(f64(p["Velocity"]) - wind).max() < 1e-2  # one capped step lands on it
+
+
 def test_kill_particles_by_expression_and_in_volumes():
     st = state(n=60, seed=4)
     x = f64(st["Position"])

@@ -122,7 +122,7 @@ GRAPH = {
                             "lifetime": 100},
                            {"module": "box_location", "size": [10, 10, 10]}],
         "particle_update": [
-            {"module": "wind_force", "wind_velocity": [0, 500, 0],
+            {"module": "gust_force", "wind_velocity": [0, 500, 0],
              "air_resistance": {"user": "Gust"}},
             {"module": "set_parameters", "values": {
                 "Particles.Flutter": {"oscillate": {"amplitude": 2, "frequency": 0.5}}}},
@@ -132,16 +132,16 @@ GRAPH = {
 
 
 def test_module_and_input_kind_from_a_distribution(tmp_path):
-    target = install(tmp_path, "takifx-wind", {"wind_force.py": wind_source(),
+    target = install(tmp_path, "takifx-wind", {"gust_force.py": wind_source(),
                                                "oscillate.py": OSCILLATE},
-                     {"takifx.modules": {"wind_force": "takifx_wind.wind_force:WindForce"},
+                     {"takifx.modules": {"gust_force": "takifx_wind.gust_force:GustForce"},
                       "takifx.inputs": {"oscillate": "takifx_wind.oscillate:Oscillate"}})
     graph = tmp_path / "windy.json"
     graph.write_text(json.dumps(GRAPH))
 
     r = takifx(target, "modules", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert re.search(r"wind_force  \[particle_update\]  \(takifx-wind 0\.1\.0\)", r.stdout)
+    assert re.search(r"gust_force  \[particle_update\]  \(takifx-wind 0\.1\.0\)", r.stdout)
     assert "air_resistance" in r.stdout and "in [0, inf)" in r.stdout
     assert "drag  [particle_update]  (built-in)" in r.stdout
     r = takifx(target, "inputs", cwd=tmp_path)
@@ -149,7 +149,7 @@ def test_module_and_input_kind_from_a_distribution(tmp_path):
     assert "amplitude" in r.stdout
     r = takifx(target, "schema", cwd=tmp_path)
     schema = json.loads(r.stdout)
-    assert "module.wind_force" in schema["$defs"]
+    assert "module.gust_force" in schema["$defs"]
     assert "oscillate" in json.dumps(schema["$defs"]["module.drag"])
     assert takifx(target, "validate", str(graph), cwd=tmp_path).returncode == 0
 
@@ -182,17 +182,17 @@ def test_module_and_input_kind_from_a_distribution(tmp_path):
 
 
 def test_broken_and_clashing_plugins_are_reported_and_harmless(tmp_path):
-    clash = wind_source().replace('name = "wind_force"', 'name = "drag"')
+    clash = wind_source().replace('name = "gust_force"', 'name = "drag"')
     target = install(tmp_path, "takifx-bad", {
         "broken.py": "raise ImportError('this plugin needs numpy 99')\n", "clash.py": clash},
         {"takifx.modules": {"broken": "takifx_bad.broken:Broken",
-                            "drag": "takifx_bad.clash:WindForce"}})
+                            "drag": "takifx_bad.clash:GustForce"}})
     r = takifx(target, "modules", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     out = r.stdout
     assert "plugin takifx-bad 0.1.0 (takifx.modules: broken = takifx_bad.broken:Broken) not " \
            "loaded: ImportError: this plugin needs numpy 99" in out
-    assert "module 'drag' from takifx-bad 0.1.0 (takifx_bad.clash.WindForce) clashes with " \
+    assert "module 'drag' from takifx-bad 0.1.0 (takifx_bad.clash.GustForce) clashes with " \
            "'drag' from built-in (takifx.modules.drag.Drag)" in out
     assert "drag  [particle_update]  (built-in)" in out
     r = takifx(target, "run", str(ROOT / "assets" / "pbd_basic.json"), "--frames", "3",
@@ -207,20 +207,20 @@ def test_undeclared_attribute_is_refused_naming_the_file(tmp_path, where):
                                 f'velocity = ctx.{where}("Particles.Mass")')
     if where == "attr":
         src = src.replace("velocity(i))", "velocity[i])")
-    target = install(tmp_path, "takifx-sloppy", {"wind_force.py": src},
-                     {"takifx.modules": {"wind_force": "takifx_sloppy.wind_force:WindForce"}})
+    target = install(tmp_path, "takifx-sloppy", {"gust_force.py": src},
+                     {"takifx.modules": {"gust_force": "takifx_sloppy.gust_force:GustForce"}})
     graph = tmp_path / "windy.json"
     g = json.loads(json.dumps(GRAPH))
     del g["emitters"][0]["particle_update"][1]
     graph.write_text(json.dumps(g))
     r = python(target, f"import takifx; takifx.Simulation.from_file({str(graph)!r})", tmp_path)
     assert r.returncode != 0
-    assert re.search(r"takifx_sloppy/wind_force\.py: module 'wind_force' uses Particles\.Mass "
+    assert re.search(r"takifx_sloppy/gust_force\.py: module 'gust_force' uses Particles\.Mass "
                      rf"through ctx\.{where} but does not declare it", r.stderr), r.stderr[-2000:]
     r = takifx(target, "run", str(graph), "--frames", "1", "--rrd", str(tmp_path / "x.rrd"),
                cwd=tmp_path)
     assert r.returncode == 1 and "Traceback" not in r.stderr
-    assert re.search(r"^error: .*takifx_sloppy/wind_force\.py: module 'wind_force' uses "
+    assert re.search(r"^error: .*takifx_sloppy/gust_force\.py: module 'gust_force' uses "
                      r"Particles\.Mass", r.stderr, re.M), r.stderr
 
 
