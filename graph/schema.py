@@ -13,7 +13,16 @@ CALL_LISTS = {"Emitter": ("emitter_update", "particle_spawn", "particle_update")
               "SimulationStage": ("modules",)}
 
 
-def json_schema() -> dict[str, Any]:
+SCRIPT_TYPES = {"float": {"type": "number"}, "int": {"type": "integer"},
+                "bool": {"type": "boolean"},
+                "vec3": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+                "vec4": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
+                "any": {}}
+
+
+def json_schema(scripts: list[dict] | None = None) -> dict[str, Any]:
+    """The JSON Schema of a graph; `scripts` (graph/reuse.library_scripts) adds each module
+    script as a call with its inputs (a literal of its type, or any dynamic input)."""
     schema = SystemGraph.model_json_schema(by_alias=True)
     defs = schema.setdefault("$defs", {})
     refs = []
@@ -35,8 +44,33 @@ def json_schema() -> dict[str, Any]:
         key = f"module.{name}"
         defs[key] = sub
         refs.append({"$ref": f"#/$defs/{key}"})
+    named = []
+    for sc in scripts or []:
+        if sc["kind"] != "module script" or sc["name"] in REGISTRY or sc["name"] in named:
+            continue
+        named.append(sc["name"])
+        props: dict[str, Any] = {"module": {"const": sc["name"], "description": sc["doc"]}}
+        for iname, spec in sc["inputs"].items():
+            spec = spec if isinstance(spec, dict) else {}
+            literal = dict(SCRIPT_TYPES.get(spec.get("type", "any"), {}))
+            for key, word in (("min", "minimum"), ("max", "maximum")):
+                if isinstance(spec.get(key), (int, float)) and literal.get("type") in (
+                        "number", "integer"):
+                    literal[word] = spec[key]
+            props[iname] = {"anyOf": [literal, {"type": "object"}] if literal else [{}],
+                            "description": " ".join(str(x) for x in (spec.get("doc", ""),
+                                                                      spec.get("unit", "")) if x)}
+            if "default" in spec:
+                props[iname]["default"] = spec["default"]
+        key = f"script.{sc['name']}"
+        defs[key] = {"type": "object", "title": f"{sc['name']} (module script)",
+                     "properties": props, "additionalProperties": False,
+                     "required": ["module"] + [n for n, sp in sc["inputs"].items()
+                                               if isinstance(sp, dict) and "default" not in sp]}
+        refs.append({"$ref": f"#/$defs/{key}"})
     refs.append({"type": "object", "required": ["module"], "title": "module script",
-                 "properties": {"module": {"type": "string", "not": {"enum": sorted(REGISTRY)}}},
+                 "properties": {"module": {"type": "string",
+                                           "not": {"enum": sorted(REGISTRY) + named}}},
                  "description": "a module script NAME.json next to the graph, in its library/ "
                                 "folder or on the library path; its inputs as keys"})
     defs["ModuleCall"] = {"oneOf": refs, "description": "a module call: {\"module\": name, inputs...}"}

@@ -132,11 +132,15 @@ def explain(graph: Path = typer.Argument(..., help="system graph JSON"),
 
 @app.command()
 def schema(out: Optional[Path] = typer.Option(None, "-o", "--output",
-                                              help="write it to this file")) -> None:
-    """Print the JSON Schema of the graph format (point "$schema" at it)."""
+                                              help="write it to this file"),
+           library: list[Path] = LIBRARY) -> None:
+    """Print the JSON Schema of the graph format (point "$schema" at it); with --library,
+    the module scripts found there are calls with their inputs."""
+    from takifx.graph.reuse import library_scripts
     from takifx.graph.schema import json_schema
 
-    text = json.dumps(json_schema(), indent=2) + "\n"
+    scripts = library_scripts([Path(d).resolve() for d in library]) if library else None
+    text = json.dumps(json_schema(scripts), indent=2) + "\n"
     if out is None:
         typer.echo(text, nl=False)
     else:

@@ -228,6 +228,17 @@ def test_shipped_assets_use_the_library(tmp_path):
     assert "size_and_radius_from_mass  [module script]" in cli.stdout
     assert "color_by_speed  [dynamic-input script]" in cli.stdout
     assert "max_speed                    float  300 in [0.001, inf]  cm/s" in cli.stdout
+    # the JSON Schema with --library knows the scripts' inputs
+    import jsonschema
+
+    cli = subprocess.run([str(Path(sys.executable).with_name("takifx")), "schema", "--library",
+                          str(ASSETS / "library")], capture_output=True, text=True)
+    schema = json.loads(cli.stdout)
+    grains = json.loads((ASSETS / "library" / "grains.json").read_text())
+    jsonschema.validate(grains, schema)
+    grains["emitters"][0]["particle_spawn"][1]["densty"] = 1.0
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(grains, schema)
 
 
 def test_preview_reloads_when_a_parent_is_saved(tmp_path):
