@@ -329,6 +329,33 @@ def test_cylinder_location_is_uniform_inside():
     assert np.allclose(np.linalg.norm(p["Position"][:, :2], axis=1), 30.0, rtol=1e-5)
 
 
+def test_torus_location_is_uniform_in_the_tube():
+    n, R, r, c = 6000, 40.0, 12.0, np.array([5.0, -3.0, 7.0])
+    _, p = run(spawn_graph([{"module": "torus_location", "major_radius": R, "minor_radius": r,
+                             "center": c.tolist()}], n=n))
+    d = p["Position"].astype(np.float64) - c
+    ring = np.linalg.norm(d[:, :2], axis=1)
+    rho = np.hypot(ring - R, d[:, 2])
+    assert rho.max() <= r + 1e-3
+    # against the numpy twin of its draws: rho = r sqrt(u0), phi inverts the CDF, theta = 2 pi u2
+    assert np.abs(rho - r * np.sqrt(u("torus_location", 0, n))).max() < 1e-3
+    phi = np.arctan2(d[:, 2], ring - R) % (2 * np.pi)
+    cdf = (R * phi + rho * np.sin(phi)) / (2 * np.pi * R)
+    assert np.abs(cdf - u("torus_location", 1, n)).max() < 1e-4
+    theta = np.arctan2(d[:, 1], d[:, 0]) % (2 * np.pi)
+    assert np.abs(theta / (2 * np.pi) - u("torus_location", 2, n)).max() < 1e-4
+    # uniform by volume: the mean distance from the axis is R + r^2 / (4 R) (Pappus), and
+    # more points lie outside the centre line than inside it
+    assert abs(ring.mean() - (R + r * r / (4 * R))) < 3 * ring.std() / np.sqrt(n)
+    outside = (ring > R).mean()
+    want = 0.5 + 4 * r / (3 * np.pi * R) / 2  # the half-disc's centroid 4r/(3 pi) sweeps further
+    assert abs(outside - want) < 3 * np.sqrt(want * (1 - want) / n)
+    _, p = run(spawn_graph([{"module": "torus_location", "major_radius": R, "minor_radius": r,
+                             "surface_only": True}], n=200))
+    d = p["Position"].astype(np.float64)
+    assert np.allclose(np.hypot(np.linalg.norm(d[:, :2], axis=1) - R, d[:, 2]), r, atol=1e-3)
+
+
 @pytest.mark.parametrize("radius", [None, 150.0])
 def test_add_velocity_from_point(radius):
     st = state(n=40, seed=5)
