@@ -588,26 +588,11 @@ def _script_calls(ctx: _Ctx, call: dict, name: str, chain: tuple) -> list | None
         ctx.problem(origin, ("module",), f"{path.name} is not a module script (it needs "
                     f"\"module_script\": {name!r})")
         return []
-    if str(path) in chain:
-        names = [Path(c).stem for c in chain[chain.index(str(path)):]] + [name]
-        ctx.problem(origin, ("module",), "module scripts use each other in a cycle: "
-                    + " -> ".join(names))
+    checked = _header(ctx, "module script", SCRIPT_KEYS, script, path, chain, name, origin,
+                      ("module",))
+    if checked is None:
         return []
-    if len(chain) >= MAX_NESTING:
-        ctx.problem(origin, ("module",), f"module scripts nest more than {MAX_NESTING} deep")
-        return []
-    bad = False
-    for k in script:
-        if k not in SCRIPT_KEYS:
-            ctx.problem(sorigin, (k,), f"a module script has no key {k!r}"
-                        f"{did_you_mean(k, SCRIPT_KEYS)}", at_key=True)
-            bad = True
-    inputs = script.get("inputs", {})
-    if not isinstance(inputs, dict):
-        ctx.problem(sorigin, ("inputs",), "an object {name: {\"type\": …, \"default\": …}}")
-        return []
-    for iname, spec in inputs.items():
-        bad |= not _check_input_spec(ctx, sorigin, iname, spec)
+    inputs, bad = checked
     modules = script.get("modules")
     if not isinstance(modules, list):
         ctx.problem(sorigin, ("modules",), "a list of module calls")
@@ -620,6 +605,34 @@ def _script_calls(ctx: _Ctx, call: dict, name: str, chain: tuple) -> list | None
     body = ctx.copy(modules, via=origin.via + (use,))
     _substitute(ctx, body, values, name)
     return _expand_stack(ctx, body, chain + (str(path),))
+
+
+def _header(ctx: _Ctx, what: str, keys: tuple, script: dict, path: Path, chain: tuple,
+            name: str, origin: Origin, at: tuple) -> tuple[dict, bool] | None:
+    """A script's own checks: no cycle through it, not too deep, known keys, well-formed
+    input declarations. (its inputs, whether something was wrong), or None where it
+    cannot be used at all."""
+    sorigin = Origin(ctx.files[path][1], ())
+    if str(path) in chain:
+        names = [Path(c).stem for c in chain[chain.index(str(path)):]] + [name]
+        ctx.problem(origin, at, f"{what}s use each other in a cycle: " + " -> ".join(names))
+        return None
+    if len(chain) >= MAX_NESTING:
+        ctx.problem(origin, at, f"{what}s nest more than {MAX_NESTING} deep")
+        return None
+    bad = False
+    for k in script:
+        if k not in keys:
+            ctx.problem(sorigin, (k,), f"a {what} has no key {k!r}{did_you_mean(k, keys)}",
+                        at_key=True)
+            bad = True
+    inputs = script.get("inputs", {})
+    if not isinstance(inputs, dict):
+        ctx.problem(sorigin, ("inputs",), "an object {name: {\"type\": …, \"default\": …}}")
+        return None
+    for iname, spec in inputs.items():
+        bad |= not _check_input_spec(ctx, sorigin, iname, spec)
+    return inputs, bad
 
 
 def _arguments(ctx: _Ctx, what: str, inputs: dict, args: dict, origin: Origin,
@@ -824,26 +837,11 @@ def _dynamic_value(ctx: _Ctx, node: dict, dname: str, args: dict, chain: tuple) 
     sorigin = Origin(swhere, ())
     if not isinstance(script, dict) or script.get("dynamic_input") != dname:
         return _NOT_FOUND  # another kind of file of that name: the module's check says
-    if str(path) in chain:
-        names = [Path(c).stem for c in chain[chain.index(str(path)):]] + [dname]
-        ctx.problem(origin, (dname,), "dynamic-input scripts use each other in a cycle: "
-                    + " -> ".join(names))
+    checked = _header(ctx, "dynamic-input script", DYNAMIC_KEYS, script, path, chain, dname,
+                      origin, (dname,))
+    if checked is None:
         return None
-    if len(chain) >= MAX_NESTING:
-        ctx.problem(origin, (dname,), f"dynamic-input scripts nest more than {MAX_NESTING} deep")
-        return None
-    bad = False
-    for k in script:
-        if k not in DYNAMIC_KEYS:
-            ctx.problem(sorigin, (k,), f"a dynamic-input script has no key {k!r}"
-                        f"{did_you_mean(k, DYNAMIC_KEYS)}", at_key=True)
-            bad = True
-    inputs = script.get("inputs", {})
-    if not isinstance(inputs, dict):
-        ctx.problem(sorigin, ("inputs",), "an object {name: {\"type\": …, \"default\": …}}")
-        return None
-    for iname, spec in inputs.items():
-        bad |= not _check_input_spec(ctx, sorigin, iname, spec)
+    inputs, bad = checked
     if "value" not in script:
         ctx.problem(sorigin, (), "a dynamic-input script needs \"value\": the input it stands for")
         return None
