@@ -10,6 +10,12 @@ quaternion `orientation`) likewise, by its signed distance s (negative inside) a
 gradient g in the box's frame (q = |p| - h; outside: g = sign(p) max(q, 0)/|max(q, 0)|,
 inside: the axis of the largest q): an obstacle has depth = r - s along g, a container
 (`inside`, an open-topped bin is a box container with a plane) depth = s + r along -g.
+A capsule (the segment a–b swept by `radius`) is the sphere about the segment's point
+closest to the particle. A cylinder (`radius`, `height` along its axis z turned by
+`orientation`, about `center`; closed caps) has, in its frame, q = (|p.xy| - R,
+|p.z| - H/2): outside s = |max(q, 0)| with the gradient of the rim, side or cap; inside
+s = max(q) with the nearer of the side and the cap. Obstacles and containers as boxes
+(a silo is a cylinder container taller than its fill).
 If it moves into the plane (v.n < 0) the normal velocity becomes -restitution * v.n,
 and Coulomb friction acts on the tangential velocity vt with the normal velocity
 change dvn = (1 + restitution) |v.n| (the plane is an infinite mass): it sticks
@@ -72,10 +78,37 @@ class Box(BaseModel):
     """false: an obstacle particles stay out of; true: a container they stay in"""
 
 
+class Capsule(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    a: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """one end of the axis segment, cm"""
+    b: tuple[float, float, float] = (0.0, 0.0, 100.0)
+    """the other end, cm"""
+    radius: float = Field(20.0, gt=0)
+    """cm"""
+    inside: bool = False
+    """false: an obstacle particles stay out of; true: a container they stay in"""
+
+
+class Cylinder(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """cm"""
+    radius: float = Field(50.0, gt=0)
+    """cm"""
+    height: float = Field(100.0, gt=0)
+    """along its axis (z, turned by orientation), cm"""
+    orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    """quaternion [x, y, z, w] turning the axis (normalised)"""
+    inside: bool = False
+    """false: an obstacle particles stay out of; true: a closed can that holds them in"""
+
+
 class Collision(Module):
     name = "collision"
     stages = frozenset({PARTICLE_UPDATE, SIMULATION_STAGE})
-    summary = "collide with planes and spheres: projection, restitution, static/kinetic friction"
+    summary = ("collide with planes, spheres, boxes, capsules and cylinders: projection, "
+               "restitution, static/kinetic friction")
     reads = {"Particles.Position": VEC3, "Particles.Velocity": VEC3}
     optional_reads = {"Particles.CollisionRadius": FLOAT}
     writes = {"Particles.Position": VEC3, "Particles.Velocity": VEC3}
@@ -87,6 +120,10 @@ class Collision(Module):
         """spheres [{center, radius, inside}]: obstacles, or containers with inside"""
         boxes: list[Box] = []
         """oriented boxes [{center, size, orientation, inside}]"""
+        capsules: list[Capsule] = []
+        """capsules [{a, b, radius, inside}]"""
+        cylinders: list[Cylinder] = []
+        """closed cylinders [{center, radius, height, orientation, inside}]"""
         restitution: Annotated[Float, Range(ge=0, le=1)] = Lit(0.0)
         """0: no bounce, 1: elastic"""
         static_friction: Annotated[Float, Range(ge=0)] = Lit(0.0)
@@ -107,11 +144,15 @@ class Collision(Module):
                                    for k, v in enumerate(self.planes())] + [
             (f"{self.path}.spheres[{k}]", [*sp.center, sp.radius])
             for k, sp in enumerate(self.inputs.spheres)] + [
-            (f"{self.path}.boxes[{k}]", box_values(b)) for k, b in enumerate(self.inputs.boxes)]
+            (f"{self.path}.boxes[{k}]", box_values(b)) for k, b in enumerate(self.inputs.boxes)] + [
+            (f"{self.path}.capsules[{k}]", [*c.a, *c.b, c.radius])
+            for k, c in enumerate(self.inputs.capsules)] + [
+            (f"{self.path}.cylinders[{k}]", cylinder_values(c))
+            for k, c in enumerate(self.inputs.cylinders)]
 
     def structure(self):  # which side of each shape: compiled in
-        return (tuple(sp.inside for sp in self.inputs.spheres),
-                tuple(b.inside for b in self.inputs.boxes))
+        return tuple(tuple(x.inside for x in getattr(self.inputs, kind))
+                     for kind in ("spheres", "boxes", "capsules", "cylinders"))
 
     def build(self, ctx) -> Piece:
         e, mus, muk = (ctx.input(n) for n in ("restitution", "static_friction", "kinetic_friction"))
@@ -129,8 +170,39 @@ class Collision(Module):
             base = ctx.param(box_values(b), f"{self.path}.boxes[{k}]")
             boxes.append((vec_from(ctx.params, base, 3), vec_from(ctx.params, base + 3, 3),
                           vec_from(ctx.params, base + 6, 4), 1.0 if b.inside else -1.0))
+        capsules = []
+        for k, c in enumerate(self.inputs.capsules):
+            base = ctx.param([*c.a, *c.b, c.radius], f"{self.path}.capsules[{k}]")
+            capsules.append((vec_from(ctx.params, base, 3), vec_from(ctx.params, base + 3, 3),
+                             vec_from(ctx.params, base + 6, 1), 1.0 if c.inside else -1.0))
+        cylinders = []
+        for k, c in enumerate(self.inputs.cylinders):
+            base = ctx.param(cylinder_values(c), f"{self.path}.cylinders[{k}]")
+            cylinders.append((vec_from(ctx.params, base, 3), vec_from(ctx.params, base + 3, 2),
+                              vec_from(ctx.params, base + 5, 4), 1.0 if c.inside else -1.0))
         P, V = ctx.attr("Particles.Position"), ctx.attr("Particles.Velocity")
         radius, dt = ctx.reader("Particles.CollisionRadius"), ctx.reader("Engine.DeltaTime")
+
+        @ti.func
+        def cylinder_distance(p, rh):
+            """Signed distance and unit gradient of a z-axis cylinder at the origin:
+            rh = (radius, half height)."""
+            rho = ti.sqrt(p[0] * p[0] + p[1] * p[1])
+            radial = ti.Vector([1.0, 0.0, 0.0])
+            if rho > 1e-9:
+                radial = ti.Vector([p[0] / rho, p[1] / rho, 0.0])
+            axial = ti.Vector([0.0, 0.0, 1.0 if p[2] >= 0.0 else -1.0])
+            q0, q1 = rho - rh[0], ti.abs(p[2]) - rh[1]
+            s = 0.0
+            g = radial
+            if q0 > 0.0 and q1 > 0.0:  # beyond the rim: the distance to the edge circle
+                s = ti.sqrt(q0 * q0 + q1 * q1)
+                g = (q0 * radial + q1 * axial) / s
+            else:  # beside the side or above a cap, or inside: the larger of q0, q1
+                s = ti.max(q0, q1)
+                if q1 > q0:
+                    g = axial
+            return s, g
 
         @ti.func
         def box_distance(p, half):
@@ -196,6 +268,24 @@ class Collision(Module):
                 depth = side * s + r  # obstacle (-1): r - s; inside (+1): s + r
                 if depth > 0.0:
                     respond(i, depth, -side * rotate(q, g), h)
+            for k in ti.static(range(len(capsules))):
+                a, b = capsules[k][0](), capsules[k][1]()
+                big, side = capsules[k][2](), capsules[k][3]
+                ab = b - a
+                t = ti.math.clamp((P[i] - a).dot(ab) / ti.max(ab.dot(ab), 1e-12), 0.0, 1.0)
+                delta = P[i] - (a + t * ab)
+                d = delta.norm()
+                if d > 1e-6:
+                    depth = side * (d - big) + r
+                    if depth > 0.0:
+                        respond(i, depth, -side * delta / d, h)
+            for k in ti.static(range(len(cylinders))):
+                c, rh = cylinders[k][0](), cylinders[k][1]()
+                q, side = cylinders[k][2](), cylinders[k][3]
+                s, g = cylinder_distance(rotate(conjugate(q), P[i] - c), rh)
+                depth = side * s + r
+                if depth > 0.0:
+                    respond(i, depth, -side * rotate(q, g), h)
         return Piece(body)
 
 
@@ -203,6 +293,12 @@ def box_values(b: Box) -> list[float]:
     """center, half extents, unit quaternion: 10 numbers."""
     norm = sum(x * x for x in b.orientation) ** 0.5 or 1.0
     return [*b.center, *(x / 2 for x in b.size), *(x / norm for x in b.orientation)]
+
+
+def cylinder_values(c: Cylinder) -> list[float]:
+    """center, radius, half height, unit quaternion: 9 numbers."""
+    norm = sum(x * x for x in c.orientation) ** 0.5 or 1.0
+    return [*c.center, c.radius, c.height / 2, *(x / norm for x in c.orientation)]
 
 
 @func

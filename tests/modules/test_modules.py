@@ -587,3 +587,70 @@ def test_collision_against_oriented_boxes(inside):
     assert 5 < touched.sum() < n
     assert np.abs(p["Position"] - xs).max() < 1e-3
     assert np.abs(p["Velocity"] - vs).max() < 1e-2
+
+
+def _cylinder_sdf(p, radius, half):
+    rho = np.hypot(p[0], p[1])
+    radial = np.array([p[0] / rho, p[1] / rho, 0.0]) if rho > 1e-9 else np.array([1.0, 0, 0])
+    axial = np.array([0, 0, 1.0 if p[2] >= 0 else -1.0])
+    q0, q1 = rho - radius, abs(p[2]) - half
+    if q0 > 0 and q1 > 0:
+        s = np.hypot(q0, q1)
+        return s, (q0 * radial + q1 * axial) / s
+    return max(q0, q1), axial if q1 > q0 else radial
+
+
+def _capsule_sdf(p, a, b, radius):
+    ab = b - a
+    t = np.clip((p - a) @ ab / (ab @ ab), 0, 1)
+    delta = p - (a + t * ab)
+    d = np.linalg.norm(delta)
+    return d - radius, delta / d
+
+
+@pytest.mark.parametrize("shape", ["capsule", "cylinder"])
+@pytest.mark.parametrize("inside", [False, True])
+def test_collision_against_capsules_and_cylinders(shape, inside):
+    """Each is, at the particle, the plane tangent to it (its signed distance and
+    gradient in numpy), pushed out of an obstacle or held in a container."""
+    rng = np.random.default_rng(11)
+    n, c = 64, np.array([4.0, -2.0, 6.0])
+    angle = np.radians(40)
+    quat = np.array([np.sin(angle / 2), 0, 0, np.cos(angle / 2)])  # 40 degrees about x
+    a, b, big, height = c + [-20, 0, 0], c + [25, 10, 5], 15.0, 50.0
+    if shape == "capsule":
+        collider = {"capsules": [{"a": list(a), "b": list(b), "radius": big, "inside": inside}]}
+        extent = np.array([45.0, 30.0, 30.0])
+    else:
+        collider = {"cylinders": [{"center": list(c), "radius": big, "height": height,
+                                   "orientation": list(quat), "inside": inside}]}
+        extent = np.array([20.0, 32.0, 32.0])
+    st = {"Position": c + rng.uniform(-1, 1, (n, 3)) * extent,
+          "Velocity": rng.uniform(-200, 200, (n, 3)), "CollisionRadius": rng.uniform(1, 3, n)}
+    g = system({"particle_spawn": [{"module": "set_parameters", "values": {
+        "Particles.Position": [0, 0, 0], "Particles.Velocity": [0, 0, 0],
+        "Particles.CollisionRadius": 1.0}}],
+        "particle_update": [{"module": "collision", "planes": [], **collider,
+                             "restitution": 0.4, "static_friction": 0.3,
+                             "kinetic_friction": 0.2}]})
+    _, p = run(g, state=st)
+    x0, v0, r = f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"])
+    inv = quat * [-1, -1, -1, 1]
+    xs, vs = x0.copy(), v0.copy()
+    for i in range(n):
+        if shape == "capsule":
+            s, grad = _capsule_sdf(x0[i], a, b, big)
+        else:
+            s, grad = _cylinder_sdf(_rotate(inv, x0[i] - c), big, height / 2)
+            grad = _rotate(quat, grad)
+        depth = s + r[i] if inside else r[i] - s
+        if depth > 0:
+            normal = -grad if inside else grad
+            point = x0[i] - normal * (r[i] - depth)
+            xi, vi = collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
+                                         0.4, 0.3, 0.2)
+            xs[i], vs[i] = xi[0], vi[0]
+    touched = np.abs(xs - x0).max(axis=1) > 1e-6
+    assert 5 < touched.sum() < n
+    assert np.abs(p["Position"] - xs).max() < 1e-3
+    assert np.abs(p["Velocity"] - vs).max() < 1e-2
