@@ -55,6 +55,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterable
 
+from .check import graph_folder
 from .errors import Problem, did_you_mean
 from .load import Locator, decode, read_bytes, read_json
 from .paths import PathError, element, parse_path, place
@@ -64,7 +65,12 @@ EMITTER_REUSE_KEYS = ("parent", "set", "remove", "insert")
 SCRIPT_KEYS = ("$schema", "module_script", "doc", "inputs", "modules")
 DYNAMIC_KEYS = ("$schema", "dynamic_input", "doc", "inputs", "value")
 INPUT_KEYS = ("type", "default", "min", "max", "unit", "doc")
-TYPES = ("float", "int", "bool", "vec3", "vec4", "any")
+INPUT_TYPES = {  # a script input's type -> the JSON Schema of a literal of it
+    "float": {"type": "number"}, "int": {"type": "integer"}, "bool": {"type": "boolean"},
+    "vec3": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
+    "vec4": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
+    "any": {}}
+TYPES = tuple(INPUT_TYPES)
 MAX_NESTING = 32
 
 
@@ -179,10 +185,8 @@ class _Ctx:
         """(the file `rel` names from the file of `user` — relative to it, its library/
         folder, then the library path — or None, whether a problem was reported: found
         twice, or outside the graph's folder)."""
-        base = Path(user.where.file).resolve().parent if user.where.file else Path.cwd()
-        here = [base, base / "library"]
         hits, outside = [], []
-        for d in here + self.library:
+        for d in self.folders(user):
             try:
                 p = (d / rel).resolve()
             except (OSError, RuntimeError, ValueError):
@@ -204,11 +208,15 @@ class _Ctx:
             return None, True
         return None, False
 
+    def folders(self, user: Origin) -> list[Path]:
+        """Where the names `user`'s file uses are looked up, in order."""
+        base = graph_folder(user.where.file)
+        return [base, base / "library", *self.library]
+
     def known_scripts(self, user: Origin) -> list[str]:
         """The names (file stems) of the JSON files where `user`'s names are looked up."""
-        base = Path(user.where.file).resolve().parent if user.where.file else Path.cwd()
         names = []
-        for d in [base, base / "library"] + self.library:
+        for d in self.folders(user):
             try:
                 names += [p.stem for p in d.glob("*.json")]
             except OSError:
@@ -280,7 +288,7 @@ def uses_reuse(data: Any) -> bool:
             continue
         if "parent" in em:
             return True
-        for stack in _stacks(em):
+        for stack in (holder[key] for holder, key in _stack_slots(em)):
             for call in stack:
                 if isinstance(call, dict) and isinstance(call.get("module"), str) \
                         and call["module"] not in REGISTRY:
@@ -311,22 +319,13 @@ def _maybe_dynamic(v: Any) -> bool:
     return False
 
 
-def _stacks(em: dict) -> list[list]:
-    out = [em[k] for k in STACKS if isinstance(em.get(k), list)]
-    for st in em.get("simulation_stages") or []:
-        if isinstance(st, dict) and isinstance(st.get("modules"), list):
-            out.append(st["modules"])
-    return out
-
-
 def expand(data: Any, where: Locator, allow_outside: bool = False,
            library: Iterable[str | Path] = ()) -> tuple[Any, Locator, list[str], list[Problem]]:
     """(flat data, its locator, the files read, problems). A graph that uses no parent and
     no script comes back as it is."""
     if not uses_reuse(data):
         return data, where, [], []
-    root = Path(where.file).resolve().parent if where.file else Path.cwd()
-    ctx = _Ctx(root, allow_outside, library_path(library))
+    ctx = _Ctx(graph_folder(where.file), allow_outside, library_path(library))
     ctx._annotate(data, Origin(where, ()))
     ctx.roots[id(where)] = data
     flat = dict(data)
@@ -345,6 +344,7 @@ def expand(data: Any, where: Locator, allow_outside: bool = False,
 
 
 def _stack_slots(em: dict) -> list[tuple[Any, Any]]:
+    """(holder, key) of each module stack of an emitter's JSON, simulation stages' too."""
     out = [(em, k) for k in STACKS if isinstance(em.get(k), list)]
     for st in em.get("simulation_stages") or []:
         if isinstance(st, dict) and isinstance(st.get("modules"), list):

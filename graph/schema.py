@@ -8,16 +8,10 @@ from typing import Any
 from takifx.modules.api import INPUT_KINDS, KINDS, PLUGIN_PROBLEMS, REGISTRY, Lit, field_kind, field_range
 
 from .model import SystemGraph
+from .reuse import INPUT_TYPES
 
 CALL_LISTS = {"Emitter": ("emitter_update", "particle_spawn", "particle_update"),
               "SimulationStage": ("modules",)}
-
-
-SCRIPT_TYPES = {"float": {"type": "number"}, "int": {"type": "integer"},
-                "bool": {"type": "boolean"},
-                "vec3": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3},
-                "vec4": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4},
-                "any": {}}
 
 
 def json_schema(scripts: list[dict] | None = None) -> dict[str, Any]:
@@ -52,7 +46,7 @@ def json_schema(scripts: list[dict] | None = None) -> dict[str, Any]:
         props: dict[str, Any] = {"module": {"const": sc["name"], "description": sc["doc"]}}
         for iname, spec in sc["inputs"].items():
             spec = spec if isinstance(spec, dict) else {}
-            literal = dict(SCRIPT_TYPES.get(spec.get("type", "any"), {}))
+            literal = dict(INPUT_TYPES.get(spec.get("type", "any"), {}))
             for key, word in (("min", "minimum"), ("max", "maximum")):
                 if isinstance(spec.get(key), (int, float)) and literal.get("type") in (
                         "number", "integer"):

@@ -34,6 +34,7 @@ import math
 import os
 import re
 import shutil
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -322,8 +323,6 @@ def run_variant(job: dict) -> dict:
         series: dict[str, list[dict]] = {name: [] for name in sim.emitter_names}
         thumbs: dict[str, np.ndarray] = {}
         frame_ms, compiled = [], False
-        import tempfile
-
         with tempfile.TemporaryDirectory() as tmp:
             rrd, usd = Path(tmp) / "recording.rrd", Path(tmp) / "recording.usdc"
             with sim.recording(rrd=rrd, usd=usd if job["usd"] else None):

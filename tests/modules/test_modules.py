@@ -354,6 +354,10 @@ def test_torus_location_is_uniform_in_the_tube():
                              "surface_only": True}], n=200))
     d = p["Position"].astype(np.float64)
     assert np.allclose(np.hypot(np.linalg.norm(d[:, :2], axis=1) - R, d[:, 2]), r, atol=1e-3)
+    _, p = run(spawn_graph([{"module": "torus_location", "major_radius": R, "minor_radius": 60.0,
+                             "surface_only": True}], n=200))  # a tube wider than R: R
+    d = p["Position"].astype(np.float64)
+    assert np.allclose(np.hypot(np.linalg.norm(d[:, :2], axis=1) - R, d[:, 2]), R, atol=1e-3)
 
 
 @pytest.mark.parametrize("radius", [None, 150.0])
@@ -555,29 +559,24 @@ def _box_sdf(p, half):
     return q[a], g
 
 
-@pytest.mark.parametrize("inside", [False, True])
-def test_collision_against_oriented_boxes(inside):
-    rng = np.random.default_rng(10)
-    n, c, size = 64, np.array([3.0, -2.0, 10.0]), np.array([60.0, 40.0, 30.0])
-    angle = np.radians(30)
-    quat = np.array([0, 0, np.sin(angle / 2), np.cos(angle / 2)])  # 30 degrees about z
-    st = {"Position": c + rng.uniform(-1, 1, (n, 3)) * (size / 2 + 4),
-          "Velocity": rng.uniform(-200, 200, (n, 3)), "CollisionRadius": rng.uniform(1, 3, n)}
+def _collider_matches_its_sdf(collider, st, sdf, inside):
+    """`collision` with `collider` moves each particle as the tangent plane of the shape
+    at it would: sdf(x) -> (signed distance, unit world gradient) in numpy."""
     g = system({"particle_spawn": [{"module": "set_parameters", "values": {
         "Particles.Position": [0, 0, 0], "Particles.Velocity": [0, 0, 0],
         "Particles.CollisionRadius": 1.0}}],
-        "particle_update": [{"module": "collision", "planes": [], "boxes": [
-            {"center": list(c), "size": list(size), "orientation": list(quat), "inside": inside}],
-            "restitution": 0.4, "static_friction": 0.3, "kinetic_friction": 0.2}]})
+        "particle_update": [{"module": "collision", "planes": [], **collider,
+                             "restitution": 0.4, "static_friction": 0.3,
+                             "kinetic_friction": 0.2}]})
     _, p = run(g, state=st)
     x0, v0, r = f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"])
-    inv = quat * [-1, -1, -1, 1]
+    n = len(x0)
     xs, vs = x0.copy(), v0.copy()
     for i in range(n):
-        s, grad = _box_sdf(_rotate(inv, x0[i] - c), size / 2)
+        s, grad = sdf(x0[i])
         depth = s + r[i] if inside else r[i] - s
         if depth > 0:
-            normal = _rotate(quat, -grad if inside else grad)
+            normal = -grad if inside else grad
             # the tangent plane through the particle's surface point: depth = r - (x - q).n
             point = x0[i] - normal * (r[i] - depth)
             xi, vi = collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
@@ -587,6 +586,25 @@ def test_collision_against_oriented_boxes(inside):
     assert 5 < touched.sum() < n
     assert np.abs(p["Position"] - xs).max() < 1e-3
     assert np.abs(p["Velocity"] - vs).max() < 1e-2
+
+
+@pytest.mark.parametrize("inside", [False, True])
+def test_collision_against_oriented_boxes(inside):
+    rng = np.random.default_rng(10)
+    n, c, size = 64, np.array([3.0, -2.0, 10.0]), np.array([60.0, 40.0, 30.0])
+    angle = np.radians(30)
+    quat = np.array([0, 0, np.sin(angle / 2), np.cos(angle / 2)])  # 30 degrees about z
+    st = {"Position": c + rng.uniform(-1, 1, (n, 3)) * (size / 2 + 4),
+          "Velocity": rng.uniform(-200, 200, (n, 3)), "CollisionRadius": rng.uniform(1, 3, n)}
+    inv = quat * [-1, -1, -1, 1]
+
+    def sdf(x):
+        s, grad = _box_sdf(_rotate(inv, x - c), size / 2)
+        return s, _rotate(quat, grad)
+
+    _collider_matches_its_sdf({"boxes": [{"center": list(c), "size": list(size),
+                                          "orientation": list(quat), "inside": inside}]},
+                              st, sdf, inside)
 
 
 def _cylinder_sdf(p, radius, half):
@@ -627,30 +645,12 @@ def test_collision_against_capsules_and_cylinders(shape, inside):
         extent = np.array([20.0, 32.0, 32.0])
     st = {"Position": c + rng.uniform(-1, 1, (n, 3)) * extent,
           "Velocity": rng.uniform(-200, 200, (n, 3)), "CollisionRadius": rng.uniform(1, 3, n)}
-    g = system({"particle_spawn": [{"module": "set_parameters", "values": {
-        "Particles.Position": [0, 0, 0], "Particles.Velocity": [0, 0, 0],
-        "Particles.CollisionRadius": 1.0}}],
-        "particle_update": [{"module": "collision", "planes": [], **collider,
-                             "restitution": 0.4, "static_friction": 0.3,
-                             "kinetic_friction": 0.2}]})
-    _, p = run(g, state=st)
-    x0, v0, r = f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"])
     inv = quat * [-1, -1, -1, 1]
-    xs, vs = x0.copy(), v0.copy()
-    for i in range(n):
+
+    def sdf(x):
         if shape == "capsule":
-            s, grad = _capsule_sdf(x0[i], a, b, big)
-        else:
-            s, grad = _cylinder_sdf(_rotate(inv, x0[i] - c), big, height / 2)
-            grad = _rotate(quat, grad)
-        depth = s + r[i] if inside else r[i] - s
-        if depth > 0:
-            normal = -grad if inside else grad
-            point = x0[i] - normal * (r[i] - depth)
-            xi, vi = collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
-                                         0.4, 0.3, 0.2)
-            xs[i], vs[i] = xi[0], vi[0]
-    touched = np.abs(xs - x0).max(axis=1) > 1e-6
-    assert 5 < touched.sum() < n
-    assert np.abs(p["Position"] - xs).max() < 1e-3
-    assert np.abs(p["Velocity"] - vs).max() < 1e-2
+            return _capsule_sdf(x, a, b, big)
+        s, grad = _cylinder_sdf(_rotate(inv, x - c), big, height / 2)
+        return s, _rotate(quat, grad)
+
+    _collider_matches_its_sdf(collider, st, sdf, inside)
