@@ -12,7 +12,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from takifx.modules.api import ATTRIBUTES, ENGINE, UserRef
+from takifx.modules.api import ATTRIBUTES, DATA_INTERFACES, ENGINE, UserRef
 
 from .errors import Problem, did_you_mean, format_path
 from .load import Locator
@@ -79,7 +79,14 @@ def file_problems(plan) -> list[Problem]:
 def check(graph: SystemGraph, emitter_calls: list[dict[str, Any]], where: Locator,
           allow_outside: bool = False) -> list[Problem]:
     problems = check_emitters(list(enumerate(graph.emitters)), emitter_calls, user_kinds(graph),
-                              where, allow_outside, graph.user)
+                              where, allow_outside, graph.user, graph.data_interfaces)
+    for name, di in graph.data_interfaces.items():
+        if not type(di).shareable:
+            problems.append(where.problem(("data_interfaces", name, "type"), (
+                f"a {di.type} cannot be shared by emitters (system-level data interfaces: "
+                + ", ".join(sorted(t for t, c in DATA_INTERFACES.items() if c.shareable))
+                + "); declare it in an emitter's data_interfaces")))
+    problems += lockstep_problems(graph, emitter_calls, where)
     names = [em.name for em in graph.emitters]
     for e, n in enumerate(names):
         if names.index(n) != e:
@@ -119,11 +126,98 @@ def limit_problems(graph: SystemGraph, where: Locator) -> list[Problem]:
                 out.append(where.problem(
                     ("emitters", e, "simulation_stages", s, "iterations"),
                     _over("iterations", stage.iterations, "iterations", lim.iterations)))
-        for name, di in em.data_interfaces.items():
-            cells = di.cell_count()
-            if cells > lim.grid_cells:
-                out.append(where.problem(("emitters", e, "data_interfaces", name),
-                                         _over("cells", cells, "grid_cells", lim.grid_cells)))
+    interfaces = [(("emitters", e, "data_interfaces", name), di)
+                  for e, em in enumerate(graph.emitters) for name, di in em.data_interfaces.items()]
+    for loc, di in interfaces + [(("data_interfaces", n), di)
+                                 for n, di in graph.data_interfaces.items()]:
+        cells = di.cell_count()
+        if cells > lim.grid_cells:
+            out.append(where.problem(loc, _over("cells", cells, "grid_cells", lim.grid_cells)))
+    return out
+
+
+def sharing(graph: SystemGraph, emitter_calls: list[dict[str, Any]]) -> dict[str, list[int]]:
+    """System data interface -> the emitters (indices, in order) whose modules name it
+    (an emitter with its own data interface of that name uses its own)."""
+    out: dict[str, list[int]] = {}
+    for e, em in enumerate(graph.emitters):
+        names = {n for call in all_calls(emitter_calls[e]) for n in call.module.interfaces().values()}
+        for n in graph.data_interfaces:
+            if n in names and n not in em.data_interfaces:
+                out.setdefault(n, []).append(e)
+    return out
+
+
+def lockstep_groups(graph: SystemGraph, emitter_calls: list[dict[str, Any]]) -> list[list[int]]:
+    """Emitters connected by shared data interfaces, each group in emitter order (a
+    singleton for an emitter that shares nothing), groups ordered by first member."""
+    root = list(range(len(graph.emitters)))
+
+    def find(e):
+        while root[e] != e:
+            e = root[e]
+        return e
+    for members in sharing(graph, emitter_calls).values():
+        for e in members[1:]:
+            a, b = sorted((find(members[0]), find(e)))
+            root[b] = a
+    groups: dict[int, list[int]] = {}
+    for e in range(len(graph.emitters)):
+        groups.setdefault(find(e), []).append(e)
+    return sorted(groups.values())
+
+
+def shared_stage(stage_calls, shared: set[str]) -> bool:
+    """Does a simulation stage use one of the `shared` data interfaces?"""
+    return any(n in shared for c in stage_calls for n in c.module.interfaces().values())
+
+
+def lockstep_problems(graph: SystemGraph, emitter_calls: list[dict[str, Any]],
+                      where: Locator) -> list[Problem]:
+    """Emitters sharing a data interface run their simulation stages in lockstep, matched
+    by position: each must have the same stages (names, in order, and iterations) and
+    substeps as the group's first emitter, and a stage that uses a shared interface the
+    same modules (with the same `Module.lockstep` choices) in the same order."""
+    out: list[Problem] = []
+    shared = set(sharing(graph, emitter_calls))
+    for group in lockstep_groups(graph, emitter_calls):
+        first, lead = group[0], graph.emitters[group[0]]
+        for e in group[1:]:
+            em = graph.emitters[e]
+            why = f"shares a data interface with {lead.name!r}, so its simulation stages run " \
+                  f"in lockstep with {lead.name!r}'s"
+            if em.substeps != lead.substeps:
+                out.append(where.problem(("emitters", e, "substeps"), (
+                    f"{why}: it needs the same substeps ({lead.substeps}), not {em.substeps}")))
+            want = [(s.name, s.iterations) for s in lead.simulation_stages]
+            have = [(s.name, s.iterations) for s in em.simulation_stages]
+            if [n for n, _ in want] != [n for n, _ in have]:
+                names = ", ".join(repr(n) for n, _ in want) or "none"
+                out.append(where.problem(("emitters", e, "simulation_stages"), (
+                    f"{why}, matched by position: it needs the same stages in the same order "
+                    f"({names}), not " + (", ".join(repr(n) for n, _ in have) or "none"))))
+                continue
+            for s, ((_, it0), (_, it)) in enumerate(zip(want, have)):
+                if it != it0:
+                    out.append(where.problem(("emitters", e, "simulation_stages", s, "iterations"),
+                                             f"{why}: it needs {it0} iterations here, as there"))
+            for s, (mine, theirs) in enumerate(zip(emitter_calls[e]["simulation_stages"],
+                                                   emitter_calls[first]["simulation_stages"])):
+                if not (shared_stage(mine, shared) or shared_stage(theirs, shared)):
+                    continue
+                sig = [c.module.name for c in theirs]
+                if [c.module.name for c in mine] != sig:
+                    out.append(where.problem(("emitters", e, "simulation_stages", s, "modules"), (
+                        f"{why}; this stage uses a shared data interface, so it needs the same "
+                        f"modules in the same order ({', '.join(sig) or 'none'}), not "
+                        + (", ".join(c.module.name for c in mine) or "none"))))
+                    continue
+                for c, c0 in zip(mine, theirs):
+                    for (what, v), (_, v0) in zip(c.module.lockstep(), c0.module.lockstep()):
+                        if v != v0:
+                            out.append(where.problem(c.loc + ("module",), (
+                                f"{why}; on a shared data interface its {c.module.name} must "
+                                f"agree with {lead.name!r}'s on {what}: {v0!r} there, {v!r} here")))
     return out
 
 
@@ -157,6 +251,11 @@ def memory_problems(plan, where: Locator) -> list[Problem]:
         n = em.spec.capacity * (values + 1) * 4 + sum(  # + 1: the dead flag
             di.memory_bytes(em.spec.capacity) for di in em.spec.data_interfaces.values())
         need.append((n, e, values))
+    for name, members in plan.shared.items():  # a shared grid, sized for all its emitters,
+        di = plan.graph.data_interfaces[name]   # counts with its first
+        n, e, values = need[members[0]]
+        need[e] = (n + di.memory_bytes(sum(plan.emitters[m].spec.capacity for m in members)),
+                   e, values)
     total = sum(n for n, _, _ in need)
     if total <= budget:
         return []
@@ -170,14 +269,16 @@ def memory_problems(plan, where: Locator) -> list[Problem]:
 
 def check_emitters(emitters: list[tuple[int, Any]], emitter_calls: list[dict[str, Any]],
                    users: dict[str, str], where: Locator, allow_outside: bool = False,
-                   user_values: dict[str, Any] | None = None) -> list[Problem]:
+                   user_values: dict[str, Any] | None = None,
+                   system_interfaces: dict[str, Any] | None = None) -> list[Problem]:
     """Check the given (index, Emitter) pairs; also used on the valid parts of a graph
-    that failed elsewhere, so that one run reports every problem."""
+    that failed elsewhere, so that one run reports every problem. `system_interfaces`:
+    the system's data interfaces by name (the emitters' modules may name them)."""
     problems: list[Problem] = []
     base = graph_folder(where.file)
     for e, em in emitters:
         problems += _check_emitter(e, em, emitter_calls[e], users, user_values or {}, where, base,
-                                   allow_outside)
+                                   allow_outside, system_interfaces or {})
     return problems
 
 
@@ -187,7 +288,7 @@ def graph_folder(file: str | None) -> Path:
 
 
 def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: Path,
-                   allow_outside: bool) -> list[Problem]:
+                   allow_outside: bool, system_interfaces: dict[str, Any]) -> list[Problem]:
     out: list[Problem] = []
 
     def report(loc, msg):
@@ -228,16 +329,18 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
                 if problem:
                     report(call.loc + sub, f"user parameter {dyn.name}: {problem}")
 
-    # Grids: declared, of the right type, populated in an earlier simulation stage.
+    # Grids: declared (here or in the system), populated in an earlier simulation stage.
+    known = {**system_interfaces, **em.data_interfaces}
     populated: set[str] = set()
     for stage in calls["simulation_stages"]:
         filled_here = set()
         for call in stage:
             for inp, grid in call.module.interfaces().items():
-                if grid not in em.data_interfaces:
+                if grid not in known:
+                    where_ = " or the system" if system_interfaces else ""
                     report(call.loc + (inp,), f"no data interface {grid!r} in this emitter"
-                           + (did_you_mean(grid, em.data_interfaces)
-                              or " (declare it in data_interfaces)"))
+                           + where_ + (did_you_mean(grid, known)
+                                       or " (declare it in data_interfaces)"))
                 elif grid in call.module.populates():
                     filled_here.add(grid)
                 elif grid not in populated:

@@ -88,7 +88,9 @@ def _check_valid_parts(data: Any, calls, where: Locator, allow_outside_paths: bo
         return []
     ok = [(e, em) for e, em in ((e, _repaired(raw)) for e, raw in enumerate(data["emitters"]))
           if em is not None]
-    return check_emitters(ok, calls, users, where, allow_outside_paths, stub_graph.user)
+    system = data.get("data_interfaces")  # names only: a module naming one is not in error
+    return check_emitters(ok, calls, users, where, allow_outside_paths, stub_graph.user,
+                          dict.fromkeys(system) if isinstance(system, dict) else {})
 
 
 def _repaired(raw: Any) -> Emitter | None:

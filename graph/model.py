@@ -110,6 +110,9 @@ class SystemGraph(_Strict):
     user: dict[str, UserValue] = {}
     """user parameters, read as {"user": "Name"} or User.Name"""
     emitters: Annotated[list[Emitter], Field(min_length=1)]
+    data_interfaces: dict[str, DataInterface] = {}
+    """shared by the emitters whose modules name them (a neighbour grid all their
+    particles are in); an emitter's own data interface of the same name shadows one"""
     limits: Limits = Limits()
     """bounds validate enforces; raise them here explicitly"""
 

@@ -9,13 +9,14 @@ emitter_update calls stay on the host as spawn scripts.
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from dataclasses import dataclass, field
 from typing import Any
 
 from takifx.modules.api import shape_of
 
-from .check import all_calls
+from .check import all_calls, lockstep_groups, sharing
 from .model import Emitter, SystemGraph
 from .resolve import Call
 
@@ -39,6 +40,9 @@ class EmitterPlan:
     # the parameter layout: (slot path, values) of every number the kernels read from the
     # emitter's parameter field, in call order
     params: tuple[tuple[str, tuple[float, ...]], ...] = ()
+    # the system data interfaces it uses: (name, spec JSON, ((emitter, capacity), ...) of
+    # every emitter sharing it, in order); its shared stages compile with theirs
+    shared: tuple[tuple[str, str, tuple[tuple[str, int], ...]], ...] = ()
 
     @property
     def name(self) -> str:
@@ -57,6 +61,10 @@ class Plan:
     # expanded (None: it had neither)
     sources: dict = field(default_factory=dict, compare=False)  # call loc -> (where its
     # text is, the module script it came from): the calls parents and scripts brought in
+    shared: dict = field(default_factory=dict, compare=False)  # system data interface ->
+    # indices of the emitters sharing it
+    groups: tuple[tuple[int, ...], ...] = ()  # emitters whose simulation stages run in
+    # lockstep (connected by shared data interfaces), every emitter in one
 
 
 def structure(em: EmitterPlan) -> tuple:
@@ -66,7 +74,8 @@ def structure(em: EmitterPlan) -> tuple:
     return (em.name, em.spec.capacity, em.spec.substeps, tuple(em.attributes.items()),
             calls(em.spawn_scripts),
             tuple((k.name, k.stage, k.iterations, calls(k.calls)) for k in em.kernels),
-            tuple((n, d.model_dump_json()) for n, d in em.spec.data_interfaces.items()))
+            tuple((n, d.model_dump_json()) for n, d in em.spec.data_interfaces.items()),
+            em.shared)
 
 
 def same_kernels(a: EmitterPlan, b: EmitterPlan) -> bool:
@@ -109,9 +118,21 @@ def param_layout(kernels) -> tuple[tuple[str, tuple[float, ...]], ...]:
 
 def plan(graph: SystemGraph, emitter_calls: list[dict[str, Any]], source: str | None,
          allow_outside_paths: bool = False) -> Plan:
-    emitters = tuple(fuse(e, em, calls, layout(calls))
-                     for e, (em, calls) in enumerate(zip(graph.emitters, emitter_calls)))
-    return Plan(graph, emitters, source, allow_outside_paths)
+    shared = {n: tuple(es) for n, es in sharing(graph, emitter_calls).items()}
+    emitters = []
+    for e, (em, calls) in enumerate(zip(graph.emitters, emitter_calls)):
+        ep = fuse(e, em, calls, layout(calls))
+        uses = tuple((n, graph.data_interfaces[n].model_dump_json(),
+                      tuple((graph.emitters[m].name, graph.emitters[m].capacity) for m in members))
+                     for n, members in shared.items() if e in members)
+        emitters.append(dataclasses.replace(ep, shared=uses))
+    groups = tuple(tuple(g) for g in lockstep_groups(graph, emitter_calls))
+    return Plan(graph, tuple(emitters), source, allow_outside_paths, shared=shared, groups=groups)
+
+
+def shared_names(p: Plan, e: int) -> set[str]:
+    """The system data interfaces emitter `e` uses."""
+    return {n for n, members in p.shared.items() if e in members}
 
 
 def describe(p: Plan) -> str:

@@ -272,6 +272,13 @@ class Module:
         """The data interfaces (grids) this call fills; readers must run in a later stage."""
         return set()
 
+    def lockstep(self) -> tuple:
+        """On an interface shared by emitters, the calls at one place of a lockstep stage
+        run as one kernel and share `ctx.shared_scratch` storage: what must be equal
+        among them for their blocks and storage to match (compile-time choices); a
+        mismatch is a validation problem."""
+        return ()
+
     # A built-in is inserted only where the emitter writes all of these.
     builtin_needs: ClassVar[frozenset[str]] = frozenset()
 

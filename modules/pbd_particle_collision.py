@@ -44,6 +44,12 @@ Inputs beyond Niagara, each off by default (the seed's result is unchanged):
   dv = (target - vn) (1 - w) n, averaged over those pairs. A literal 0: no velocity pass
   is compiled (Niagara's behaviour: the contact is resolved in position only; editing it
   to a value recompiles).
+On a grid shared by emitters (a system-level data interface) the snapshot holds every
+emitter's particles, each emitter gathering its own, and each particle collides with
+all of them by the formulas above: iteration k of every emitter reads the same
+snapshot, so the result is the one-emitter result of the union of their particles
+(emitters one after another), bitwise. The calls on one shared grid must agree on
+whether restitution and the depenetration cap are compiled in and on the combine modes.
 With `simulate` false contacts are found and counted, nothing moves. Stats: contacts
 (touching pairs) and max_overlap (cm), both from the stage's last iteration.
 """
@@ -143,6 +149,13 @@ class PbdParticleCollision(Module):
     def structure(self) -> tuple:
         return (self.restitution_pass(),)
 
+    def lockstep(self) -> tuple:
+        return (("restitution (a literal 0 or not)", self.restitution_pass()),
+                ("max_depenetration_speed (set or not)",
+                 self.inputs.max_depenetration_speed is not None),
+                ("friction_combine", self.inputs.friction_combine),
+                ("restitution_combine", self.inputs.restitution_combine))
+
     def build(self, ctx) -> Piece:
         g = ctx.grid(self.inputs.grid)
         nx, ny, nz = g.dims
@@ -156,22 +169,27 @@ class PbdParticleCollision(Module):
         omega, kstack = ctx.input("sor_omega"), ctx.input("stack_mass_scaling")
         capped_speed = self.inputs.max_depenetration_speed is not None
         cap_speed = ctx.input("max_depenetration_speed") if capped_speed else None
-        scap = ctx.scratch(FLOAT) if capped_speed else None
         iteration, last = ctx.iteration, ctx.iterations - 1
         P, V, Prev = (ctx.attr(n) for n in ("Particles.Position", "Particles.Velocity",
                                              "Particles.Previous.Position"))
         radius, mass = ctx.reader("Particles.CollisionRadius"), ctx.reader("Particles.Mass")
         unyielding, dt = ctx.reader("Particles.Unyielding"), ctx.reader("Engine.DeltaTime")
-        sx, sprev = ctx.scratch(VEC3), ctx.scratch(VEC3)
-        sr, sm, su = ctx.scratch(FLOAT), ctx.scratch(FLOAT), ctx.scratch(INT)
-        smus, smuk = ctx.scratch(FLOAT), ctx.scratch(FLOAT)
+        # The snapshot, in the grid's cell order (place k of g.sorted); on a shared grid
+        # one snapshot of every emitter's particles, each gathering its own.
+        def snap(kind):
+            return ctx.shared_scratch(kind, g.total)
+        scap = snap(FLOAT) if capped_speed else None
+        sx, sprev = snap(VEC3), snap(VEC3)
+        sr, sm, su = snap(FLOAT), snap(FLOAT), snap(INT)
+        smus, smuk = snap(FLOAT), snap(FLOAT)
         rebounds = self.restitution_pass()
-        se, sv, svpre = ((ctx.scratch(FLOAT), ctx.scratch(VEC3), ctx.scratch(VEC3)) if rebounds
-                         else (None, None, None))
+        se, sv, svpre = (snap(FLOAT), snap(VEC3), snap(VEC3)) if rebounds else (None, None, None)
         per_iteration = 1.0 / ctx.iterations  # the depenetration cap is per step
         contacts, max_overlap = ctx.stat("contacts"), ctx.stat("max_overlap")
-        any_unyielding, any_friction = ctx.scalar(ti.i32), ctx.scalar(ti.i32)
-        any_restitution = ctx.scalar(ti.i32)
+        any_unyielding, any_friction = ctx.shared_scalar(ti.i32), ctx.shared_scalar(ti.i32)
+        any_restitution = ctx.shared_scalar(ti.i32)
+        base = g.base
+        every = g.total if g.shared else "particles"  # the snapshot's places to fill
 
         @ti.func
         def reset(_):
@@ -190,8 +208,8 @@ class PbdParticleCollision(Module):
 
         @ti.func
         def gather(k):
-            if k < g.start[g.n_cells]:
-                j = g.sorted[k]
+            j = g.own(k)
+            if j >= 0:
                 sx[k] = P[j]
                 if ti.static(capped_speed) or any_friction[None] != 0:  # where they came from
                     sprev[k] = Prev[j]
@@ -293,7 +311,7 @@ class PbdParticleCollision(Module):
 
         @ti.func
         def solve(i):
-            c = g.cell[i]
+            c = g.cell[base + i]
             if c >= 0:
                 xi, previ = P[i], Prev[i]
                 ri, mi, ui = radius(i), mass(i), unyielding(i) != 0
@@ -331,8 +349,8 @@ class PbdParticleCollision(Module):
         @ti.func
         def gather_velocity(k):
             if iteration[None] == last and any_restitution[None] != 0:
-                if k < g.start[g.n_cells]:
-                    j = g.sorted[k]
+                j = g.own(k)
+                if j >= 0:
                     sx[k], sv[k] = P[j], V[j]  # where the iterations left them
 
         @ti.func
@@ -340,14 +358,14 @@ class PbdParticleCollision(Module):
             """Restitution after the last iteration, over the pairs the iterations left
             touching (within TOUCH of contact), from a snapshot in cell order (k is the
             particle's place in it)."""
-            if iteration[None] == last and any_restitution[None] != 0 and k < g.start[g.n_cells]:
-                i = g.sorted[k]
+            i = g.own(k)
+            if iteration[None] == last and any_restitution[None] != 0 and i >= 0:
                 ui = su[k] != 0
                 if simulate(i) and not ui:
                     xi, ri, mi, ei, pct = sx[k], sr[k], sm[k], se[k], upct(i)
                     dv = ti.Vector([0.0, 0.0, 0.0])
                     count = 0
-                    cc = g.unlinear(g.cell[i])
+                    cc = g.unlinear(g.cell[base + i])
                     x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
                     for dz in ti.static(range(-1, 2)):
                         for dy in ti.static(range(-1, 2)):
@@ -371,6 +389,7 @@ class PbdParticleCollision(Module):
                     if count > 0:
                         V[i] = sv[k] + dv / count
 
-        return Piece(body=solve, pre=[Block(reset, 1), Block(find_flags), Block(gather)],
-                     post=[Block(gather_velocity), Block(rebound)] if rebounds else [],
-                     order=g.sorted)
+        return Piece(body=solve, pre=[Block(reset, 1), Block(find_flags), Block(gather, every)],
+                     post=[Block(gather_velocity, every), Block(rebound, every)] if rebounds
+                     else [],
+                     order=None if g.shared else g.sorted)

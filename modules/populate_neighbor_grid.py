@@ -5,6 +5,12 @@ sorted by particle index so that the order never depends on thread timing. With 
 grid's `max_neighbors_per_cell`, only the first that many (in UniqueID order) stay in
 a cell, as in Niagara; the rest are counted as grid_overflow. A particle outside the
 box, or not finite, is in no cell and is counted as grid_out_of_grid.
+
+On a grid shared by emitters each emitter bins its own particles (at global index
+base + i); the blocks of all of them run interleaved in one lockstep kernel (every
+emitter's bins before any prefix sum, every scatter before any sort), so clearing,
+the prefix sum and the sort are each done by every emitter to the same result, and
+each emitter counts only its own particles left out.
 """
 
 from .api import SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece, nonfinite_vec, ti
@@ -18,7 +24,7 @@ class PopulateNeighborGrid(Module):
 
     class Inputs(ModuleInputs):
         grid: str
-        """name of a neighbor_grid_3d in the emitter's data_interfaces"""
+        """name of a neighbor_grid_3d in the emitter's or the system's data_interfaces"""
 
     def interfaces(self) -> dict[str, str]:
         return {"grid": self.inputs.grid}
@@ -29,7 +35,7 @@ class PopulateNeighborGrid(Module):
     def build(self, ctx) -> Piece:
         g = ctx.grid(self.inputs.grid)
         P = ctx.attr("Particles.Position")
-        n_cells, cap = g.n_cells, g.max_per_cell
+        n_cells, cap, base = g.n_cells, g.max_per_cell, g.base
 
         @ti.func
         def clear_cells(c):
@@ -37,7 +43,7 @@ class PopulateNeighborGrid(Module):
 
         @ti.func
         def clear_particle(i):
-            g.cell[i] = -1
+            g.cell[base + i] = -1
 
         @ti.func
         def clear_counters(_):
@@ -52,7 +58,7 @@ class PopulateNeighborGrid(Module):
                 pass  # the runtime counts and kills it
             elif g.inside(c):
                 k = g.linear(c)
-                g.cell[i] = k
+                g.cell[base + i] = k
                 ti.atomic_add(g.count[k], 1)
             else:
                 ti.atomic_add(g.out_of_grid[None], 1)
@@ -66,9 +72,9 @@ class PopulateNeighborGrid(Module):
 
         @ti.func
         def scatter(i):
-            k = g.cell[i]
+            k = g.cell[base + i]
             if k >= 0:
-                g.sorted[g.start[k] + ti.atomic_add(g.cursor[k], 1)] = i
+                g.sorted[g.start[k] + ti.atomic_add(g.cursor[k], 1)] = base + i
 
         @ti.func
         def sort_cell(c):
@@ -83,7 +89,12 @@ class PopulateNeighborGrid(Module):
             if ti.static(cap > 0):
                 n = hi - lo
                 if n > cap:
-                    ti.atomic_add(g.overflow[None], n - cap)
+                    if ti.static(g.shared):  # each emitter counts its own left out
+                        for a in range(lo + cap, hi):
+                            if g.own(a) >= 0:
+                                ti.atomic_add(g.overflow[None], 1)
+                    else:
+                        ti.atomic_add(g.overflow[None], n - cap)
                     g.count[c] = cap
 
         @ti.func
@@ -96,8 +107,8 @@ class PopulateNeighborGrid(Module):
             # permutation of all particles, the order grid readers visit them in. Their
             # order here may vary between runs; no result depends on it (readers compute
             # each particle from the snapshot alone).
-            if g.cell[i] < 0:
-                g.sorted[ti.atomic_add(g.cursor_out[None], 1)] = i
+            if g.cell[base + i] < 0:
+                g.sorted[ti.atomic_add(g.cursor_out[None], 1)] = base + i
 
         return Piece(
             body=bin_particle,

@@ -5,6 +5,12 @@ Every stage kernel has the signature (lo, hi, id0, it): the particle range it ru
 newborns, and the iteration index within the step (modules read it as ctx.iteration).
 Its body is: the modules' `pre` blocks, one parallel loop over [lo, hi)
 calling each module's ti.func in stack order, then the `post` blocks.
+
+Emitters sharing a data interface (a lockstep group) compile each simulation stage that
+uses one into a single kernel for all of them (`make_group_kernel`, signature (it)):
+block j of module m runs for every emitter before block j + 1 (or the next module's),
+each emitter's particle loop in turn between pre and post, so a module's snapshot of
+all emitters is complete before any emitter reads it.
 """
 
 
@@ -13,6 +19,7 @@ from typing import Any, Callable
 
 import taichi as ti
 
+from takifx.graph.check import shared_stage
 from takifx.graph.plan import EmitterPlan, KernelPlan
 from takifx.modules.api import (
     ATTRIBUTES,
@@ -85,10 +92,11 @@ class BindContext:
     """The runtime's ModuleContext (takifx.modules.api): what a module's `build` sees."""
 
     def __init__(self, em: "ParticleFields", call, stage: str, stat_key: str = "",
-                 iterations: int = 1):
+                 iterations: int = 1, share: tuple | None = None):
         self.em, self.call, self.stage, self.stat_key = em, call, stage, stat_key
         self.iterations = iterations
         self._draw = 0
+        self._share, self._shared = share, 0  # (the group's store, this call's place)
         m = call.module
         self._declared = {"Particles.UniqueID", *m.read_set(), *m.optional_reads, *m.write_set()}
         if m.sees_every_attribute:
@@ -181,6 +189,25 @@ class BindContext:
         """A 0-d field owned by the module (not reported in stats)."""
         return ti.field(dtype, ())
 
+    def _shared_field(self, make: Callable) -> Any:
+        if self._share is None:
+            return make()
+        store, place = self._share
+        self._shared += 1
+        key = (*place, self._shared)
+        if key not in store:
+            store[key] = make()
+        return store[key]
+
+    def shared_scratch(self, kind: str, n: int) -> Any:
+        """A field of `kind`, n long, shared with the calls at the same place of this
+        stage in every emitter of a lockstep group (its own where nothing is shared)."""
+        return self._shared_field(lambda: new_field(kind, n))
+
+    def shared_scalar(self, dtype) -> Any:
+        """A 0-d field shared as `shared_scratch` is."""
+        return self._shared_field(lambda: ti.field(dtype, ()))
+
     # values
     def kind_of(self, name: str) -> str | None:
         return self.em.kind_of(name)
@@ -229,7 +256,7 @@ def stat_keys(k: KernelPlan) -> list[str]:
 class ParticleFields:
     """An emitter's particle storage: one field per attribute, plus bookkeeping."""
 
-    def __init__(self, plan: EmitterPlan, system: SystemFields):
+    def __init__(self, plan: EmitterPlan, system: SystemFields, shared: "Shared | None" = None):
         self.plan, self.system = plan, system
         self.capacity = plan.spec.capacity
         self.kinds = dict(plan.attributes)
@@ -238,12 +265,20 @@ class ParticleFields:
         self.id_base = ti.field(ti.i32, ())
         self.alive_after = ti.field(ti.i32, ())
         self.iteration = ti.field(ti.i32, ())
+        self.alive = ti.field(ti.i32, ())  # particles alive, for lockstep kernels
         self.params = ParamBlock()
         for path, values in plan.params:  # the layout pass's; ctx.param looks slots up
             self.params.add(list(values), path)
         self.stat_fields: dict[str, tuple[str, Any, Any]] = {}  # key -> (name, Stat, field)
+        self.specs = dict(plan.spec.data_interfaces)
         self.interfaces = {name: spec.create(name, self.capacity)
-                      for name, spec in plan.spec.data_interfaces.items()}
+                           for name, spec in self.specs.items()}
+        for name, _, members in plan.shared:  # a view of the system's, at this emitter's base
+            names = [m for m, _ in members]
+            base = sum(c for _, c in members[:names.index(plan.name)])
+            self.specs[name] = shared.specs[name]
+            store = shared.storage[name]  # one emitter alone on it: the storage is its view
+            self.interfaces[name] = store.view(base, self.capacity) if len(members) > 1 else store
 
     def kind_of(self, name: str) -> str | None:
         if name in ENGINE:
@@ -279,9 +314,10 @@ class ParticleFields:
         return read
 
 
-def _pieces_for(k: KernelPlan, em: ParticleFields) -> list[Piece]:
-    return [call.module.build(BindContext(em, call, k.stage, key, k.iterations))
-            for call, key in zip(k.calls, stat_keys(k))]
+def _pieces_for(k: KernelPlan, em: ParticleFields, store: dict | None = None) -> list[Piece]:
+    return [call.module.build(BindContext(em, call, k.stage, key, k.iterations,
+                                          None if store is None else (store, (k.label, c))))
+            for c, (call, key) in enumerate(zip(k.calls, stat_keys(k)))]
 
 
 def kernel_identifier(name: str) -> str:
@@ -293,13 +329,17 @@ def kernel_identifier(name: str) -> str:
     return out if out[:1].isalpha() else "k_" + out
 
 
+def _order(pieces: list[Piece]) -> tuple[Any, bool]:
+    orders = [p.order for p in pieces if p.order is not None]
+    return (orders[0], True) if orders else (None, False)
+
+
 def make_stage_kernel(name: str, pieces: list[Piece], em: ParticleFields, spawn: bool):
     pre = [b for p in pieces for b in p.pre]
     post = [b for p in pieces for b in p.post]
     bodies = [p.body for p in pieces if p.body is not None]
     dead, id_base, iteration = em.dead, em.id_base, em.iteration
-    orders = [p.order for p in pieces if p.order is not None]
-    order, ordered = (orders[0], True) if orders else (None, False)
+    order, ordered = _order(pieces)
 
     def stage(lo: ti.i32, hi: ti.i32, id0: ti.i32, it: ti.i32):
         iteration[None] = it
@@ -334,6 +374,72 @@ def make_stage_kernel(name: str, pieces: list[Piece], em: ParticleFields, spawn:
     return ti.kernel(stage)
 
 
+class _Run:
+    """One top-level loop of a group kernel: a block, or an emitter's particle loop."""
+
+    def __init__(self, em: ParticleFields, func: Callable | None = None, extent: Any = None,
+                 bodies: list | None = None, pieces: list | None = None):
+        self.func, self.extent, self.bodies = func, extent, bodies or []
+        self.alive, self.dead = em.alive, em.dead
+        self.order, self.ordered = _order(pieces or [])
+
+
+def make_group_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]]):
+    """One lockstep stage of several emitters (the same modules at the same places, see
+    the module docstring for the order); each emitter's particle count is its `alive`."""
+    def blocks(which: str) -> list[_Run]:
+        out = []
+        for m in range(len(members[0][0])):
+            for j in range(max(len(getattr(ps[m], which)) for ps, _ in members)):
+                out += [_Run(em, b.func, b.extent) for ps, em in members
+                        for b in getattr(ps[m], which)[j:j + 1]]
+        return out
+    pre, post = blocks("pre"), blocks("post")
+    loops = [_Run(em, bodies=[p.body for p in ps if p.body is not None], pieces=ps)
+             for ps, em in members]
+    loops = [r for r in loops if r.bodies]
+    iterations = [em.iteration for _, em in members]
+
+    def stage(it: ti.i32):
+        for f in ti.static(iterations):
+            f[None] = it
+        for b in ti.static(pre):
+            if ti.static(b.extent == "particles"):
+                for i in range(b.alive[None]):
+                    b.func(i)
+            else:
+                for i in range(b.extent):
+                    b.func(i)
+        for r in ti.static(loops):
+            for k in range(r.alive[None]):
+                i = k
+                if ti.static(r.ordered):
+                    i = r.order[k]
+                if r.dead[i] == 0:
+                    for f in ti.static(r.bodies):
+                        f(i)
+        for b in ti.static(post):
+            if ti.static(b.extent == "particles"):
+                for i in range(b.alive[None]):
+                    b.func(i)
+            else:
+                for i in range(b.extent):
+                    b.func(i)
+
+    stage.__name__ = stage.__qualname__ = kernel_identifier(name)
+    return ti.kernel(stage)
+
+
+class Shared:
+    """A lockstep group's shared storage: the system data interfaces its emitters use
+    (sized for all of them) and the fields their calls share (`ctx.shared_scratch`)."""
+
+    def __init__(self, graph, names: list[str], capacity: dict[str, int]):
+        self.specs = {n: graph.data_interfaces[n] for n in names}
+        self.storage = {n: self.specs[n].create(n, capacity[n]) for n in names}
+        self.store: dict = {}
+
+
 def make_compaction(em: ParticleFields):
     """(count_dead, compact): how many the stages removed; a stable in-place compaction
     of the survivors (UniqueID order is kept)."""
@@ -365,13 +471,21 @@ def make_compaction(em: ParticleFields):
 
 
 class CompiledEmitter:
-    """An emitter ready to step: fields, stage kernels, spawn scripts."""
+    """An emitter ready to step: fields, stage kernels, spawn scripts. In a lockstep
+    group, `shared_stages` (indices into plan.kernels) are left to the group's kernels
+    and their pieces kept in `pieces`."""
 
-    def __init__(self, plan: EmitterPlan, system: SystemFields):
+    def __init__(self, plan: EmitterPlan, system: SystemFields, shared: Shared | None = None,
+                 shared_stages: frozenset[int] = frozenset()):
         self.plan = plan
-        self.f = ParticleFields(plan, system)
+        self.f = ParticleFields(plan, system, shared)
         self.kernels: list[tuple[KernelPlan, Any]] = []
-        for k in plan.kernels:
+        self.pieces: dict[int, list[Piece]] = {}
+        for s, k in enumerate(plan.kernels):
+            if s in shared_stages:
+                self.pieces[s] = _pieces_for(k, self.f, shared.store)
+                self.kernels.append((k, None))
+                continue
             pieces = _pieces_for(k, self.f)
             kern = make_stage_kernel(k.name, pieces, self.f, k.stage == "particle_spawn")
             self.kernels.append((k, kern))
@@ -381,3 +495,25 @@ class CompiledEmitter:
             p.field.from_numpy(_f32(p.values))
         self.count_dead, self.compact = make_compaction(self.f)
 
+
+
+class CompiledGroup:
+    """The emitters of one lockstep group (Plan.groups), bound together: the system data
+    interfaces they share, each emitter's own kernels, and one kernel per simulation
+    stage that uses a shared interface (`kernels`: stage index -> kernel), run in
+    place of the members' own."""
+
+    def __init__(self, plan, group: tuple[int, ...], system: SystemFields):
+        eps = [plan.emitters[e] for e in group]
+        sizes = {n: sum(c for _, c in members) for ep in eps for n, _, members in ep.shared}
+        shared = Shared(plan.graph, sorted(sizes), sizes)
+        names = set(sizes) if len(eps) > 1 else set()
+        stages = frozenset(s for s, k in enumerate(eps[0].kernels)
+                           if k.stage == "simulation_stage" and
+                           any(shared_stage(ep.kernels[s].calls, names) for ep in eps))
+        self.emitters = [CompiledEmitter(ep, system, shared, stages) for ep in eps]
+        self.kernels = {}
+        for s in sorted(stages):
+            label = "+".join(ep.name for ep in eps) + "." + eps[0].kernels[s].label
+            self.kernels[s] = make_group_kernel(label, [(ce.pieces[s], ce.f)
+                                                        for ce in self.emitters])

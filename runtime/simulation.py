@@ -5,6 +5,11 @@ newborn count (clipped to capacity, the rest counted as spawn_dropped), the spaw
 kernel runs on the newborn range, particle_update on all, each simulation stage its
 `iterations` times, then the end-of-frame kernel (built-ins: finite guard, lifetime
 kill) marks what goes and a stable compaction keeps the rest in UniqueID order.
+
+Emitters that share a data interface (a lockstep group, Plan.groups) do each step
+together: all spawn, then per substep all run particle_update, then the simulation
+stages stage by stage and iteration by iteration (a stage that uses a shared interface
+as one kernel for all of them), then all end their frame.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from takifx.graph.load import Locator
 from takifx.modules.api import BOOL, FLOAT32_MAX, INT, WIDTH, default_of
 
 from . import backend
-from .bind import CompiledEmitter, SystemFields, user_floats
+from .bind import CompiledEmitter, CompiledGroup, SystemFields, user_floats
 
 log = logging.getLogger("takifx")
 
@@ -49,6 +54,8 @@ class _EmitterRun:
         self.next_id = 0
         self.carry = [0.0] * len(bound.plan.spawn_scripts)
         self.frame_stats: dict[str, Any] = {}
+        self.ms: dict[str, float] = {}  # this frame's stage times so far
+        self.born = self.dropped = 0  # this frame's spawns
 
 
 class Simulation:
@@ -99,11 +106,16 @@ class Simulation:
 
     def _bind_all(self, plan: Plan) -> None:
         self.system = SystemFields(plan.graph, self.seed)
-        self._emitters: dict[str, _EmitterRun] = {}
-        for ep in plan.emitters:
-            b = CompiledEmitter(ep, self.system)
-            self.builds += 1
-            self._emitters[ep.name] = _EmitterRun(b, self.time)
+        runs: dict[int, _EmitterRun] = {}
+        self._groups: list[tuple[list[_EmitterRun], dict[int, Any]]] = []
+        for group in plan.groups or tuple((e,) for e in range(len(plan.emitters))):
+            g = CompiledGroup(plan, group, self.system)
+            for e, b in zip(group, g.emitters):
+                runs[e] = _EmitterRun(b, self.time)
+                self.builds += 1
+            self._groups.append(([runs[e] for e in group], g.kernels))
+        self._emitters: dict[str, _EmitterRun] = {
+            ep.name: runs[e] for e, ep in enumerate(plan.emitters)}
 
     def reload(self, plan: Plan) -> dict[str, Any]:
         """Apply an edited graph to the running simulation.
@@ -282,14 +294,19 @@ class Simulation:
 
     def _frame(self) -> None:
         self.system.set_engine(self.time, self.dt, self.frame, self.seed & 0x7FFFFFFF)
-        for e in self._emitters.values():
-            self._emitter_frame(e, _HostCtx(self.graph, self.time - e.t0, self.dt))
+        for runs, shared in self._groups:
+            for e in runs:
+                self._spawn(e, _HostCtx(self.graph, self.time - e.t0, self.dt))
+            self._steps(runs, shared)
+            for e in runs:
+                self._finish(e)
         self.time += self.dt
         self.frame += 1
 
-    def _emitter_frame(self, e: _EmitterRun, host: _HostCtx) -> None:
+    def _spawn(self, e: _EmitterRun, host: _HostCtx) -> None:
+        """Spawn this frame's newborns (the emitter's frame stats start here)."""
         b, cap = e.b, e.b.plan.spec.capacity
-        ms: dict[str, float] = {}
+        e.ms = ms = {}
         want = 0
         for k, call in enumerate(b.plan.spawn_scripts):
             total = e.carry[k] + call.module.spawn_count(host)
@@ -301,7 +318,7 @@ class Simulation:
         for _, decl, f in b.f.stat_fields.values():
             if decl.reset == "frame":  # counters that accumulate over the frame's stages
                 f[None] = 0
-        spawn, *steps, end = b.kernels
+        spawn = b.kernels[0]
         t0 = time.perf_counter()
         if born > 0:
             spawn[1](e.n, e.n + born, e.next_id, 0)
@@ -309,21 +326,42 @@ class Simulation:
             e.next_id += born
         _sync()
         ms[spawn[0].label] = (time.perf_counter() - t0) * 1e3
-        # Substeps: particle_update and the simulation stages n times at fixed_dt / n.
-        n_sub = b.plan.spec.substeps
+        e.born, e.dropped = born, dropped
+
+    def _steps(self, runs: list[_EmitterRun], shared: dict[int, Any]) -> None:
+        """particle_update and the simulation stages of a lockstep group (or one emitter),
+        n substeps at fixed_dt / n; a stage in `shared` (kernel index -> group kernel)
+        runs once for all."""
+        if shared:
+            for e in runs:
+                e.b.f.alive[None] = e.n
+        n_sub = runs[0].b.plan.spec.substeps
         h = self.dt / n_sub
         for sub in range(n_sub):
             if n_sub > 1:
                 self.system.set_engine(self.time + sub * h, h, self.frame * n_sub + sub,
                                        self.seed & 0x7FFFFFFF)
-            for kp, kern in steps:
-                t0 = time.perf_counter()
-                for it in range(kp.iterations):
-                    kern(0, e.n, 0, it)
-                _sync()
-                ms[kp.label] = ms.get(kp.label, 0.0) + (time.perf_counter() - t0) * 1e3
+            for s, (kp, _) in enumerate(runs[0].b.kernels[1:-1], start=1):
+                together = shared.get(s)
+                for e in [runs[0]] if together else runs:
+                    t0 = time.perf_counter()
+                    for it in range(kp.iterations):
+                        if together:
+                            together(it)
+                        else:
+                            e.b.kernels[s][1](0, e.n, 0, it)
+                    _sync()
+                    took = (time.perf_counter() - t0) * 1e3
+                    for r in runs if together else [e]:  # a shared stage's time is the group's
+                        label = r.b.kernels[s][0].label
+                        r.ms[label] = r.ms.get(label, 0.0) + took
         if n_sub > 1:  # the next emitter sees this frame's engine values again
             self.system.set_engine(self.time, self.dt, self.frame, self.seed & 0x7FFFFFFF)
+
+    def _finish(self, e: _EmitterRun) -> None:
+        """The end of the frame: removals, compaction, the frame's stats."""
+        b, cap, ms = e.b, e.b.plan.spec.capacity, e.ms
+        end = b.kernels[-1]
         t0 = time.perf_counter()
         died = 0
         if e.n:
@@ -333,12 +371,12 @@ class Simulation:
             b.compact(e.n)
             e.n = int(b.f.alive_after[None])
         ms[end[0].label] = (time.perf_counter() - t0) * 1e3
-        s: dict[str, Any] = {"alive": e.n, "spawned": born, "died": died,
-                             "spawn_dropped": dropped}
+        s: dict[str, Any] = {"alive": e.n, "spawned": e.born, "died": died,
+                             "spawn_dropped": e.dropped}
         # Data interfaces' and modules' stats: per source ("<grid>/<stat>",
         # "<stage>/<module>/<stat>") and combined per name.
         for gname, g in b.f.interfaces.items():
-            decls = type(b.plan.spec.data_interfaces[gname]).stats
+            decls = type(b.f.specs[gname]).stats
             for name, v in g.counters().items():
                 self._stat(s, f"{gname}/{name}", name, decls[name], v)
         for key, (name, decl, f) in b.f.stat_fields.items():
@@ -434,12 +472,15 @@ class Simulation:
 
     def grid_cells(self, name: str, grid: str) -> dict[str, np.ndarray]:
         """The cell lists of data interface `grid` as last populated: `cell` (per particle,
-        -1 if none), `start`/`count` (per cell) and `sorted` (particle indices)."""
+        -1 if none), `start`/`count` (per cell) and `sorted` (particle indices). On a grid
+        shared by emitters, `sorted` holds global indices: emitter `name`'s particle i is
+        `base + i` (returned too; the bases follow emitter order, each its capacity)."""
         g = self._get(name).b.f.interfaces[grid]
         n = self._get(name).n
         start = g.start.to_numpy()
-        return {"cell": g.cell.to_numpy()[:n], "start": start[:-1], "count": g.count.to_numpy(),
-                "sorted": g.sorted.to_numpy()[: start[-1]]}
+        return {"cell": g.cell.to_numpy()[g.base:g.base + n], "start": start[:-1],
+                "count": g.count.to_numpy(), "sorted": g.sorted.to_numpy()[: start[-1]],
+                "base": g.base}
 
     def stats(self, name: str) -> dict[str, Any]:
         """Counters of the last frame for emitter `name` (see README, "Stats")."""

@@ -4,7 +4,8 @@ one registered class a file.
 A data interface is a pydantic model (its JSON in `data_interfaces`,
 `{"type": "neighbor_grid_3d", ...}`) that makes its runtime storage with
 `create(name, capacity)`. The storage's `counters()` report the `stats` the class
-declares (with the `loss` sentence of what is lost, warned once). Defining a subclass
+declares (with the `loss` sentence of what is lost, warned once). A `shareable` one
+may also be declared in the system's `data_interfaces`, shared by the emitters naming it. Defining a subclass
 with `type: Literal["name"]` registers it; a plugin adds one with an entry point in
 the group `takifx.data_interfaces`.
 """
@@ -28,6 +29,9 @@ class DataInterface(BaseModel):
     model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
     source: ClassVar[str] = "built-in"
     stats: ClassVar[dict[str, Stat]] = {}
+    shareable: ClassVar[bool] = False
+    """may it be a system-level data interface, shared by emitters? Its storage then
+    has `view(base, capacity)`: what one emitter, whose particle i is at base + i, sees"""
 
     @classmethod
     def __pydantic_init_subclass__(cls, **kw: Any) -> None:

@@ -7,11 +7,18 @@ a counting sort; cell lists are ordered by particle index (= UniqueID order), wh
 makes every sum over neighbours deterministic. A particle outside the box is in no
 cell (counted as grid_out_of_grid); with max_neighbors_per_cell, particles beyond it
 are left out of their cell (counted as grid_overflow).
+
+Shared by emitters (a system-level data interface): one storage for all of them, each
+emitter's particles at global indices `base + i` (bases in emitter order, each emitter's
+capacity wide), so cell lists are sorted by (emitter, UniqueID) and a sum over
+neighbours visits them in the order the union of the emitters, one after another, would
+be visited. Each emitter sees the storage through its own `view` (its base, capacity
+and counters).
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, ClassVar, Literal
 
 from pydantic import Field
 
@@ -49,15 +56,19 @@ class NeighborGrid3D(DataInterface):
         """Its fields: count, start, cursor per cell; sorted and cell per particle."""
         return (3 * self.cell_count() + 2 * capacity) * 4
 
+    shareable: ClassVar[bool] = True
+
     def create(self, name: str, capacity: int) -> "GridFields":
         return GridFields(name, self, capacity)
 
 
 class GridFields:
-    """The grid's Taichi storage and its addressing ti.funcs."""
+    """The grid's Taichi storage and its addressing ti.funcs; as created, also the view
+    of the one emitter that owns it (base 0)."""
 
     def __init__(self, name: str, spec: NeighborGrid3D, capacity: int):
         self.name = name
+        self.base, self.capacity, self.total, self.shared = 0, capacity, capacity, False
         self.dims = tuple(int(n) for n in spec.num_cells)
         nx, ny, nz = self.dims
         self.n_cells = nx * ny * nz
@@ -95,7 +106,37 @@ class GridFields:
             return ti.Vector([k % nx, (k // nx) % ny, k // (nx * ny)], dt=ti.i32)
 
         self.coord, self.inside, self.linear, self.unlinear = coord, inside, linear, unlinear
+        self.own = _owner(self)
+
+    def view(self, base: int, capacity: int) -> "GridFields":
+        """The storage as one of the emitters sharing it sees it: its particle i is at
+        global index base + i; own counters; `own(k)`: that emitter's particle at place
+        k of `sorted`, or -1."""
+        v = object.__new__(GridFields)
+        v.__dict__.update(self.__dict__)
+        v.base, v.capacity, v.shared = base, capacity, True
+        v.out_of_grid, v.overflow = ti.field(ti.i32, ()), ti.field(ti.i32, ())
+        v.own = _owner(v)
+        return v
 
     def counters(self) -> dict[str, int]:
+        """This view's stats (a shared grid: this emitter's particles only)."""
         return {"grid_out_of_grid": int(self.out_of_grid[None]),
                 "grid_overflow": int(self.overflow[None])}
+
+
+def _owner(g: GridFields):
+    """ti.func own(k): the view's particle at place k of g.sorted, or -1 (another
+    emitter's, or past the filled places)."""
+    base, cap, shared = g.base, g.capacity, g.shared
+
+    @ti.func
+    def own(k):
+        j = -1
+        if k < g.start[g.n_cells]:
+            j = g.sorted[k] - base
+            if ti.static(shared):
+                if j < 0 or j >= cap:
+                    j = -1
+        return j
+    return own
