@@ -141,6 +141,13 @@ def describe(p: Plan) -> str:
     lines = [f"system {g.name!r}  seed={g.seed}  fixed_dt={g.fixed_dt:g} s"]
     if g.user:
         lines.append("user parameters: " + ", ".join(f"{k}={v}" for k, v in g.user.items()))
+    for name, di in g.data_interfaces.items():
+        users = ", ".join(g.emitters[e].name for e in p.shared.get(name, ())) or "no emitter"
+        lines.append(f"system data interface {name!r} ({di.type}), shared by {users}")
+    for group in p.groups:
+        if len(group) > 1:
+            lines.append("lockstep: " + ", ".join(g.emitters[e].name for e in group)
+                         + " (simulation stages run together, matched by position)")
     for em in p.emitters:
         lines.append("")
         lines.append(f"emitter {em.name!r}  capacity={em.spec.capacity}")
@@ -176,10 +183,17 @@ def describe(p: Plan) -> str:
                 if m.write_set():
                     lines.append(f"      writes {', '.join(m.write_set())}")
                 if m.interfaces():
-                    lines.append(f"      uses   {', '.join(m.interfaces().values())}")
+                    lines.append("      uses   " + ", ".join(
+                        _shared_with(p, em, n) for n in m.interfaces().values()))
             if k.stage == "end_of_frame":
                 lines.append("    then the removed particles go; the rest keep UniqueID order")
     return "\n".join(lines)
+
+
+def _shared_with(p: Plan, em: EmitterPlan, name: str) -> str:
+    others = [p.emitters[e].name for e in p.shared.get(name, ()) if e != em.index]
+    return name + (f" (shared with {', '.join(others)})" if others and
+                   name not in em.spec.data_interfaces else "")
 
 
 def lint(p: Plan) -> list[str]:
@@ -187,6 +201,9 @@ def lint(p: Plan) -> list[str]:
     run and preview print them as warnings; none stops a graph)."""
     out = []
     for e, em in enumerate(p.emitters):
+        for name in sorted(set(em.spec.data_interfaces) & set(p.graph.data_interfaces)):
+            out.append(f"emitters[{e}] ({em.name}): its data interface {name!r} shadows the "
+                       "system's: its modules use its own (rename one to share the system's)")
         moving = [k for k in em.kernels if k.stage != "particle_spawn"]
         writes = {a for k in moving for c in k.calls for a in c.module.write_set()}
         if writes & {"Particles.Velocity", "Particles.PhysicsForce"} and \
