@@ -59,6 +59,7 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
     from takifx.graph.plan import input_reads
 
     ids, labels, edges, pos = [], [], [], []
+    uses: list[tuple[str, str, bool]] = []  # (call node, shared interface, populates it)
     x0 = 0.0
     for em in plan.emitters:
         prev = None
@@ -82,6 +83,8 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
                     edges.append((prev, node))
                 prev = node
                 m = call.module
+                uses += [(node, name, name in m.populates()) for name in m.interfaces().values()
+                         if name in plan.shared and name not in em.spec.data_interfaces]
                 reads = set(m.read_set()) | set(m.optional_reads) | input_reads(m)
                 for attr in sorted(reads):
                     if attr in writer:
@@ -98,14 +101,32 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
                 for attr in m.write_set():
                     writer[attr] = node
         x0 += 2 * ATTR_DX + widest * ATTR_DX + COLUMN_GAP
+    # The system's shared data interfaces, right of the columns: populating calls -> the
+    # interface -> the calls of every emitter that read it (the edges between emitters).
+    for k, (name, members) in enumerate(plan.shared.items()):
+        node = f"data_interfaces/{name}"
+        ids.append(node)
+        pos.append((x0, k * ROW))
+        who = ", ".join(plan.emitters[e].name for e in members)
+        labels.append(f"{name} ({plan.graph.data_interfaces[name].type})\nshared by {who}")
+        for call_node, used, fills in uses:
+            if used == name:
+                edges.append((call_node, node) if fills else (node, call_node))
     return ids, labels, edges, pos
 
 
-def emitter_boxes(em) -> list[tuple[np.ndarray, np.ndarray]]:
+
+def interfaces_of(plan, em) -> list:
+    """An emitter's data interfaces: its own and the system's it shares."""
+    return list(em.spec.data_interfaces.values()) + [
+        plan.graph.data_interfaces[n] for n, _, _ in em.shared]
+
+
+def emitter_boxes(plan, em) -> list[tuple[np.ndarray, np.ndarray]]:
     """(lo, hi) boxes an emitter fills: its neighbour grids' boxes, else the shapes its
     spawn modules place particles in (Module.bounds)."""
     grids = [(np.asarray(di.center, float), np.asarray(di.world_bbox_size, float))
-             for di in em.spec.data_interfaces.values() if hasattr(di, "world_bbox_size")]
+             for di in interfaces_of(plan, em) if hasattr(di, "world_bbox_size")]
     if grids:
         return [(c - s / 2, c + s / 2) for c, s in grids]
     spawn = next((k.calls for k in em.kernels if k.stage == "particle_spawn"), ())
@@ -122,7 +143,7 @@ def union(boxes) -> tuple[np.ndarray, np.ndarray] | None:
 
 def view_bounds(plan) -> tuple[np.ndarray, np.ndarray] | None:
     """(lo, hi) of what the emitters fill (emitter_boxes), or None."""
-    return union(b for em in plan.emitters for b in emitter_boxes(em))
+    return union(b for em in plan.emitters for b in emitter_boxes(plan, em))
 
 
 FRAME_AFTER = 60  # frames after which the camera frames where the particles have been
@@ -236,7 +257,7 @@ class Recorder:
             name = em.name
             p = sim.particles(name, needed_attributes(em))  # renderers may change live
             n = sim.alive(name)
-            if n and "Position" in p and not em.spec.data_interfaces and \
+            if n and "Position" in p and not interfaces_of(sim.plan, em) and \
                     sim.frame <= FRAME_AFTER:
                 x = p["Position"][np.isfinite(p["Position"]).all(axis=1)]
                 if len(x):
@@ -280,8 +301,9 @@ class Recorder:
     def _seen_bounds(self):
         """The grids' boxes and every position recorded so far, for emitters without a
         grid (a fountain's drops leave their spawn shape far behind)."""
-        return union([b for em in self.sim.plan.emitters if em.spec.data_interfaces
-                      for b in emitter_boxes(em)] + list(self._extent.values()))
+        plan = self.sim.plan
+        return union([b for em in plan.emitters if interfaces_of(plan, em)
+                      for b in emitter_boxes(plan, em)] + list(self._extent.values()))
 
     def _stat_groups(self) -> dict[str, list[str]]:
         """Plot title -> entity paths: one plot per unit of the combined stats ("counts",

@@ -227,3 +227,15 @@ def test_explain_shows_the_shared_grid_and_the_lockstep_group():
     assert "system data interface 'Shared' (neighbor_grid_3d), shared by Balls, Rocks" in text
     assert "lockstep: Balls, Rocks" in text
     assert "uses   Shared (shared with Rocks)" in text
+
+
+def test_the_viewer_graph_has_the_shared_grid_between_the_emitters():
+    from takifx.graph import compile_file
+    from takifx.runtime.recorder import graph_of
+
+    ids, labels, edges, _ = graph_of(compile_file(ASSETS / "pbd_pile.json"))
+    node = "data_interfaces/Shared"
+    assert labels[ids.index(node)] == "Shared (neighbor_grid_3d)\nshared by Balls, Rocks"
+    assert {e for e in edges if node in e} == {
+        ("Balls/Populate Grid/0", node), ("Rocks/Populate Grid/0", node),
+        (node, "Balls/Collide/0"), (node, "Rocks/Collide/0")}
