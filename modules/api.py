@@ -126,6 +126,13 @@ class ModuleContext(Protocol):
     def scalar(self, dtype: Any) -> Any:
         """A 0-d field owned by the module (not reported)."""
 
+    def shared_scratch(self, kind: str, n: int) -> Any:
+        """A field of `kind`, n long, shared with the calls at the same place of this
+        stage in every emitter of a lockstep group (the module's own otherwise)."""
+
+    def shared_scalar(self, dtype: Any) -> Any:
+        """A 0-d field shared as `shared_scratch` is."""
+
     def stat(self, name: str, dtype: Any = None) -> Any:
         """The 0-d field of declared stat `name` (the runtime reports it each frame)."""
 

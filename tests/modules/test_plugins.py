@@ -332,6 +332,13 @@ def test_renderer_and_data_interface_from_a_distribution(tmp_path):
     assert r.returncode == 2
     assert "data_interfaces.Count.type: unknown type 'taly'; did you mean 'tally'?" in r.stderr, \
         r.stderr
+    shared = json.loads(json.dumps(g))  # a tally is not shareable: not at the system level
+    shared["data_interfaces"] = shared["emitters"][0].pop("data_interfaces")
+    (tmp_path / "shared.json").write_text(json.dumps(shared))
+    r = takifx(target, "validate", str(tmp_path / "shared.json"), cwd=tmp_path)
+    assert r.returncode == 2
+    assert "data_interfaces.Count.type: a tally cannot be shared by emitters" in r.stderr, \
+        r.stderr
 
 
 def test_a_plugin_ships_module_scripts_on_the_library_path(tmp_path):
