@@ -329,102 +329,84 @@ def kernel_identifier(name: str) -> str:
     return out if out[:1].isalpha() else "k_" + out
 
 
-def _order(pieces: list[Piece]) -> tuple[Any, bool]:
-    orders = [p.order for p in pieces if p.order is not None]
-    return (orders[0], True) if orders else (None, False)
+class _Run:
+    """One top-level loop of a stage kernel: a block (`func`, `extent`), or an emitter's
+    fused particle loop (`bodies`, in `order`). Its particle range is the kernel's
+    (lo, hi) arguments when `bounded` (one emitter's kernel), else [0, alive)."""
+
+    def __init__(self, em: ParticleFields, bounded: bool, func: Callable | None = None,
+                 extent: Any = None, pieces: list[Piece] | None = None):
+        self.func, self.extent = func, extent
+        self.bodies = [p.body for p in pieces or () if p.body is not None]
+        self.dead = em.dead
+        orders = [p.order for p in pieces or () if p.order is not None]
+        self.order, self.ordered = (orders[0], True) if orders else (None, False)
+        alive = em.alive
+
+        @ti.func
+        def arg(x):
+            return x
+
+        @ti.func
+        def zero(_):
+            return 0
+
+        @ti.func
+        def count(_):
+            return alive[None]
+        self.first, self.end = (arg, arg) if bounded else (zero, count)
 
 
 def make_stage_kernel(name: str, pieces: list[Piece], em: ParticleFields, spawn: bool):
-    pre = [b for p in pieces for b in p.pre]
-    post = [b for p in pieces for b in p.post]
-    bodies = [p.body for p in pieces if p.body is not None]
-    dead, id_base, iteration = em.dead, em.id_base, em.iteration
-    order, ordered = _order(pieces)
-
-    def stage(lo: ti.i32, hi: ti.i32, id0: ti.i32, it: ti.i32):
-        iteration[None] = it
-        if ti.static(spawn):
-            id_base[None] = id0 - lo  # the newborn in slot i gets UniqueID id_base + i
-        for b in ti.static(pre):
-            if ti.static(b.extent == "particles"):
-                for i in range(lo, hi):
-                    b.func(i)
-            else:
-                for i in range(b.extent):
-                    b.func(i)
-        if ti.static(len(bodies) > 0):
-            for k in range(lo, hi):
-                i = k
-                if ti.static(ordered):
-                    i = order[k]
-                if ti.static(spawn):
-                    dead[i] = 0
-                if dead[i] == 0:
-                    for f in ti.static(bodies):
-                        f(i)
-        for b in ti.static(post):
-            if ti.static(b.extent == "particles"):
-                for i in range(lo, hi):
-                    b.func(i)
-            else:
-                for i in range(b.extent):
-                    b.func(i)
-
-    stage.__name__ = stage.__qualname__ = kernel_identifier(name)
-    return ti.kernel(stage)
-
-
-class _Run:
-    """One top-level loop of a group kernel: a block, or an emitter's particle loop."""
-
-    def __init__(self, em: ParticleFields, func: Callable | None = None, extent: Any = None,
-                 bodies: list | None = None, pieces: list | None = None):
-        self.func, self.extent, self.bodies = func, extent, bodies or []
-        self.alive, self.dead = em.alive, em.dead
-        self.order, self.ordered = _order(pieces or [])
+    """One emitter's stage kernel, (lo, hi, id0, it)."""
+    return make_kernel(name, [(pieces, em)], spawn=spawn, bounded=True)
 
 
 def make_group_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]]):
     """One lockstep stage of several emitters (the same modules at the same places, see
-    the module docstring for the order); each emitter's particle count is its `alive`."""
+    the module docstring for the order); each emitter's particle count is its `alive`
+    (call it with lo = hi = id0 = 0)."""
+    return make_kernel(name, members)
+
+
+def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
+                spawn: bool = False, bounded: bool = False):
+    """pre blocks, each member's fused particle loop, post blocks; with several members
+    block j of module m runs for every member before block j + 1 or module m + 1."""
     def blocks(which: str) -> list[_Run]:
         out = []
         for m in range(len(members[0][0])):
             for j in range(max(len(getattr(ps[m], which)) for ps, _ in members)):
-                out += [_Run(em, b.func, b.extent) for ps, em in members
+                out += [_Run(em, bounded, b.func, b.extent) for ps, em in members
                         for b in getattr(ps[m], which)[j:j + 1]]
         return out
-    pre, post = blocks("pre"), blocks("post")
-    loops = [_Run(em, bodies=[p.body for p in ps if p.body is not None], pieces=ps)
-             for ps, em in members]
-    loops = [r for r in loops if r.bodies]
+    loops = [r for r in (_Run(em, bounded, pieces=ps) for ps, em in members) if r.bodies]
+    runs = blocks("pre") + loops + blocks("post")
     iterations = [em.iteration for _, em in members]
+    id_base = members[0][1].id_base
 
-    def stage(it: ti.i32):
+    def stage(lo: ti.i32, hi: ti.i32, id0: ti.i32, it: ti.i32):
         for f in ti.static(iterations):
             f[None] = it
-        for b in ti.static(pre):
-            if ti.static(b.extent == "particles"):
-                for i in range(b.alive[None]):
-                    b.func(i)
+        if ti.static(spawn):
+            id_base[None] = id0 - lo  # the newborn in slot i gets UniqueID id_base + i
+        for r in ti.static(runs):
+            if ti.static(len(r.bodies) > 0):
+                for k in range(r.first(lo), r.end(hi)):
+                    i = k
+                    if ti.static(r.ordered):
+                        i = r.order[k]
+                    if ti.static(spawn):
+                        r.dead[i] = 0
+                    if r.dead[i] == 0:
+                        for f in ti.static(r.bodies):
+                            f(i)
+            elif ti.static(r.extent == "particles"):
+                for i in range(r.first(lo), r.end(hi)):
+                    r.func(i)
             else:
-                for i in range(b.extent):
-                    b.func(i)
-        for r in ti.static(loops):
-            for k in range(r.alive[None]):
-                i = k
-                if ti.static(r.ordered):
-                    i = r.order[k]
-                if r.dead[i] == 0:
-                    for f in ti.static(r.bodies):
-                        f(i)
-        for b in ti.static(post):
-            if ti.static(b.extent == "particles"):
-                for i in range(b.alive[None]):
-                    b.func(i)
-            else:
-                for i in range(b.extent):
-                    b.func(i)
+                for i in range(r.extent):
+                    r.func(i)
 
     stage.__name__ = stage.__qualname__ = kernel_identifier(name)
     return ti.kernel(stage)

@@ -347,7 +347,7 @@ class Simulation:
                     t0 = time.perf_counter()
                     for it in range(kp.iterations):
                         if together:
-                            together(it)
+                            together(0, 0, 0, it)
                         else:
                             e.b.kernels[s][1](0, e.n, 0, it)
                     _sync()

@@ -575,6 +575,7 @@ def _row(v: Variant, short: dict, res: dict, folder: Path | None, resumed: bool 
         row[k] = val
     row.update(frames=v.frames, wall_s=res.get("wall_s"), ms_per_frame=res.get("ms_per_frame"),
                compiled=res.get("compiled"), resumed=resumed, node=res.get("node"),
+               pid=res.get("pid"),
                error=res.get("error"), warnings="; ".join(res.get("warnings") or []) or None,
                ray_node=res.get("ray_node"),
                folder=folder.name if folder is not None and res.get("status") in FINISHED
