@@ -50,11 +50,20 @@ all of them by the formulas above: iteration k of every emitter reads the same
 snapshot, so the result is the one-emitter result of the union of their particles
 (emitters one after another), bitwise. The calls on one shared grid must agree on
 whether restitution and the depenetration cap are compiled in and on the combine modes.
-With `simulate` false contacts are found and counted, nothing moves. Stats: contacts
+With `simulate` false contacts are found and counted, nothing moves. `outputs` names
+attributes for per-particle results (the seed's CollidesOut and NumberOfNeighbors, and
+the deepest overlap), which later stages, expressions and renderers read: collided (had
+a contact in any iteration of this step), contacts (in the last iteration) and
+max_overlap (cm, over the step's iterations); a particle outside the grid gets false,
+0 and 0. With substeps they describe the last substep. Stats: contacts
 (touching pairs) and max_overlap (cm), both from the stage's last iteration.
 """
 
+import re
 from typing import Annotated, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict
+from pydantic_core import PydanticCustomError
 
 from .api import (
     BOOL,
@@ -75,6 +84,32 @@ from .api import (
 )
 
 Combine = Literal["average", "min", "multiply", "max"]
+def _attribute_name(v: str) -> str:
+    if not re.fullmatch(r"Particles\.[A-Za-z_][A-Za-z0-9_]*", v):
+        hint = " (did you mean 'Particles.{v}'?)" if re.fullmatch(r"[A-Za-z_]\w*", v) else ""
+        raise PydanticCustomError("takifx", "an attribute to write: 'Particles.<Name>'; got "
+                                  "'{v}'" + hint, {"v": v})
+    return v
+
+
+AttributeName = Annotated[str, AfterValidator(_attribute_name)]
+
+
+class Outputs(BaseModel):
+    """Per-particle results of the stage, each written to the attribute it names."""
+
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
+    collided: AttributeName | None = None
+    """bool: had a contact in any iteration of this step"""
+    contacts: AttributeName | None = None
+    """int: its constraints in the last iteration (Niagara's NumberOfNeighbors)"""
+    max_overlap: AttributeName | None = None
+    """float, cm: its deepest overlap over the step's iterations"""
+
+    def kinds(self) -> dict[str, str]:
+        return {name: kind for name, kind in ((self.collided, BOOL), (self.contacts, INT),
+                                              (self.max_overlap, FLOAT)) if name}
+
 TOUCH = 1.001  # restitution acts on pairs closer than 1.001 (ri + rj) after the solve
 _COMBINE = {"average": 0, "min": 1, "multiply": 2, "max": 3}
 
@@ -136,6 +171,11 @@ class PbdParticleCollision(Module):
         """cm/s; caps each contact's separation speed (none: no cap)"""
         stack_mass_scaling: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """k in exp(-k * height), 1/cm (0: off)"""
+        outputs: Outputs = Outputs()
+        """per-particle results: {"collided": "Particles.Collided", "contacts": ..., "max_overlap": ...}"""
+
+    def write_set(self) -> dict[str, str]:
+        return {**self.writes, **self.inputs.outputs.kinds()}
 
     def interfaces(self) -> dict[str, str]:
         return {"grid": self.inputs.grid}
@@ -147,7 +187,7 @@ class PbdParticleCollision(Module):
         return not (isinstance(e, Lit) and e.value == 0.0)
 
     def structure(self) -> tuple:
-        return (self.restitution_pass(),)
+        return (self.restitution_pass(), tuple(self.inputs.outputs.kinds()))
 
     def lockstep(self) -> tuple:
         return (("restitution (a literal 0 or not)", self.restitution_pass()),
@@ -309,9 +349,34 @@ class PbdParticleCollision(Module):
 
         scan_general, scan_fast = make_scan(make_contact(True)), make_scan(make_contact(False))
 
+        out = self.inputs.outputs
+        o_hit = ctx.attr(out.collided) if out.collided else None
+        o_count = ctx.attr(out.contacts) if out.contacts else None
+        o_worst = ctx.attr(out.max_overlap) if out.max_overlap else None
+        hit, counts, deepest = o_hit is not None, o_count is not None, o_worst is not None
+
+        @ti.func
+        def record(i, count, worst):
+            """The per-particle outputs the graph asked for."""
+            first = iteration[None] == 0
+            if ti.static(hit):
+                if first:
+                    o_hit[i] = 0
+                if count > 0:
+                    o_hit[i] = 1
+            if ti.static(counts):
+                if iteration[None] == last:
+                    o_count[i] = count
+            if ti.static(deepest):
+                if first:
+                    o_worst[i] = 0.0
+                o_worst[i] = ti.max(o_worst[i], worst)
+
         @ti.func
         def solve(i):
             c = g.cell[base + i]
+            count = 0
+            worst = 0.0
             if c >= 0:
                 xi, previ = P[i], Prev[i]
                 ri, mi, ui = radius(i), mass(i), unyielding(i) != 0
@@ -323,8 +388,6 @@ class PbdParticleCollision(Module):
                 cc = g.unlinear(c)
                 offset = ti.Vector([0.0, 0.0, 0.0])
                 shift = ti.Vector([0.0, 0.0, 0.0])
-                count = 0
-                worst = 0.0
                 if any_friction[None] != 0 or ks != 0.0:
                     offset, shift, count, worst = scan_general(cc, xi, di, ri, mi, ui, pct, s_mu,
                                                                k_mu, ks, cap)
@@ -345,6 +408,7 @@ class PbdParticleCollision(Module):
                         V[i] = (xi - previ) / dt(i)
                         if ui:  # the seed: ConstraintCount > 0 && IsMobile
                             V[i] = ti.Vector([0.0, 0.0, 0.0])
+            record(i, count, worst)
 
         @ti.func
         def gather_velocity(k):

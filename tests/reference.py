@@ -38,7 +38,7 @@ def pbd_weight(mi, mj, ui, uj, upct):
 
 def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, muk=0.0,
                   simulate=True, v=None, omega=1.0, kstack=0.0, cap=None, iterations=1,
-                  combine="average"):
+                  combine="average", per=None):
     """One Jacobi iteration by brute force over all pairs (every pair closer than
     ri + rj must lie in adjacent cells: the tests size the grid so). Returns the new
     positions, velocities and Previous.Position, the contact count and deepest overlap.
@@ -47,8 +47,11 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
     depenetration cap resolves the overlap a contact had before the step (from prev) at
     most min(cap_i, cap_j) dt / iterations per iteration, new overlap in full; stack mass
     scaling splits the correction by scaled masses, the excess over the true-mass split
-    moving x and Previous.Position together."""
+    moving x and Previous.Position together. `per` (a dict), if given, gets each
+    particle's contact count ("count") and deepest overlap ("worst") of this iteration."""
     n = len(x)
+    if per is not None:
+        per["count"], per["worst"] = np.zeros(n, int), np.zeros(n)
     new_x, new_v = x.copy(), (v.copy() if v is not None else np.zeros_like(x))
     new_prev = prev.copy()
     contacts, worst = 0, 0.0
@@ -89,6 +92,11 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
                 cnt += 1
                 worst = max(worst, o)
         contacts += cnt
+        if per is not None:
+            per["count"][i] = cnt
+            per["worst"][i] = max((r[i] + r[j] - np.linalg.norm(x[i] - x[j]) for j in range(n)
+                                   if in_grid[j] and j != i and np.linalg.norm(x[i] - x[j]) > 1e-5),
+                                  default=0.0) if cnt else 0.0
         if cnt and simulate:
             scale = omega / (cnt * relax)
             new_x[i] = x[i] + scale * (off + shift)

@@ -291,3 +291,55 @@ def test_restitution_combine(combine, e):
     v = sim.particles("E")["Velocity"][:, 0]
     assert v[1] - v[0] == pytest.approx(e * 120, rel=0.02)
     assert v.sum() == pytest.approx(120, rel=1e-4)
+
+
+OUTPUTS = {"collided": "Particles.Collided", "contacts": "Particles.Contacts",
+           "max_overlap": "Particles.Deepest"}
+
+
+def test_per_particle_outputs_match_the_reference_and_later_stages_read_them():
+    """collided: a contact in any iteration; contacts: the last iteration's count;
+    max_overlap: the deepest over the iterations; a particle outside the grid: none. A
+    later stage colours by contact with an expression reading them."""
+    st = random_state(seed=4)
+    st["Position"][0] = [500.0, 0.0, 0.0]  # outside the grid
+    g = pbd_graph(iterations=3, outputs=OUTPUTS, static_friction=0.2, kinetic_friction=0.1)
+    g["emitters"][0]["simulation_stages"].append({"name": "shade", "modules": [
+        {"module": "set_parameters", "values": {"Particles.Color": {
+            "expr": "vec4(1, 0, 0, 1) if Particles.Contacts > 2 else vec4(0, 0, 1, 1)"}}}]})
+    sim = takifx.Simulation.from_dict(g)
+    sim.set_particles("E", st)
+    sim.step(1)
+    p = sim.particles("E")
+    f32 = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
+    x0, v0 = f32(st["Position"]), f32(st["Velocity"])
+    r, m, u = f32(st["CollisionRadius"]), f32(st["Mass"]), st["Unyielding"]
+    prev, v, x = ref.solve_forces(x0, v0, np.zeros_like(x0), m, np.zeros(len(m)), DT)
+    in_grid = ref.grid_cells(x, GRID["num_cells"], GRID["world_bbox_size"], GRID["center"]) >= 0
+    hit, deepest = np.zeros(len(m), bool), np.zeros(len(m))
+    for _ in range(3):
+        per = {}
+        x, v, prev, _, _ = ref.pbd_iteration(x, prev, r, m, u, DT, in_grid, mus=0.2, muk=0.1,
+                                             v=v, iterations=3, per=per)
+        hit |= per["count"] > 0
+        deepest = np.maximum(deepest, per["worst"])
+    assert hit.sum() > 20 and not hit.all()
+    assert np.array_equal(p["Collided"], hit)
+    assert np.array_equal(p["Contacts"], per["count"])
+    assert np.abs(p["Deepest"] - deepest).max() <= 1e-4
+    assert not p["Collided"][0] and p["Contacts"][0] == 0 and p["Deepest"][0] == 0.0
+    red = p["Contacts"] > 2
+    assert red.any() and (~red).any()
+    assert np.array_equal(p["Color"][:, 0] == 1.0, red)
+
+
+def test_outputs_must_name_particle_attributes():
+    from takifx.graph.errors import GraphError
+
+    with pytest.raises(GraphError) as e:
+        takifx.Simulation.from_dict(pbd_graph(outputs={"collided": "Collided", "hits": "P.X"}))
+    got = {p.path: p.message for p in e.value.problems}
+    at = "emitters[0].simulation_stages[1].modules[0].outputs."
+    assert got[at + "collided"] == ("an attribute to write: 'Particles.<Name>'; got 'Collided' "
+                                    "(did you mean 'Particles.Collided'?)")
+    assert got[at + "hits"].startswith("unknown key 'hits'")
