@@ -26,11 +26,16 @@ Unreal's physical materials.
 Inputs beyond Niagara, each off by default (the seed's result is unchanged):
 - sor_omega: omega above, successive over-relaxation of the averaged correction
   (Macklin et al. 2014, sec. 4.2.2); 1 = off, 1..2 converges faster, above 2 diverges.
-- max_depenetration_speed (cm/s): the overlap a contact had before this step (from
-  Previous.Position) is resolved at most speed * dt / iterations per iteration (the
-  smaller cap of the pair), so spheres spawned overlapping separate at most at that
-  speed; overlap made by this step's motion is resolved in full (as PhysX's
-  maxDepenetrationVelocity). Both spheres of a pair see the same cap: momentum is kept.
+- max_depenetration_speed (cm/s): of the overlap a contact had before this step (from
+  Previous.Position) at most speed * dt / iterations per iteration (the smaller cap of
+  the pair) turns into velocity; the rest is resolved in position too, moving
+  Previous.Position along (a shift, as stack mass scaling's), so spheres spawned
+  overlapping come apart without flying apart, as PhysX's maxDepenetrationVelocity;
+  overlap made by this step's motion is resolved in full, with its velocity. Both
+  spheres of a pair see the same cap: momentum is kept. (Capping the position
+  correction itself, as before, let stacks sink into themselves: a sphere between two
+  neighbours got equal and opposite capped pushes, so gravity's new overlap, halved by
+  the floor, accumulated until spheres coincided.)
 - stack_mass_scaling k: the correction is split as if masses were scaled by
   exp(-k * height) (z up, cm; Macklin 2014 sec. 5.1), so lower particles of a stack act
   heavier and the stack holds with few iterations: w' = mi / (mi + mj exp(-k (zj - zi))).
@@ -292,15 +297,17 @@ class PbdParticleCollision(Module):
                     n = delta / d
                     oc = o
                     if ti.static(capped_speed):
-                        # the overlap the pair had before this step resolves at most `cap`
-                        # per iteration; what this step's motion adds resolves in full
+                        # of the overlap the pair had before this step at most `cap` per
+                        # iteration makes velocity (what this step's motion adds: all of
+                        # it); the rest is resolved too, moving x and Prev together
                         before = ri + sr[k] - ((xi - di) - sprev[k]).norm()
                         oc = ti.min(o, ti.max(o - ti.max(before, 0.0), 0.0) + ti.min(cap, scap[k]))
+                        shift += (1.0 - w) * (o - oc) * n
                     offset += (1.0 - w) * oc * n
                     if ti.static(general):
                         if ks != 0.0:  # the scaled split's excess moves x and Prev together
                             ws = weight(mi, sm[k] * ti.exp(-ks * (xj[2] - xi[2])), ui, k, pct)
-                            shift += (w - ws) * oc * n
+                            shift += (w - ws) * o * n
                         if any_friction[None] != 0:
                             smu = fcombine(s_mu, smus[k])
                             kmu = fcombine(k_mu, smuk[k])
@@ -399,8 +406,8 @@ class PbdParticleCollision(Module):
                     ti.atomic_max(max_overlap[None], worst)
                     if simulate(i):
                         share = count * relax(i)  # the seed's xi += offset / (count * relax)
-                        if ks != 0.0:  # the stacking shift moves where it came from too
-                            xi += omega(i) * shift / share
+                        if ti.static(capped_speed) or ks != 0.0:  # a shift moves where it
+                            xi += omega(i) * shift / share           # came from too
                             previ += omega(i) * shift / share
                             Prev[i] = previ
                         xi += omega(i) * offset / share

@@ -44,8 +44,9 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
     positions, velocities and Previous.Position, the contact count and deepest overlap.
 
     A pair's friction coefficients combine the two particles' (`combine`); the
-    depenetration cap resolves the overlap a contact had before the step (from prev) at
-    most min(cap_i, cap_j) dt / iterations per iteration, new overlap in full; stack mass
+    depenetration cap lets at most min(cap_i, cap_j) dt / iterations per iteration of the
+    overlap a contact had before the step (from prev) make velocity, the rest moving x
+    and Previous.Position together, new overlap in full; stack mass
     scaling splits the correction by scaled masses, the excess over the true-mass split
     moving x and Previous.Position together. `per` (a dict), if given, gets each
     particle's contact count ("count") and deepest overlap ("worst") of this iteration."""
@@ -75,11 +76,12 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
                 if cap_all is not None:  # old overlap at most cap per iteration; new in full
                     before = max(r[i] + r[j] - np.linalg.norm(prev[i] - prev[j]), 0.0)
                     oc = min(o, max(o - before, 0.0) + min(cap_all[i], cap_all[j]))
+                    shift += (1 - w) * (o - oc) * nrm  # resolved too, without velocity
                 off += (1 - w) * oc * nrm
                 if kstack:
                     ws = pbd_weight(m[i], m[j] * np.exp(-kstack * (x[j][2] - x[i][2])), u[i], u[j],
                                     upct)
-                    shift += (w - ws) * oc * nrm
+                    shift += (w - ws) * o * nrm
                 smu, kmu = pair(mus_all[i], mus_all[j]), pair(muk_all[i], muk_all[j])
                 rel = (x[i] - prev[i]) - (x[j] - prev[j])
                 dtan = rel - rel.dot(nrm) * nrm

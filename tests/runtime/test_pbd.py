@@ -102,7 +102,8 @@ def test_inputs_are_not_inert(name, value):
         sim = takifx.Simulation.from_dict(pbd_graph(**inputs))
         sim.set_particles("E", st)
         sim.step(1)
-        out.append(sim.particles("E")["Position"])
+        p = sim.particles("E")  # the cap acts on velocity; the others on positions too
+        out.append(np.concatenate([p["Position"], p["Velocity"] * DT]))
     assert np.abs(out[0] - out[1]).max() > 1e-2
 
 
@@ -244,7 +245,10 @@ def test_depenetration_cap_conserves_momentum_and_caps_the_pair():
     p = sim.particles("E")
     assert np.abs(momentum(sim)).max() < 1e-4  # was -15 g cm/s
     rel = (p["Velocity"][1] - p["Velocity"][0])[0]
-    assert rel == pytest.approx(5.0, rel=1e-3)  # the pair separates at the cap, not each
+    # the overlap is gone in position at once; the velocity it made is the pair's cap for
+    # the one iteration that had the contact (not each sphere's)
+    assert p["Position"][1, 0] - p["Position"][0, 0] == pytest.approx(2.0, rel=1e-4)
+    assert rel == pytest.approx(5.0 / 4, rel=1e-3)  # 4 iterations
 
 
 @pytest.mark.parametrize("e", [0.5, 0.9])
