@@ -347,3 +347,23 @@ def test_outputs_must_name_particle_attributes():
     assert got[at + "collided"] == ("an attribute to write: 'Particles.<Name>'; got 'Collided' "
                                     "(did you mean 'Particles.Collided'?)")
     assert got[at + "hits"].startswith("unknown key 'hits'")
+
+
+def test_a_capped_stack_on_a_floor_does_not_sink_into_itself():
+    """Three spheres stacked on the ground, spawned 50% into each other, the seed's 4
+    iterations, a 60 cm/s cap: the middle one gets equal and opposite capped pushes, so
+    when the cap limited the correction (not the velocity it makes) gravity's new overlap
+    accumulated: after 60 frames it sat 92% into the bottom one (with 1 iteration: at
+    the same place, distance 0, no contact ever again). Now the stack holds."""
+    g = pbd_graph(iterations=4, max_depenetration_speed=60.0)
+    em = g["emitters"][0]
+    em["particle_update"].insert(0, {"module": "gravity_force"})
+    em["simulation_stages"][1]["modules"].append({"module": "collision"})  # the ground
+    em["data_interfaces"]["G"] = {**GRID, "center": [0, 0, 90]}
+    sim = takifx.Simulation.from_dict(g)
+    sim.set_particles("E", {"Position": np.array([[0, 0, 3.0], [0, 0, 6.0], [0, 0, 9.0]]),
+                            "CollisionRadius": np.full(3, 3.0), "Mass": np.ones(3)})
+    sim.step(60)
+    z = sim.particles("E")["Position"][:, 2]
+    assert z[0] == pytest.approx(3.0)
+    assert np.diff(z).min() > 0.9 * 6.0  # was 0.5 cm: the middle sphere inside the bottom one
