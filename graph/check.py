@@ -12,7 +12,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from takifx.modules.api import ATTRIBUTES, DATA_INTERFACES, ENGINE, UserRef
+from takifx.modules.api import ATTRIBUTES, DATA_INTERFACES, ENGINE, UserRef, split_foreign
 
 from .errors import Problem, did_you_mean, format_path
 from .load import Locator
@@ -276,9 +276,12 @@ def check_emitters(emitters: list[tuple[int, Any]], emitter_calls: list[dict[str
     the system's data interfaces by name (the emitters' modules may name them)."""
     problems: list[Problem] = []
     base = graph_folder(where.file)
+    others = {em.name: {a: k for call in all_calls(emitter_calls[e])  # what each emitter has
+                        for a, k in call.module.write_set().items() if k}
+              for e, em in emitters}
     for e, em in emitters:
         problems += _check_emitter(e, em, emitter_calls[e], users, user_values or {}, where, base,
-                                   allow_outside, system_interfaces or {})
+                                   allow_outside, system_interfaces or {}, others)
     return problems
 
 
@@ -288,7 +291,8 @@ def graph_folder(file: str | None) -> Path:
 
 
 def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: Path,
-                   allow_outside: bool, system_interfaces: dict[str, Any]) -> list[Problem]:
+                   allow_outside: bool, system_interfaces: dict[str, Any],
+                   others: dict[str, dict[str, str]]) -> list[Problem]:
     out: list[Problem] = []
 
     def report(loc, msg):
@@ -366,12 +370,26 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
             return users.get(name)
         if name in written:
             return written[name][0]
+        foreign = split_foreign(name)
+        if foreign is not None and foreign[0] != em.name:
+            return others.get(foreign[0], {}).get(foreign[1])
         return None
 
     unresolved = calls.get("unresolved", set())  # what calls in error might write (None: any)
 
     def explain_missing(loc, name):
-        if name.startswith("User."):
+        foreign = split_foreign(name)
+        if foreign is not None:
+            emitter, attr = foreign
+            if emitter == em.name:
+                report(loc, f"{name}: this emitter's own attributes are read as {attr}")
+            elif emitter not in others:
+                report(loc, f"no emitter {emitter!r}" + (did_you_mean(emitter, others) or
+                                                          f" (emitters: {', '.join(others)})"))
+            else:
+                report(loc, f"emitter {emitter!r} has no attribute {attr}"
+                       + did_you_mean(attr, others[emitter]))
+        elif name.startswith("User."):
             report(loc, f"unknown user parameter {name[5:]!r}"
                    + did_you_mean(name[5:], [u[5:] for u in users]))
         elif name in (unresolved if unresolved is not None else ATTRIBUTES):

@@ -14,7 +14,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
-from takifx.modules.api import shape_of
+from takifx.modules.api import shape_of, split_foreign
 
 from .check import all_calls, lockstep_groups, sharing
 from .model import Emitter, SystemGraph
@@ -219,4 +219,4 @@ def input_reads(m) -> set[str]:
     names: set[str] = set()
     for _, kind, dyn in m.input_refs():
         names |= dyn.reads(kind, lambda n, k=kind: k)[0]
-    return {n for n in names if n.startswith("Particles.")}
+    return {n for n in names if n.startswith("Particles.") or split_foreign(n)}

@@ -63,6 +63,16 @@ ATTRIBUTES: dict[str, Attribute] = dict([
 ENGINE = {"Engine.DeltaTime": FLOAT, "Engine.Time": FLOAT}
 
 
+def split_foreign(name: str) -> tuple[str, str] | None:
+    """("Leaders", "Particles.Position") for another emitter's attribute
+    "Leaders.Particles.Position"; None for the emitter's own names (Particles.*,
+    Engine.*, User.*)."""
+    if name.startswith(("Particles.", "Engine.", "User.")):
+        return None
+    at = name.find(".Particles.")
+    return (name[:at], name[at + 1:]) if at > 0 else None
+
+
 def default_of(name: str, kind: str) -> Any:
     """A new particle's value of attribute `name`: the table's default, else zero."""
     a = ATTRIBUTES.get(name)

@@ -52,6 +52,7 @@ from ._base import (
     Piece,
     Stat,
     default_of,
+    split_foreign,
 )
 from ._registry import PLUGIN_PROBLEMS, did_you_mean
 from ._rng import draw_id, np_uniform, stream_id, uniform
@@ -113,6 +114,10 @@ class ModuleContext(Protocol):
     def reader(self, name: str, kind: str | None = None) -> ReadFunc:
         """A ti.func(i) reading attribute, Engine.* or User.* `name` (an absent optional
         read gives its default); an int read as `kind` FLOAT is cast."""
+
+    def foreign_reader(self, name: str, kind: str, key: ReadFunc | None = None) -> ReadFunc:
+        """A ti.func(i) reading another emitter's attribute "E.Particles.X": its particle
+        i, or the one whose UniqueID is key(i); the attribute's default where none."""
 
     def kind_of(self, name: str) -> str | None:
         """The kind of a readable name, None when the emitter has none."""
@@ -178,7 +183,7 @@ __all__ = [
     "ModuleContext", "ModuleInputs", "PARTICLE_SPAWN", "PARTICLE_STAGES", "PARTICLE_UPDATE",
     "PLUGIN_PROBLEMS", "ParamBlock", "Piece", "REGISTRY", "RENDERERS", "Range", "ReadFunc",
     "RenderOut", "Renderer", "SIMULATION_STAGE", "Stat", "UserRef", "VEC3", "VEC4", "Vec3",
-    "Vec4", "WIDTH", "attribute_or", "constant", "default_of", "did_you_mean", "draw_id",
+    "Vec4", "WIDTH", "attribute_or", "constant", "default_of", "did_you_mean", "split_foreign", "draw_id",
     "fail", "field_kind", "field_range", "flat", "func", "literal", "nonfinite",
     "nonfinite_vec", "np_uniform", "param_reader", "parse", "shape_of", "stream_id", "ti",
     "uniform", "vec_from",

@@ -33,9 +33,11 @@ from takifx.modules.api import (
     ParamBlock,
     Piece,
     constant,
+    default_of,
     draw_id,
     field_kind,
     param_reader,
+    split_foreign,
     uniform,
 )
 
@@ -64,6 +66,7 @@ class SystemFields:
         if self.user.values:
             self.user.field.from_numpy(_f32(self.user.values))
         self.seed = seed
+        self.particles: dict[str, "ParticleFields"] = {}  # every emitter's, by name
         ef, ei = self.engine_f, self.engine_i
 
         @ti.kernel
@@ -217,6 +220,13 @@ class BindContext:
             self._refuse(name, "reader")
         return self.em.reader(name, kind)
 
+    def foreign_reader(self, name: str, kind: str, key: Callable | None = None) -> Callable:
+        """A ti.func(i) reading another emitter's attribute "E.Particles.X" (declared by
+        an input's reads): its particle i, or the one whose UniqueID is key(i)."""
+        if name not in self._declared:
+            self._refuse(name, "foreign_reader")
+        return self.em.foreign_reader(name, kind, key)
+
     def input(self, name: str) -> Callable:
         m = self.call.module
         return getattr(m.inputs, name).compile(field_kind(type(m.inputs), name), self,
@@ -285,7 +295,53 @@ class ParticleFields:
             return ENGINE[name]
         if name.startswith("User."):
             return self.system.user_kinds.get(name)
+        foreign = split_foreign(name)
+        if foreign is not None:
+            other = self.system.particles.get(foreign[0])
+            return None if other is None else other.kinds.get(foreign[1])
         return self.kinds.get(name)
+
+    def foreign_reader(self, name: str, kind: str, key: Callable | None) -> Callable:
+        """A ti.func(i) reading another emitter's attribute ("E.Particles.X"): its
+        particle i, or (key given) the one whose UniqueID is key(i); its default when
+        there is none."""
+        emitter, attr = split_foreign(name)
+        other = self.system.particles[emitter]
+        f, alive, uid = other.fields[attr], other.alive, other.fields["Particles.UniqueID"]
+        have = other.kinds[attr]
+        missing = constant(have, default_of(attr, have))
+        cast = have == INT and kind == FLOAT
+        by_id = key is not None
+
+        @ti.func
+        def find(i):
+            j = -1
+            if ti.static(by_id):  # the other's particles are in UniqueID order
+                want, lo, hi = ti.cast(key(i), ti.i32), 0, alive[None]
+                while lo < hi:
+                    mid = (lo + hi) // 2
+                    if uid[mid] < want:
+                        lo = mid + 1
+                    else:
+                        hi = mid
+                if lo < alive[None] and uid[lo] == want:
+                    j = lo
+            elif i < alive[None]:
+                j = i
+            return j
+
+        @ti.func
+        def read(i):
+            j = find(i)
+            v = missing(i)
+            if j >= 0:
+                v = f[j]
+            return v
+
+        @ti.func
+        def as_float(i):
+            return ti.cast(read(i), ti.f32)
+        return as_float if cast else read
 
     def reader(self, name: str, kind: str | None = None) -> Callable:
         if name == "Engine.Time" or name == "Engine.DeltaTime":
@@ -453,19 +509,23 @@ def make_compaction(em: ParticleFields):
 
 
 class CompiledEmitter:
-    """An emitter ready to step: fields, stage kernels, spawn scripts. In a lockstep
-    group, `shared_stages` (indices into plan.kernels) are left to the group's kernels
-    and their pieces kept in `pieces`."""
+    """An emitter ready to step: fields, stage kernels, spawn scripts. Its fields are
+    made first (`SystemFields.particles` knows them: another emitter's modules may read
+    them), its kernels by `compile`. In a lockstep group, `shared_stages` (indices into
+    plan.kernels) are left to the group's kernels and their pieces kept in `pieces`."""
 
     def __init__(self, plan: EmitterPlan, system: SystemFields, shared: Shared | None = None,
                  shared_stages: frozenset[int] = frozenset()):
-        self.plan = plan
+        self.plan, self._shared, self._stages = plan, shared, shared_stages
         self.f = ParticleFields(plan, system, shared)
+        system.particles[plan.name] = self.f
         self.kernels: list[tuple[KernelPlan, Any]] = []
         self.pieces: dict[int, list[Piece]] = {}
-        for s, k in enumerate(plan.kernels):
-            if s in shared_stages:
-                self.pieces[s] = _pieces_for(k, self.f, shared.store)
+
+    def compile(self) -> None:
+        for s, k in enumerate(self.plan.kernels):
+            if s in self._stages:
+                self.pieces[s] = _pieces_for(k, self.f, self._shared.store)
                 self.kernels.append((k, None))
                 continue
             pieces = _pieces_for(k, self.f)
@@ -478,24 +538,29 @@ class CompiledEmitter:
         self.count_dead, self.compact = make_compaction(self.f)
 
 
-
 class CompiledGroup:
     """The emitters of one lockstep group (Plan.groups), bound together: the system data
     interfaces they share, each emitter's own kernels, and one kernel per simulation
     stage that uses a shared interface (`kernels`: stage index -> kernel), run in
-    place of the members' own."""
+    place of the members' own. Fields first; `compile` (once every group's fields
+    exist) makes the kernels."""
 
     def __init__(self, plan, group: tuple[int, ...], system: SystemFields):
         eps = [plan.emitters[e] for e in group]
         sizes = {n: sum(c for _, c in members) for ep in eps for n, _, members in ep.shared}
         shared = Shared(plan.graph, sorted(sizes), sizes)
         names = set(sizes) if len(eps) > 1 else set()
-        stages = frozenset(s for s, k in enumerate(eps[0].kernels)
-                           if k.stage == "simulation_stage" and
-                           any(shared_stage(ep.kernels[s].calls, names) for ep in eps))
-        self.emitters = [CompiledEmitter(ep, system, shared, stages) for ep in eps]
-        self.kernels = {}
-        for s in sorted(stages):
+        self.stages = frozenset(s for s, k in enumerate(eps[0].kernels)
+                                if k.stage == "simulation_stage" and
+                                any(shared_stage(ep.kernels[s].calls, names) for ep in eps))
+        self.emitters = [CompiledEmitter(ep, system, shared, self.stages) for ep in eps]
+        self.kernels: dict[int, Any] = {}
+
+    def compile(self) -> None:
+        for ce in self.emitters:
+            ce.compile()
+        for s in sorted(self.stages):
+            eps = [ce.plan for ce in self.emitters]
             label = "+".join(ep.name for ep in eps) + "." + eps[0].kernels[s].label
             self.kernels[s] = make_group_kernel(label, [(ce.pieces[s], ce.f)
                                                         for ce in self.emitters])

@@ -57,9 +57,12 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
     an attribute's dataflow node (writer -> attribute -> each later reader) sits to the
     right of its writer's row, so no two nodes share a place."""
     from takifx.graph.plan import input_reads
+    from takifx.modules.api import split_foreign
 
     ids, labels, edges, pos = [], [], [], []
     uses: list[tuple[str, str, bool]] = []  # (call node, shared interface, populates it)
+    foreign: list[tuple[str, str, str]] = []  # (call node, emitter, attribute) it reads
+    writers: dict[str, dict[str, str]] = {}  # emitter -> attribute -> its last writer
     x0 = 0.0
     for em in plan.emitters:
         prev = None
@@ -87,6 +90,8 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
                          if name in plan.shared and name not in em.spec.data_interfaces]
                 reads = set(m.read_set()) | set(m.optional_reads) | input_reads(m)
                 for attr in sorted(reads):
+                    if split_foreign(attr):
+                        foreign.append((node, *split_foreign(attr)))
                     if attr in writer:
                         via = f"{writer[attr]}->{attr}"
                         if via not in ids:
@@ -100,7 +105,11 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
                         edges.append((via, node))
                 for attr in m.write_set():
                     writer[attr] = node
+        writers[em.name] = writer
         x0 += 2 * ATTR_DX + widest * ATTR_DX + COLUMN_GAP
+    for node, emitter, attr in foreign:  # another emitter's attribute: from its last writer
+        if attr in writers.get(emitter, {}):
+            edges.append((writers[emitter][attr], node))
     # The system's shared data interfaces, right of the columns: populating calls -> the
     # interface -> the calls of every emitter that read it (the edges between emitters).
     for k, (name, members) in enumerate(plan.shared.items()):

@@ -108,8 +108,10 @@ class Simulation:
         self.system = SystemFields(plan.graph, self.seed)
         runs: dict[int, _EmitterRun] = {}
         self._groups: list[tuple[list[_EmitterRun], dict[int, Any]]] = []
-        for group in plan.groups or tuple((e,) for e in range(len(plan.emitters))):
-            g = CompiledGroup(plan, group, self.system)
+        groups = [(group, CompiledGroup(plan, group, self.system))  # every emitter's fields
+                  for group in plan.groups or tuple((e,) for e in range(len(plan.emitters)))]
+        for group, g in groups:  # then the kernels, which may read other emitters' fields
+            g.compile()
             for e, b in zip(group, g.emitters):
                 runs[e] = _EmitterRun(b, self.time)
                 self.builds += 1
@@ -210,6 +212,7 @@ class Simulation:
         for a, f in e.b.f.fields.items():
             f.from_numpy(state["fields"][a])
         e.n, e.next_id, e.t0 = state["n"], state["next_id"], state["t0"]
+        e.b.f.alive[None] = e.n
         e.carry, e.frame_stats = list(state["carry"]), dict(state["frame_stats"])
 
     @property
@@ -260,6 +263,7 @@ class Simulation:
             e.carry = [0.0] * len(e.carry)
             e.frame_stats = {}
             e.b.f.dead.fill(0)
+            e.b.f.alive[None] = 0
 
     def recording(self, rrd: str | Path | None = None, usd: str | Path | None = None,
                   **viewer: Any) -> "_Recording":
@@ -332,9 +336,8 @@ class Simulation:
         """particle_update and the simulation stages of a lockstep group (or one emitter),
         n substeps at fixed_dt / n; a stage in `shared` (kernel index -> group kernel)
         runs once for all."""
-        if shared:
-            for e in runs:
-                e.b.f.alive[None] = e.n
+        for e in runs:  # the kernels' count (lockstep stages, other emitters' readers)
+            e.b.f.alive[None] = e.n
         n_sub = runs[0].b.plan.spec.substeps
         h = self.dt / n_sub
         for sub in range(n_sub):
@@ -370,6 +373,7 @@ class Simulation:
         if died:
             b.compact(e.n)
             e.n = int(b.f.alive_after[None])
+            b.f.alive[None] = e.n
         ms[end[0].label] = (time.perf_counter() - t0) * 1e3
         s: dict[str, Any] = {"alive": e.n, "spawned": e.born, "died": died,
                              "spawn_dropped": e.dropped}
@@ -468,6 +472,7 @@ class Simulation:
             field.from_numpy(host)
         f.dead.fill(0)
         e.n = n
+        f.alive[None] = n
         e.next_id = int(full["Particles.UniqueID"].max()) + 1 if n else 0
 
     def grid_cells(self, name: str, grid: str) -> dict[str, np.ndarray]:

@@ -239,3 +239,69 @@ def test_the_viewer_graph_has_the_shared_grid_between_the_emitters():
     assert {e for e in edges if node in e} == {
         ("Balls/Populate Grid/0", node), ("Rocks/Populate Grid/0", node),
         (node, "Balls/Collide/0"), (node, "Rocks/Collide/0")}
+
+
+def reader_graph() -> dict:
+    """Leaders move in x; Before (ahead of them in the frame order) and After (behind)
+    copy their positions by index, and by UniqueID through an attribute of their own."""
+    def follower(name):
+        return {"name": name, "capacity": 32,
+                "emitter_update": [{"module": "spawn_burst_instantaneous", "count": 12}],
+                "particle_spawn": [{"module": "set_parameters", "values": {
+                    "Particles.LeaderID": {"expr": "11 - Particles.UniqueID"}}}],
+                "particle_update": [{"module": "set_parameters", "values": {
+                    "Particles.Position": {"attribute": "Leaders.Particles.Position"},
+                    "Particles.Velocity": {"attribute": "Leaders.Particles.Position",
+                                           "by": "unique_id", "of": "Particles.LeaderID"},
+                    "Particles.Mass": {"attribute": "Leaders.Particles.UniqueID"}}}]}
+    leaders = {"name": "Leaders", "capacity": 32,
+               "emitter_update": [{"module": "spawn_burst_instantaneous", "count": 10}],
+               "particle_spawn": [{"module": "box_location", "size": [100, 100, 100]},
+                                  {"module": "add_velocity", "velocity": [30, 0, 0]}],
+               "particle_update": [{"module": "solve_forces_and_velocity"}]}
+    return {"name": "readers", "seed": 3, "fixed_dt": DT,
+            "emitters": [follower("Before"), leaders, follower("After")]}
+
+
+def test_an_emitter_reads_another_emitters_attributes_by_index_and_unique_id():
+    sim = takifx.Simulation.from_dict(reader_graph())
+    sim.step(1)
+    seen = [sim.particles("Leaders")["Position"]]  # the leaders at the end of each frame
+    for _ in range(3):
+        sim.step(1)
+        seen.append(sim.particles("Leaders")["Position"])
+    for name, now in (("Before", seen[-2]), ("After", seen[-1])):  # the frame order decides
+        p = sim.particles(name)
+        ids = p["LeaderID"].astype(int)
+        assert np.array_equal(p["Position"][:10], now)  # by index
+        assert np.all(p["Position"][10:] == 0.0)  # no leader there: the default
+        have = ids < 10  # by UniqueID: leader 11 - own id
+        assert np.array_equal(p["Velocity"][have], now[ids[have]])
+        assert np.all(p["Velocity"][~have] == 0.0)
+        assert np.array_equal(p["Mass"], np.r_[np.arange(10), 0, 0].astype(np.float32))
+    assert not np.array_equal(seen[-2], seen[-1])  # so the two orders differ
+    from takifx.runtime.recorder import graph_of  # the viewer draws the reads across
+
+    _, _, edges, _ = graph_of(sim.plan)
+    assert ("Leaders/particle_update/0", "Before/particle_update/0") in edges
+    assert ("Leaders/particle_update/0", "After/particle_update/0") in edges
+
+
+@pytest.mark.parametrize("value,message", [
+    ({"attribute": "Leadrs.Particles.Position"}, "no emitter 'Leadrs'; did you mean 'Leaders'?"),
+    ({"attribute": "Leaders.Particles.Positon"},
+     "emitter 'Leaders' has no attribute Particles.Positon; did you mean 'Particles.Position'?"),
+    ({"attribute": "Leaders.Particles.Position", "by": "uid"},
+     "by is one of index, unique_id; got 'uid'"),
+    ({"attribute": "Particles.Position", "by": "unique_id"},
+     "by and of pick a particle of another emitter ('Emitter.Particles.X')"),
+    ({"attribute": "Leaders.Particles.Position", "by": "unique_id", "of": "Particles.Color"},
+     "of: Particles.Color is a vec4; a UniqueID is a number"),
+])
+def test_reading_another_emitter_is_checked_with_a_place(value, message):
+    g = reader_graph()
+    g["emitters"][0]["particle_spawn"][0]["values"]["Particles.Color"] = [1, 1, 1, 1]
+    g["emitters"][0]["particle_update"][0]["values"]["Particles.Position"] = value
+    got = graph_problems(g)
+    at = "emitters[0].particle_update[0].values.Particles.Position"
+    assert message in got.get(at, ""), got
