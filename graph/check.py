@@ -12,7 +12,14 @@ import os
 from pathlib import Path
 from typing import Any
 
-from takifx.modules.api import ATTRIBUTES, DATA_INTERFACES, ENGINE, UserRef, split_foreign
+from takifx.modules.api import (
+    ATTRIBUTES,
+    DATA_INTERFACES,
+    ENGINE,
+    EventRef,
+    UserRef,
+    split_foreign,
+)
 
 from .errors import Problem, did_you_mean, format_path
 from .load import Locator
@@ -87,6 +94,7 @@ def check(graph: SystemGraph, emitter_calls: list[dict[str, Any]], where: Locato
                 + ", ".join(sorted(t for t, c in DATA_INTERFACES.items() if c.shareable))
                 + "); declare it in an emitter's data_interfaces")))
     problems += lockstep_problems(graph, emitter_calls, where)
+    problems += event_problems(graph, emitter_calls, where)
     names = [em.name for em in graph.emitters]
     for e, n in enumerate(names):
         if names.index(n) != e:
@@ -134,6 +142,92 @@ def limit_problems(graph: SystemGraph, where: Locator) -> list[Problem]:
         if cells > lim.grid_cells:
             out.append(where.problem(loc, _over("cells", cells, "grid_cells", lim.grid_cells)))
     return out
+
+
+def events_sent(emitters: dict[int, Any], emitter_calls: list[dict[str, Any]]) -> dict:
+    """(emitter name, event) -> (capacity, carried attributes, loc of the call) of every
+    generate_event of the given {index: Emitter}."""
+    out: dict[tuple[str, str], tuple] = {}
+    for e, em in emitters.items():
+        for call in all_calls(emitter_calls[e]):
+            for name, (cap, carried) in call.module.events().items():
+                out.setdefault((em.name, name), (cap, carried, call.loc))
+    return out
+
+
+def event_edges(graph: SystemGraph) -> list[tuple[int, int]]:
+    """(source, handler) emitter indices of every event handler whose source exists."""
+    index = {em.name: e for e, em in enumerate(graph.emitters)}
+    return [(index[h.source], e) for e, em in enumerate(graph.emitters)
+            for h in em.event_handlers if h.source in index]
+
+
+def event_problems(graph: SystemGraph, emitter_calls: list[dict[str, Any]],
+                   where: Locator) -> list[Problem]:
+    """Handlers name an existing emitter's event, not their own nor a lockstep partner's
+    (its events come after their spawns), and events form no cycle; an event name is
+    sent by one generate_event per emitter."""
+    out: list[Problem] = []
+    names = [em.name for em in graph.emitters]
+    every: dict[tuple[str, str], list] = {}
+    for e, em in enumerate(graph.emitters):
+        for call in all_calls(emitter_calls[e]):
+            for name in call.module.events():
+                every.setdefault((em.name, name), []).append(call.loc)
+    for (_, name), locs in every.items():
+        for loc in locs[1:]:
+            out.append(where.problem(loc + ("event",), (
+                f"event {name!r} is already sent by {format_path(locs[0])}; give each "
+                "generate_event its own name")))
+    group_of = {e: g for g in lockstep_groups(graph, emitter_calls) for e in g}
+    for e, em in enumerate(graph.emitters):
+        for k, h in enumerate(em.event_handlers):
+            loc = ("emitters", e, "event_handlers", k)
+            if h.source not in names:
+                out.append(where.problem(loc + ("source",), f"no emitter {h.source!r}"
+                                         + (did_you_mean(h.source, names) or
+                                            f" (emitters: {', '.join(names)})")))
+                continue
+            src = names.index(h.source)
+            if src == e:
+                out.append(where.problem(loc + ("source",), "an emitter handles another "
+                                         "emitter's events, not its own"))
+                continue
+            theirs = [n for (s, n) in every if s == h.source]
+            if (h.source, h.event) not in every:
+                out.append(where.problem(loc + ("event",), (
+                    f"{h.source} sends no event {h.event!r}" + (did_you_mean(h.event, theirs) or (
+                        f" (it sends: {', '.join(theirs)})" if theirs else
+                        " (add a generate_event to it)")))))
+            elif src in group_of.get(e, ()):
+                out.append(where.problem(loc + ("source",), (
+                    f"{h.source} runs in lockstep with this emitter (a shared grid), so its "
+                    "events come after this emitter has spawned: handle them in an emitter "
+                    "outside the group")))
+    if frame_order(graph, emitter_calls) is None:
+        out.append(where.problem(("emitters",), "the event handlers form a cycle (A handles "
+                                 "B's events and B handles A's): no frame order handles "
+                                 "each in the frame it is sent"))
+    return out
+
+
+def frame_order(graph: SystemGraph, emitter_calls: list[dict[str, Any]]) -> list[list[int]] | None:
+    """The lockstep groups in the order a frame runs them: graph order, except that an
+    event's source runs before its handlers (a stable topological sort); None for a
+    cycle."""
+    groups = lockstep_groups(graph, emitter_calls)
+    group_of = {e: g for g, members in enumerate(groups) for e in members}
+    after = {g: set() for g in range(len(groups))}  # g -> groups that must run first
+    for src, dst in event_edges(graph):
+        if group_of[src] != group_of[dst]:
+            after[group_of[dst]].add(group_of[src])
+    order: list[int] = []
+    while len(order) < len(groups):
+        ready = [g for g in range(len(groups)) if g not in order and after[g] <= set(order)]
+        if not ready:
+            return None
+        order.append(ready[0])
+    return [groups[g] for g in order]
 
 
 def sharing(graph: SystemGraph, emitter_calls: list[dict[str, Any]]) -> dict[str, list[int]]:
@@ -279,9 +373,10 @@ def check_emitters(emitters: list[tuple[int, Any]], emitter_calls: list[dict[str
     others = {em.name: {a: k for call in all_calls(emitter_calls[e])  # what each emitter has
                         for a, k in call.module.write_set().items() if k}
               for e, em in emitters}
+    sent = events_sent(dict(emitters), emitter_calls)
     for e, em in emitters:
         problems += _check_emitter(e, em, emitter_calls[e], users, user_values or {}, where, base,
-                                   allow_outside, system_interfaces or {}, others)
+                                   allow_outside, system_interfaces or {}, others, sent)
     return problems
 
 
@@ -292,7 +387,8 @@ def graph_folder(file: str | None) -> Path:
 
 def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: Path,
                    allow_outside: bool, system_interfaces: dict[str, Any],
-                   others: dict[str, dict[str, str]]) -> list[Problem]:
+                   others: dict[str, dict[str, str]],
+                   sent: dict[tuple[str, str], tuple]) -> list[Problem]:
     out: list[Problem] = []
 
     def report(loc, msg):
@@ -373,13 +469,29 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
         foreign = split_foreign(name)
         if foreign is not None and foreign[0] != em.name:
             return others.get(foreign[0], {}).get(foreign[1])
+        if name.startswith("Event.") and em.event_handlers:  # every handler's event has it
+            kinds = {others.get(h.source, {}).get(name[6:]) if name[6:] in
+                     sent.get((h.source, h.event), (0, ()))[1] else None
+                     for h in em.event_handlers}
+            return kinds.pop() if len(kinds) == 1 else None
         return None
 
     unresolved = calls.get("unresolved", set())  # what calls in error might write (None: any)
 
     def explain_missing(loc, name):
         foreign = split_foreign(name)
-        if foreign is not None:
+        if name.startswith("Event."):
+            lacking = [f"{h.source}.{h.event}" for h in em.event_handlers
+                       if name[6:] not in sent.get((h.source, h.event), (0, ()))[1]]
+            if not em.event_handlers:
+                report(loc, "reads an event's payload, but this emitter has no event_handlers")
+            elif lacking:
+                report(loc, f"the event {', '.join(lacking)} does not carry {name[6:]} (add it "
+                       "to its generate_event's payload)")
+            else:
+                report(loc, f"the events this emitter handles carry {name[6:]} with "
+                       "different kinds")
+        elif foreign is not None:
             emitter, attr = foreign
             if emitter == em.name:
                 report(loc, f"{name}: this emitter's own attributes are read as {attr}")
@@ -420,6 +532,10 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
                 report(call.loc + ("module",), f"{m.name} reads {attr} as {kind}, "
                        f"but it is a {kind_of(attr)}")
         for sub, kind, dyn in m.input_refs():
+            if isinstance(dyn, EventRef) and call.stage != "particle_spawn":
+                report(call.loc + sub, "an event's payload is read in particle_spawn (where "
+                       "the particles its handlers spawn are born)")
+                continue
             known = (*ATTRIBUTES, *written, *ENGINE, *users)
             reads, errs = dyn.reads(kind, kind_of, known)
             missing = [r for r in reads if kind_of(r) is None]

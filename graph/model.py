@@ -46,6 +46,17 @@ DataInterface = _union(DATA_INTERFACES)
 Renderer = _union(RENDERERS)
 
 
+class EventHandler(_Strict):
+    """Spawn particles for the events another emitter sends (generate_event)."""
+
+    source: str
+    """the emitter that sends them"""
+    event: str
+    """the event's name there"""
+    spawn: Annotated[int, Field(ge=1, le=1024)] = 1
+    """particles born per event; their particle_spawn reads the payload as {"event": "Position"}"""
+
+
 class Emitter(_Strict):
     name: str
     capacity: PosInt
@@ -58,6 +69,8 @@ class Emitter(_Strict):
     particle_update: list[ModuleCall] = []
     simulation_stages: list[SimulationStage] = []
     data_interfaces: dict[str, DataInterface] = {}
+    event_handlers: list[EventHandler] = []
+    """events of other emitters that spawn particles here, in the frame they are sent"""
     renderers: list[Renderer] = []
 
 

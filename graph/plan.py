@@ -16,7 +16,7 @@ from typing import Any
 
 from takifx.modules.api import shape_of, split_foreign
 
-from .check import all_calls, lockstep_groups, sharing
+from .check import all_calls, frame_order, sharing
 from .model import Emitter, SystemGraph
 from .resolve import Call
 
@@ -64,7 +64,8 @@ class Plan:
     shared: dict = field(default_factory=dict, compare=False)  # system data interface ->
     # indices of the emitters sharing it
     groups: tuple[tuple[int, ...], ...] = ()  # emitters whose simulation stages run in
-    # lockstep (connected by shared data interfaces), every emitter in one
+    # lockstep (connected by shared data interfaces), every emitter in one, in frame order
+    # (an event's source before its handlers)
 
 
 def structure(em: EmitterPlan) -> tuple:
@@ -75,7 +76,7 @@ def structure(em: EmitterPlan) -> tuple:
             calls(em.spawn_scripts),
             tuple((k.name, k.stage, k.iterations, calls(k.calls)) for k in em.kernels),
             tuple((n, d.model_dump_json()) for n, d in em.spec.data_interfaces.items()),
-            em.shared)
+            em.shared, tuple((h.source, h.event) for h in em.spec.event_handlers))
 
 
 def same_kernels(a: EmitterPlan, b: EmitterPlan) -> bool:
@@ -126,7 +127,7 @@ def plan(graph: SystemGraph, emitter_calls: list[dict[str, Any]], source: str | 
                       tuple((graph.emitters[m].name, graph.emitters[m].capacity) for m in members))
                      for n, members in shared.items() if e in members)
         emitters.append(dataclasses.replace(ep, shared=uses))
-    groups = tuple(tuple(g) for g in lockstep_groups(graph, emitter_calls))
+    groups = tuple(tuple(g) for g in frame_order(graph, emitter_calls))
     return Plan(graph, tuple(emitters), source, allow_outside_paths, shared=shared, groups=groups)
 
 
@@ -154,6 +155,10 @@ def describe(p: Plan) -> str:
         lines.append("  attributes (one SoA field each):")
         for name, kind in em.attributes.items():
             lines.append(f"    {name:<32} {kind}")
+        if em.spec.event_handlers:
+            lines.append("  event_handlers: " + ", ".join(
+                f"{h.source}.{h.event} ×{h.spawn}" for h in em.spec.event_handlers)
+                + " (spawned in particle_spawn after the scripts' newborns)")
         if em.spawn_scripts:
             lines.append("  emitter_update (host script, once a frame):")
             for c in em.spawn_scripts:
@@ -182,6 +187,9 @@ def describe(p: Plan) -> str:
                                                     else "every attribute"))
                 if m.write_set():
                     lines.append(f"      writes {', '.join(m.write_set())}")
+                for name, (cap, carried) in m.events().items():
+                    lines.append(f"      sends  event {name} (capacity {cap}; " + ", ".join(
+                        c.removeprefix("Particles.") for c in carried) + ")")
                 if m.interfaces():
                     lines.append("      uses   " + ", ".join(
                         _shared_with(p, em, n) for n in m.interfaces().values()))

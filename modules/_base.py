@@ -66,8 +66,8 @@ ENGINE = {"Engine.DeltaTime": FLOAT, "Engine.Time": FLOAT}
 def split_foreign(name: str) -> tuple[str, str] | None:
     """("Leaders", "Particles.Position") for another emitter's attribute
     "Leaders.Particles.Position"; None for the emitter's own names (Particles.*,
-    Engine.*, User.*)."""
-    if name.startswith(("Particles.", "Engine.", "User.")):
+    Engine.*, User.*, and Event.* for an event's payload)."""
+    if name.startswith(("Particles.", "Engine.", "User.", "Event.")):
         return None
     at = name.find(".Particles.")
     return (name[:at], name[at + 1:]) if at > 0 else None
@@ -281,6 +281,11 @@ class Module:
     def populates(self) -> set[str]:
         """The data interfaces (grids) this call fills; readers must run in a later stage."""
         return set()
+
+    def events(self) -> dict[str, tuple[int, tuple[str, ...]]]:
+        """The events this call sends: name -> (capacity a frame, attributes carried); the
+        runtime makes each buffer (`ctx.event_buffer`) before any kernel."""
+        return {}
 
     def lockstep(self) -> tuple:
         """On an interface shared by emitters, the calls at one place of a lockstep stage

@@ -81,6 +81,7 @@ from .inputs import (
     vec_from,
 )
 from .inputs.lit import Lit
+from .inputs.event import EventRef
 from .inputs.user import UserRef
 from .renderers import RENDERERS, Renderer, RenderOut, attribute_or
 
@@ -114,6 +115,17 @@ class ModuleContext(Protocol):
     def reader(self, name: str, kind: str | None = None) -> ReadFunc:
         """A ti.func(i) reading attribute, Engine.* or User.* `name` (an absent optional
         read gives its default); an int read as `kind` FLOAT is cast."""
+
+    def event_reader(self, name: str, kind: str) -> ReadFunc:
+        """particle_spawn: a ti.func(i) giving attribute `name` of the event that spawned
+        newborn i (its default for one born otherwise)."""
+
+    def event_buffer(self, event: str) -> Any:
+        """The buffer of an event the module sends (declared by `events()`): `count`
+        (0-d), `capacity`, `fields` (carried attribute -> field, capacity long)."""
+
+    alive: Any
+    """0-d field: the emitter's particles alive (for a one-thread block's loop)"""
 
     def foreign_reader(self, name: str, kind: str, key: ReadFunc | None = None) -> ReadFunc:
         """A ti.func(i) reading another emitter's attribute "E.Particles.X": its particle
@@ -182,7 +194,7 @@ __all__ = [
     "INPUT_KINDS", "INT", "InputKind", "Int", "KINDS", "KIND_WORDS", "Lit", "Module",
     "ModuleContext", "ModuleInputs", "PARTICLE_SPAWN", "PARTICLE_STAGES", "PARTICLE_UPDATE",
     "PLUGIN_PROBLEMS", "ParamBlock", "Piece", "REGISTRY", "RENDERERS", "Range", "ReadFunc",
-    "RenderOut", "Renderer", "SIMULATION_STAGE", "Stat", "UserRef", "VEC3", "VEC4", "Vec3",
+    "RenderOut", "Renderer", "SIMULATION_STAGE", "Stat", "UserRef", "EventRef", "VEC3", "VEC4", "Vec3",
     "Vec4", "WIDTH", "attribute_or", "constant", "default_of", "did_you_mean", "split_foreign", "draw_id",
     "fail", "field_kind", "field_range", "flat", "func", "literal", "nonfinite",
     "nonfinite_vec", "np_uniform", "param_reader", "parse", "shape_of", "stream_id", "ti",

@@ -67,6 +67,7 @@ class SystemFields:
             self.user.field.from_numpy(_f32(self.user.values))
         self.seed = seed
         self.particles: dict[str, "ParticleFields"] = {}  # every emitter's, by name
+        self.events: dict[tuple[str, str], "EventBuffer"] = {}  # (emitter, event) -> buffer
         ef, ei = self.engine_f, self.engine_i
 
         @ti.kernel
@@ -220,6 +221,24 @@ class BindContext:
             self._refuse(name, "reader")
         return self.em.reader(name, kind)
 
+    @property
+    def alive(self):
+        """0-d field: the emitter's particles alive."""
+        return self.em.alive
+
+    def event_buffer(self, event: str):
+        """The buffer of an event this call sends (its `events()` declares it)."""
+        if event not in self.call.module.events():
+            self._fail(f"asks for event {event!r}, which its events() does not declare")
+        return self.em.events[event]
+
+    def event_reader(self, name: str, kind: str) -> Callable:
+        """particle_spawn: a ti.func(i) giving attribute `name` of the event that spawned
+        newborn i (declared by an input's reads as Event.<name>)."""
+        if "Event." + name not in self._declared:
+            self._refuse("Event." + name, "event_reader")
+        return self.em.event_reader(name, kind)
+
     def foreign_reader(self, name: str, kind: str, key: Callable | None = None) -> Callable:
         """A ti.func(i) reading another emitter's attribute "E.Particles.X" (declared by
         an input's reads): its particle i, or the one whose UniqueID is key(i)."""
@@ -263,6 +282,15 @@ def stat_keys(k: KernelPlan) -> list[str]:
             for i, n in enumerate(names)]
 
 
+class EventBuffer:
+    """An event's storage: the attributes it carries (capacity long) and its count."""
+
+    def __init__(self, capacity: int, kinds: dict[str, str]):
+        self.capacity, self.kinds = capacity, kinds
+        self.fields = {n: new_field(k, capacity) for n, k in kinds.items()}
+        self.count = ti.field(ti.i32, ())
+
+
 class ParticleFields:
     """An emitter's particle storage: one field per attribute, plus bookkeeping."""
 
@@ -280,6 +308,15 @@ class ParticleFields:
         for path, values in plan.params:  # the layout pass's; ctx.param looks slots up
             self.params.add(list(values), path)
         self.stat_fields: dict[str, tuple[str, Any, Any]] = {}  # key -> (name, Stat, field)
+        self.events: dict[str, EventBuffer] = {}  # the events it sends
+        for k in plan.kernels:
+            for call in k.calls:
+                for name, (cap, carried) in call.module.events().items():
+                    self.events[name] = system.events[(plan.name, name)] = EventBuffer(
+                        cap, {n: self.kinds[n] for n in carried})
+        if plan.spec.event_handlers:  # which handler and event spawned a newborn
+            self.event_from = ti.field(ti.i32, self.capacity)
+            self.event_index = ti.field(ti.i32, self.capacity)
         self.specs = dict(plan.spec.data_interfaces)
         self.interfaces = {name: spec.create(name, self.capacity)
                            for name, spec in self.specs.items()}
@@ -299,7 +336,35 @@ class ParticleFields:
         if foreign is not None:
             other = self.system.particles.get(foreign[0])
             return None if other is None else other.kinds.get(foreign[1])
+        if name.startswith("Event."):
+            kinds = {b.kinds.get(name[6:]) for b in self.handled()}
+            return kinds.pop() if len(kinds) == 1 else None
         return self.kinds.get(name)
+
+    def handled(self) -> list[EventBuffer]:
+        """The buffers of the events its handlers take, in handler order."""
+        return [self.system.events[(h.source, h.event)] for h in self.plan.spec.event_handlers]
+
+    def event_reader(self, name: str, kind: str) -> Callable:
+        """A ti.func(i): attribute `name` of the event that spawned newborn i."""
+        bufs = [b.fields[name] for b in self.handled()]
+        have = self.handled()[0].kinds[name]
+        missing = constant(have, default_of(name, have))
+        src, at = self.event_from, self.event_index
+        cast = have == INT and kind == FLOAT
+
+        @ti.func
+        def read(i):
+            v = missing(i)
+            for h in ti.static(range(len(bufs))):
+                if src[i] == h:
+                    v = bufs[h][at[i]]
+            return v
+
+        @ti.func
+        def as_float(i):
+            return ti.cast(read(i), ti.f32)
+        return as_float if cast else read
 
     def foreign_reader(self, name: str, kind: str, key: Callable | None) -> Callable:
         """A ti.func(i) reading another emitter's attribute ("E.Particles.X"): its
@@ -536,6 +601,22 @@ class CompiledEmitter:
         if p.values:
             p.field.from_numpy(_f32(p.values))
         self.count_dead, self.compact = make_compaction(self.f)
+        self.assign_events = make_event_assignment(self.f) if self.plan.spec.event_handlers \
+            else None
+
+
+def make_event_assignment(em: ParticleFields):
+    """assign(lo, hi, handler, first, per): newborns [lo, hi) come from `handler`'s
+    events, `per` each, numbered from event `first`; assign(lo, hi, -1, 0, 1): from
+    no event."""
+    src, at = em.event_from, em.event_index
+
+    @ti.kernel
+    def assign(lo: ti.i32, hi: ti.i32, handler: ti.i32, first: ti.i32, per: ti.i32):
+        for i in range(lo, hi):
+            src[i] = handler
+            at[i] = first + (i - lo) // per
+    return assign
 
 
 class CompiledGroup:

@@ -63,6 +63,8 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
     uses: list[tuple[str, str, bool]] = []  # (call node, shared interface, populates it)
     foreign: list[tuple[str, str, str]] = []  # (call node, emitter, attribute) it reads
     writers: dict[str, dict[str, str]] = {}  # emitter -> attribute -> its last writer
+    senders: dict[tuple[str, str], str] = {}  # (emitter, event) -> its generate_event node
+    first_spawn: dict[str, str] = {}  # emitter -> its first particle_spawn node
     x0 = 0.0
     for em in plan.emitters:
         prev = None
@@ -86,6 +88,9 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
                     edges.append((prev, node))
                 prev = node
                 m = call.module
+                senders.update({(em.name, name): node for name in m.events()})
+                if label == "particle_spawn":
+                    first_spawn.setdefault(em.name, node)
                 uses += [(node, name, name in m.populates()) for name in m.interfaces().values()
                          if name in plan.shared and name not in em.spec.data_interfaces]
                 reads = set(m.read_set()) | set(m.optional_reads) | input_reads(m)
@@ -107,6 +112,10 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
                     writer[attr] = node
         writers[em.name] = writer
         x0 += 2 * ATTR_DX + widest * ATTR_DX + COLUMN_GAP
+    for em in plan.emitters:  # events: the sending call -> the handler's spawn stack
+        for h in em.spec.event_handlers:
+            if (h.source, h.event) in senders and em.name in first_spawn:
+                edges.append((senders[(h.source, h.event)], first_spawn[em.name]))
     for node, emitter, attr in foreign:  # another emitter's attribute: from its last writer
         if attr in writers.get(emitter, {}):
             edges.append((writers[emitter][attr], node))

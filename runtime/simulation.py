@@ -319,6 +319,19 @@ class Simulation:
             want += int(whole)
         born = min(want, cap - e.n)
         dropped = want - born
+        for buf in b.f.events.values():  # the events it sends this frame start from none
+            buf.count[None] = 0
+        if b.plan.spec.event_handlers:  # K newborns per event of this frame, after the scripts'
+            b.assign_events(e.n, e.n + born, -1, 0, 1)
+            lo = e.n + born
+            for h, (handler, buf) in enumerate(zip(b.plan.spec.event_handlers, b.f.handled())):
+                asked = int(buf.count[None]) * handler.spawn
+                k = min(asked, cap - lo)
+                dropped += asked - k
+                if k:
+                    b.assign_events(lo, lo + k, h, 0, handler.spawn)
+                    lo += k
+            born = lo - e.n
         for _, decl, f in b.f.stat_fields.values():
             if decl.reset == "frame":  # counters that accumulate over the frame's stages
                 f[None] = 0
