@@ -370,14 +370,30 @@ def check_emitters(emitters: list[tuple[int, Any]], emitter_calls: list[dict[str
     the system's data interfaces by name (the emitters' modules may name them)."""
     problems: list[Problem] = []
     base = graph_folder(where.file)
-    others = {em.name: {a: k for call in all_calls(emitter_calls[e])  # what each emitter has
-                        for a, k in call.module.write_set().items() if k}
-              for e, em in emitters}
+    def attributes(e):  # what an emitter writes (new attributes typed once it is checked)
+        return {a: k for call in all_calls(emitter_calls[e])
+                for a, k in call.module.write_set().items() if k}
+    others = {em.name: attributes(e) for e, em in emitters}
     sent = events_sent(dict(emitters), emitter_calls)
-    for e, em in emitters:
+    # An event's source first: the handler reads the types of what it carries.
+    todo, done = list(emitters), set()
+    while todo:
+        ready = [(e, em) for e, em in todo if all(
+            h.source in done or h.source not in others for h in em.event_handlers)] or todo[:1]
+        e, em = ready[0]
+        todo.remove((e, em))
         problems += _check_emitter(e, em, emitter_calls[e], users, user_values or {}, where, base,
                                    allow_outside, system_interfaces or {}, others, sent)
-    return problems
+        others[em.name] = attributes(e)
+        done.add(em.name)
+    return sorted(problems, key=lambda p: _emitter_index(p.path))
+
+
+def _emitter_index(path: str) -> int:
+    """Where a problem's emitter is in the graph (problems are reported in that order)."""
+    head = path.split("]", 1)[0]
+    return int(head[len("emitters["):]) if head.startswith("emitters[") and \
+        head[len("emitters["):].isdigit() else -1
 
 
 def graph_folder(file: str | None) -> Path:

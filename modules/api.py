@@ -80,8 +80,8 @@ from .inputs import (
     shape_of,
     vec_from,
 )
-from .inputs.lit import Lit
 from .inputs.event import EventRef
+from .inputs.lit import Lit
 from .inputs.user import UserRef
 from .renderers import RENDERERS, Renderer, RenderOut, attribute_or
 

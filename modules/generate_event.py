@@ -11,7 +11,8 @@ event_overflow (warned once). Every run of the module in a frame (substeps,
 iterations) appends; the buffer empties when the source's frame starts. Conditions:
 a collision from PBD outputs (`{"attribute": "Particles.Collided"}`), a location event
 `true` (every frame) or `{"random_chance": p}` (a rate), a death about to happen
-(`{"expr": "Particles.Age + Engine.DeltaTime >= Particles.Lifetime"}`).
+(`{"expr": "Particles.Age >= Particles.Lifetime"}` in particle_update: the built-in
+particle_state has aged it, and the lifetime kill removes it at the end of the frame).
 """
 
 from typing import Annotated

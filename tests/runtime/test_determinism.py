@@ -42,6 +42,10 @@ def test_emitters_sharing_a_grid_bitwise_across_thread_counts():
     assert digest("pbd_pile.json", 1, 100) == digest("pbd_pile.json", 2, 100)
 
 
+def test_events_bitwise_across_thread_counts():
+    assert digest("sparks_on_impact.json", 1, 150) == digest("sparks_on_impact.json", 2, 150)
+
+
 def test_seed_changes_the_result():
     sims = [takifx.Simulation.from_file(ASSETS / "pbd_basic.json", seed=s) for s in (1, 1, 2)]
     for s in sims:
