@@ -285,18 +285,22 @@ def _simulation(plan, arch: str, threads: int):
     return sim
 
 
+def _compilation_seconds() -> float:
+    """Seconds Taichi's program has spent compiling so far (~7 s cold for pbd_basic,
+    ~0.04 s when every kernel came from the offline cache)."""
+    import taichi as ti
+
+    return ti.lang.impl.get_runtime().prog.get_total_compilation_time()
+
+
 def _persist_cache() -> None:
     """Write what this program compiled to Taichi's offline cache: Taichi writes it when
     its program ends, and Ray ends its workers without running atexit, so without this
     every wedge (and every run after it) would compile cold. Ending the program drops
     this worker's Simulation; the next variant rebuilds it from the cache (~2 s, where a
-    cold compile takes ~10). Only where Taichi compiled (not loaded) kernels."""
-    import taichi as ti
-
+    cold compile takes ~10). Called where Taichi compiled (not loaded) kernels."""
     from takifx.runtime import backend
 
-    if ti.lang.impl.get_runtime().prog.get_total_compilation_time() < COMPILED_S:
-        return  # the kernels came from the cache
     _WORKER.clear()
     backend.restart()
 
@@ -320,9 +324,10 @@ def run_variant(job: dict) -> dict:
     try:
         plan = compile_bytes(job["text"].encode(), folder / job["file"], job["allow_outside"])
         sim = _simulation(plan, job["arch"], job["threads"])
+        compiled_s = _compilation_seconds()
         series: dict[str, list[dict]] = {name: [] for name in sim.emitter_names}
         thumbs: dict[str, np.ndarray] = {}
-        frame_ms, compiled = [], False
+        frame_ms = []
         with tempfile.TemporaryDirectory() as tmp:
             rrd, usd = Path(tmp) / "recording.rrd", Path(tmp) / "recording.usdc"
             with sim.recording(rrd=rrd, usd=usd if job["usd"] else None):
@@ -331,9 +336,7 @@ def run_variant(job: dict) -> dict:
                 for f in range(job["frames"]):
                     t = time.perf_counter()
                     sim.step()
-                    if sim.compiled_in_frame:
-                        compiled = True
-                    else:
+                    if not sim.compiled_in_frame:
                         frame_ms.append((time.perf_counter() - t) * 1e3)
                     for name in sim.emitter_names:
                         series[name].append(sim.stats(name))
@@ -345,6 +348,8 @@ def run_variant(job: dict) -> dict:
         files["particles.npz"] = _npz({f"{name}/{attr}": a for name in sim.emitter_names
                                        for attr, a in sim.particles(name).items()})
         files["thumbs.npz"] = _npz(thumbs)
+        # Taichi compiled kernels (rather than loading them from its offline cache)?
+        compiled = _compilation_seconds() - compiled_s >= COMPILED_S
         if compiled:
             _persist_cache()
         res["compiled"] = compiled
