@@ -351,7 +351,6 @@ class ParticleFields:
         have = self.handled()[0].kinds[name]
         missing = constant(have, default_of(name, have))
         src, at = self.event_from, self.event_index
-        cast = have == INT and kind == FLOAT
 
         @ti.func
         def read(i):
@@ -360,11 +359,7 @@ class ParticleFields:
                 if src[i] == h:
                     v = bufs[h][at[i]]
             return v
-
-        @ti.func
-        def as_float(i):
-            return ti.cast(read(i), ti.f32)
-        return as_float if cast else read
+        return as_kind(read, have, kind)
 
     def foreign_reader(self, name: str, kind: str, key: Callable | None) -> Callable:
         """A ti.func(i) reading another emitter's attribute ("E.Particles.X"): its
@@ -375,7 +370,6 @@ class ParticleFields:
         f, alive, uid = other.fields[attr], other.alive, other.fields["Particles.UniqueID"]
         have = other.kinds[attr]
         missing = constant(have, default_of(attr, have))
-        cast = have == INT and kind == FLOAT
         by_id = key is not None
 
         @ti.func
@@ -402,11 +396,7 @@ class ParticleFields:
             if j >= 0:
                 v = f[j]
             return v
-
-        @ti.func
-        def as_float(i):
-            return ti.cast(read(i), ti.f32)
-        return as_float if cast else read
+        return as_kind(read, have, kind)
 
     def reader(self, name: str, kind: str | None = None) -> Callable:
         if name == "Engine.Time" or name == "Engine.DeltaTime":
@@ -423,16 +413,22 @@ class ParticleFields:
         if f is None:  # an optional read nobody writes: its default
             a = ATTRIBUTES[name]
             return constant(a.kind, a.default)
-        if self.kinds[name] == INT and kind == FLOAT:
-            @ti.func
-            def as_float(i):
-                return ti.cast(f[i], ti.f32)
-            return as_float
-
         @ti.func
         def read(i):
             return f[i]
+        return as_kind(read, self.kinds[name], kind)
+
+
+def as_kind(read: Callable, have: str, kind: str | None) -> Callable:
+    """`read` (a ti.func(i) of kind `have`) as an input of `kind` wants it: an int read as
+    a float is cast."""
+    if not (have == INT and kind == FLOAT):
         return read
+
+    @ti.func
+    def as_float(i):
+        return ti.cast(read(i), ti.f32)
+    return as_float
 
 
 def _pieces_for(k: KernelPlan, em: ParticleFields, store: dict | None = None) -> list[Piece]:
