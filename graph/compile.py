@@ -95,7 +95,8 @@ def _check_valid_parts(data: Any, calls, where: Locator, allow_outside_paths: bo
 
 def _repaired(raw: Any) -> Emitter | None:
     """An emitter that failed validation with its bad keys set aside (required ones given
-    placeholders), so that its module calls are still checked; None if that fails."""
+    placeholders, a list item's bad field its default), so that its module calls are
+    still checked; None if that fails."""
     for _ in range(4):
         if not isinstance(raw, dict):
             return None
@@ -104,9 +105,17 @@ def _repaired(raw: Any) -> Emitter | None:
         except ValidationError as e:
             raw = dict(raw)
             for err in e.errors():
-                key = err["loc"][0] if err["loc"] else None
+                loc = err["loc"]
+                key = loc[0] if loc else None
+                items = raw.get(key)
                 if key in PLACEHOLDERS:
                     raw[key] = PLACEHOLDERS[key]
+                elif len(loc) >= 3 and isinstance(loc[1], int) and err["type"] != "missing" \
+                        and isinstance(items, list) and loc[1] < len(items) \
+                        and isinstance(items[loc[1]], dict):  # a bad field of a list item:
+                    items = list(items)                      # the item takes its default
+                    items[loc[1]] = {k: v for k, v in items[loc[1]].items() if k != loc[2]}
+                    raw[key] = items
                 else:
                     raw.pop(key, None)
     return None

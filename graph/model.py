@@ -46,6 +46,40 @@ DataInterface = _union(DATA_INTERFACES)
 Renderer = _union(RENDERERS)
 
 
+MOST_PER_EVENT = 1024
+
+
+class SpawnRange(_Strict):
+    """A count drawn per event, uniform in lo..hi (both included), from the graph's seed,
+    the frame, the handler and the event's place in its buffer."""
+
+    random_range: tuple[int, int]
+
+
+def _spawn_count(v: Any) -> int | SpawnRange:
+    def whole(x, least):
+        return isinstance(x, int) and not isinstance(x, bool) and least <= x <= MOST_PER_EVENT
+    if whole(v, 1):
+        return v
+    if isinstance(v, dict) and list(v) == ["random_range"]:
+        r = v["random_range"]
+        if isinstance(r, list) and len(r) == 2 and whole(r[0], 0) and whole(r[1], 1) \
+                and r[0] <= r[1]:
+            return SpawnRange(random_range=(r[0], r[1]))
+        raise PydanticCustomError("takifx", "random_range takes [lo, hi]: whole numbers, "
+                                  f"0 <= lo <= hi, 1 <= hi <= {MOST_PER_EVENT}, not {r!r}")
+    raise PydanticCustomError("takifx", f"spawn is a whole number 1..{MOST_PER_EVENT} or "
+                              "{\"random_range\": [lo, hi]}, not " + repr(v))
+
+
+SpawnCount = Annotated[Any, PlainValidator(_spawn_count), WithJsonSchema(
+    {"anyOf": [{"type": "integer", "minimum": 1, "maximum": MOST_PER_EVENT},
+               {"type": "object", "additionalProperties": False, "required": ["random_range"],
+                "properties": {"random_range": {
+                    "type": "array", "minItems": 2, "maxItems": 2,
+                    "items": {"type": "integer", "minimum": 0, "maximum": MOST_PER_EVENT}}}}]})]
+
+
 class EventHandler(_Strict):
     """Spawn particles for the events another emitter sends (generate_event)."""
 
@@ -53,8 +87,15 @@ class EventHandler(_Strict):
     """the emitter that sends them"""
     event: str
     """the event's name there"""
-    spawn: Annotated[int, Field(ge=1, le=1024)] = 1
-    """particles born per event; their particle_spawn reads the payload as {"event": "Position"}"""
+    spawn: SpawnCount = 1
+    """particles born per event, or {"random_range": [lo, hi]}: a count drawn per event,
+    lo..hi inclusive; their particle_spawn reads the payload as {"event": "Position"}"""
+
+    def counts(self) -> tuple[int, int]:
+        """(fewest, most) particles born per event."""
+        if isinstance(self.spawn, int):
+            return self.spawn, self.spawn
+        return self.spawn.random_range
 
 
 class Emitter(_Strict):

@@ -157,7 +157,8 @@ def describe(p: Plan) -> str:
             lines.append(f"    {name:<32} {kind}")
         if em.spec.event_handlers:
             lines.append("  event_handlers: " + ", ".join(
-                f"{h.source}.{h.event} ×{h.spawn}" for h in em.spec.event_handlers)
+                f"{h.source}.{h.event} ×" + "..".join(str(k) for k in sorted(set(h.counts())))
+                for h in em.spec.event_handlers)
                 + " (spawned in particle_spawn after the scripts' newborns)")
         if em.spawn_scripts:
             lines.append("  emitter_update (host script, once a frame):")

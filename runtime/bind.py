@@ -597,8 +597,9 @@ class CompiledEmitter:
         if p.values:
             p.field.from_numpy(_f32(p.values))
         self.count_dead, self.compact = make_compaction(self.f)
-        self.assign_events = make_event_assignment(self.f) if self.plan.spec.event_handlers \
-            else None
+        handlers = self.plan.spec.event_handlers
+        self.assign_events = make_event_assignment(self.f) if handlers else None
+        self.assign_listed = make_listed_assignment(self.f) if handlers else None
 
 
 def make_event_assignment(em: ParticleFields):
@@ -612,6 +613,18 @@ def make_event_assignment(em: ParticleFields):
         for i in range(lo, hi):
             src[i] = handler
             at[i] = first + (i - lo) // per
+    return assign
+
+
+def make_listed_assignment(em: ParticleFields):
+    """assign(lo, handler, at): newborn lo + j comes from event at[j] of `handler`."""
+    src, ev = em.event_from, em.event_index
+
+    @ti.kernel
+    def assign(lo: ti.i32, handler: ti.i32, at: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        for j in range(at.shape[0]):
+            src[lo + j] = handler
+            ev[lo + j] = at[j]
     return assign
 
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from takifx.graph import Plan, compile_data, compile_file
 from takifx.graph.load import Locator
+from takifx.modules._rng import fnv1a32, np_uniform
 from takifx.modules.api import BOOL, FLOAT32_MAX, INT, WIDTH, default_of
 
 from . import backend
@@ -325,12 +326,23 @@ class Simulation:
             b.assign_events(e.n, e.n + born, -1, 0, 1)
             lo = e.n + born
             for h, (handler, buf) in enumerate(zip(b.plan.spec.event_handlers, b.f.handled())):
-                asked = int(buf.count[None]) * handler.spawn
-                k = min(asked, cap - lo)
+                n_events = min(int(buf.count[None]), buf.capacity)
+                fewest, most = handler.counts()
+                if fewest == most:  # K each: newborn j of the handler is event j // K's
+                    asked = n_events * most
+                    k = min(asked, cap - lo)
+                    if k:
+                        b.assign_events(lo, lo + k, h, 0, most)
+                else:  # a count drawn per event (its place in the buffer, the frame)
+                    per = event_counts(self.seed, b.plan.name, h, self.frame, n_events,
+                                       fewest, most)
+                    asked = int(per.sum())
+                    k = min(asked, cap - lo)
+                    if k:
+                        at = np.repeat(np.arange(n_events, dtype=np.int32), per)[:k]
+                        b.assign_listed(lo, h, at)
                 dropped += asked - k
-                if k:
-                    b.assign_events(lo, lo + k, h, 0, handler.spawn)
-                    lo += k
+                lo += k
             born = lo - e.n
         for _, decl, f in b.f.stat_fields.values():
             if decl.reset == "frame":  # counters that accumulate over the frame's stages
@@ -531,6 +543,16 @@ class _Recording:
         for sink in self.sinks:
             self.sim._sinks.remove(sink)
             sink.close()
+
+
+def event_counts(seed: int, emitter: str, handler: int, frame: int, n: int, fewest: int,
+                 most: int) -> np.ndarray:
+    """How many particles each of n events of a handler with a random_range spawn
+    makes: uniform in fewest..most, keyed by the seed, the handler (by its emitter and
+    place), the event's place in its buffer and the frame."""
+    stream = fnv1a32(f"{emitter}.event_handlers[{handler}]")
+    u = np_uniform(seed & 0x7FFFFFFF, np.arange(n), stream, 0, frame)
+    return np.minimum(fewest + (u * (most - fewest + 1)).astype(np.int64), most)
 
 
 def _width(v: Any) -> int:

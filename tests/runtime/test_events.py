@@ -10,6 +10,7 @@ from conftest import ASSETS
 
 import takifx
 from takifx.graph.errors import GraphError
+from takifx.graph.plan import describe
 
 DT = 1.0 / 60.0
 
@@ -56,6 +57,31 @@ def test_events_spawn_per_event_with_their_sources_payload_in_the_same_frame():
         assert np.array_equal(new["SourceID"], np.repeat(rocks["UniqueID"][hit], 3))
         before = len(sparks["Position"])
     assert sim.stats("Sparks")["spawn_dropped"] == 0
+
+
+def test_a_random_range_spawns_a_count_drawn_per_event_from_the_seed():
+    """K in lo..hi per event: the numpy twin of the draw (seed, handler, event place,
+    frame) gives each event's count; the newborns are in event order with its payload."""
+    from takifx.modules._rng import fnv1a32, np_uniform
+
+    g = events_graph()
+    g["emitters"][0]["event_handlers"][0]["spawn"] = {"random_range": [0, 3]}
+    sim = takifx.Simulation.from_dict(g)
+    before, seen = 0, set()
+    for frame in range(4):
+        sim.step(1)
+        rocks, sparks = sim.particles("Rocks"), sim.particles("Sparks")
+        hit = rocks["Position"][:, 2] > 20
+        u = np_uniform(3, np.arange(hit.sum()), fnv1a32("Sparks.event_handlers[0]"), 0, frame)
+        per = np.minimum((u * 4).astype(int), 3)
+        seen |= set(per.tolist())
+        new = {k: v[before:] for k, v in sparks.items()}
+        assert len(new["Position"]) == per.sum()
+        assert np.array_equal(new["SourceID"], np.repeat(rocks["UniqueID"][hit], per))
+        assert np.array_equal(new["Velocity"], np.repeat(rocks["Velocity"][hit], per, axis=0))
+        before = len(sparks["Position"])
+    assert seen == {0, 1, 2, 3}  # every count of the range occurs
+    assert "Rocks.Hit ×0..3" in describe(sim.plan)
 
 
 def test_events_beyond_the_buffer_and_spawns_beyond_capacity_are_counted():
@@ -114,6 +140,8 @@ def edited(edit) -> dict:
      "emitters[1].particle_update[1]"),
     (lambda g: g["emitters"][1]["particle_update"][1].update(payload=["Particles.Heat"]),
      "emitters[1].particle_update[1].payload[0]", "no attribute Particles.Heat before this call"),
+    (lambda g: g["emitters"][0]["event_handlers"][0].update(spawn={"random_range": [3, 1]}),
+     "emitters[0].event_handlers[0].spawn", "0 <= lo <= hi"),
     (lambda g: (g["emitters"][0].update(particle_update=[{"module": "generate_event",
                                                           "event": "Back"}]),
                 g["emitters"][1].update(event_handlers=[{"source": "Sparks", "event": "Back"}])),
