@@ -205,20 +205,36 @@ def event_problems(graph: SystemGraph, emitter_calls: list[dict[str, Any]],
                     "events come after this emitter has spawned: handle them in an emitter "
                     "outside the group")))
     if frame_order(graph, emitter_calls) is None:
-        out.append(where.problem(("emitters",), "the event handlers form a cycle (A handles "
-                                 "B's events and B handles A's): no frame order handles "
-                                 "each in the frame it is sent"))
+        if grid_edges(graph, emitter_calls):
+            why = ("the event handlers and shared-grid reads form a cycle (A handles or "
+                   "reads B's and B handles or reads A's): no frame order runs each source "
+                   "before its readers")
+        else:
+            why = ("the event handlers form a cycle (A handles B's events and B handles "
+                   "A's): no frame order handles each in the frame it is sent")
+        out.append(where.problem(("emitters",), why))
+    for n, readers in grid_readers(graph, emitter_calls).items():  # after the populators:
+        members = sharing(graph, emitter_calls).get(n, [])         # not in lockstep with them
+        for r in readers:
+            mates = [graph.emitters[m].name for m in members if m in group_of.get(r, ())]
+            if mates:
+                loc = next(c.loc + (inp,) for c in all_calls(emitter_calls[r])
+                           for inp, name in c.module.interfaces().items() if name == n)
+                out.append(where.problem(loc, (
+                    f"reads grid {n!r} that {', '.join(mates)} populate, but runs in lockstep "
+                    "with them (another shared grid): it would read their grid mid-frame; "
+                    "read it from an emitter outside their group, or populate it here too")))
     return out
 
 
 def frame_order(graph: SystemGraph, emitter_calls: list[dict[str, Any]]) -> list[list[int]] | None:
     """The lockstep groups in the order a frame runs them: graph order, except that an
-    event's source runs before its handlers (a stable topological sort); None for a
-    cycle."""
+    event's source runs before its handlers and a shared grid's populators before the
+    emitters that only read it (a stable topological sort); None for a cycle."""
     groups = lockstep_groups(graph, emitter_calls)
     group_of = {e: g for g, members in enumerate(groups) for e in members}
     after = {g: set() for g in range(len(groups))}  # g -> groups that must run first
-    for src, dst in event_edges(graph):
+    for src, dst in event_edges(graph) + grid_edges(graph, emitter_calls):
         if group_of[src] != group_of[dst]:
             after[group_of[dst]].add(group_of[src])
     order: list[int] = []
@@ -230,16 +246,45 @@ def frame_order(graph: SystemGraph, emitter_calls: list[dict[str, Any]]) -> list
     return [groups[g] for g in order]
 
 
+def _system_names(graph: SystemGraph, e: int, calls: dict[str, Any]) -> tuple[set, set]:
+    """(named, populated): the system data interfaces emitter e's modules name, and
+    those it populates (its own of the same name shadows the system's)."""
+    em = graph.emitters[e]
+    named, filled = set(), set()
+    for call in all_calls(calls):
+        named |= set(call.module.interfaces().values())
+        filled |= call.module.populates()
+    system = set(graph.data_interfaces) - set(em.data_interfaces)
+    return named & system, filled & system
+
+
 def sharing(graph: SystemGraph, emitter_calls: list[dict[str, Any]]) -> dict[str, list[int]]:
-    """System data interface -> the emitters (indices, in order) whose modules name it
-    (an emitter with its own data interface of that name uses its own)."""
+    """System data interface -> the emitters (indices, in order) that populate it: its
+    particles are theirs, and their stages on it run in lockstep."""
     out: dict[str, list[int]] = {}
-    for e, em in enumerate(graph.emitters):
-        names = {n for call in all_calls(emitter_calls[e]) for n in call.module.interfaces().values()}
-        for n in graph.data_interfaces:
-            if n in names and n not in em.data_interfaces:
-                out.setdefault(n, []).append(e)
+    for e in range(len(graph.emitters)):
+        for n in sorted(_system_names(graph, e, emitter_calls[e])[1]):
+            out.setdefault(n, []).append(e)
+    return {n: out[n] for n in graph.data_interfaces if n in out}
+
+
+def grid_readers(graph: SystemGraph, emitter_calls: list[dict[str, Any]]) -> dict[str, list[int]]:
+    """System data interface -> the emitters that name it but do not populate it: they
+    read its populators' particles after those emitters' frame."""
+    out: dict[str, list[int]] = {}
+    for e in range(len(graph.emitters)):
+        named, filled = _system_names(graph, e, emitter_calls[e])
+        for n in sorted(named - filled):
+            out.setdefault(n, []).append(e)
     return out
+
+
+def grid_edges(graph: SystemGraph, emitter_calls: list[dict[str, Any]]) -> list[tuple[int, int]]:
+    """(populator, reader) emitter indices of every shared grid read by an emitter that
+    does not populate it."""
+    members = sharing(graph, emitter_calls)
+    return [(m, r) for n, readers in grid_readers(graph, emitter_calls).items()
+            for r in readers for m in members.get(n, ())]
 
 
 def lockstep_groups(graph: SystemGraph, emitter_calls: list[dict[str, Any]]) -> list[list[int]]:
@@ -375,6 +420,12 @@ def check_emitters(emitters: list[tuple[int, Any]], emitter_calls: list[dict[str
                 for a, k in call.module.write_set().items() if k}
     others = {em.name: attributes(e) for e, em in emitters}
     sent = events_sent(dict(emitters), emitter_calls)
+    filled_by: dict[str, list[str]] = {}  # system grid -> the emitters that populate it
+    for e, em in emitters:
+        for call in all_calls(emitter_calls[e]):
+            for n in call.module.populates():
+                if n in (system_interfaces or {}) and n not in em.data_interfaces:
+                    filled_by.setdefault(n, []).append(em.name)
     # An event's source first: the handler reads the types of what it carries.
     todo, done = list(emitters), set()
     while todo:
@@ -383,7 +434,8 @@ def check_emitters(emitters: list[tuple[int, Any]], emitter_calls: list[dict[str
         e, em = ready[0]
         todo.remove((e, em))
         problems += _check_emitter(e, em, emitter_calls[e], users, user_values or {}, where, base,
-                                   allow_outside, system_interfaces or {}, others, sent)
+                                   allow_outside, system_interfaces or {}, others, sent,
+                                   filled_by)
         others[em.name] = attributes(e)
         done.add(em.name)
     return sorted(problems, key=lambda p: _emitter_index(p.path))
@@ -404,7 +456,8 @@ def graph_folder(file: str | None) -> Path:
 def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: Path,
                    allow_outside: bool, system_interfaces: dict[str, Any],
                    others: dict[str, dict[str, str]],
-                   sent: dict[tuple[str, str], tuple]) -> list[Problem]:
+                   sent: dict[tuple[str, str], tuple],
+                   filled_by: dict[str, list[str]]) -> list[Problem]:
     out: list[Problem] = []
 
     def report(loc, msg):
@@ -445,25 +498,41 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
                 if problem:
                     report(call.loc + sub, f"user parameter {dyn.name}: {problem}")
 
-    # Grids: declared (here or in the system), populated in an earlier simulation stage.
+    # Grids: declared (here or in the system), populated in an earlier simulation stage;
+    # or a system grid other emitters populate, read by a module that reads others' grids.
     known = {**system_interfaces, **em.data_interfaces}
+    mine = {n for c in all_calls(calls) for n in c.module.populates()}
     populated: set[str] = set()
-    for stage in calls["simulation_stages"]:
+    for stage in [calls["particle_update"], *calls["simulation_stages"]]:
         filled_here = set()
         for call in stage:
             for inp, grid in call.module.interfaces().items():
+                loc = call.loc + (inp,)
                 if grid not in known:
                     where_ = " or the system" if system_interfaces else ""
-                    report(call.loc + (inp,), f"no data interface {grid!r} in this emitter"
-                           + where_ + (did_you_mean(grid, known)
-                                       or " (declare it in data_interfaces)"))
+                    report(loc, f"no data interface {grid!r} in this emitter" + where_
+                           + (did_you_mean(grid, known) or " (declare it in data_interfaces)"))
+                    continue
+                spec_problem = known[grid] is not None and \
+                    call.module.interface_problem(inp, known[grid])
+                if spec_problem:
+                    report(loc, spec_problem)
+                if grid not in em.data_interfaces and grid not in mine:  # others' particles
+                    if not call.module.reads_others_grid:
+                        report(loc, f"{call.module.name} works on this emitter's own particles "
+                               f"in grid {grid!r}, and it populates it nowhere: put "
+                               "populate_neighbor_grid on it in an earlier simulation stage")
+                    elif not filled_by.get(grid):
+                        report(loc, f"no emitter populates the shared grid {grid!r}: put "
+                               "populate_neighbor_grid on it in the emitters whose particles "
+                               "it should hold")
                 elif grid in call.module.populates():
                     filled_here.add(grid)
                 elif grid not in populated:
                     fillers = sorted({c.module.name for st in calls["simulation_stages"]
                                       for c in st if grid in c.module.populates()})
                     how = " or ".join(fillers) or "the module that populates it"
-                    report(call.loc + (inp,), f"grid {grid!r} is read before it is populated: "
+                    report(loc, f"grid {grid!r} is read before it is populated: "
                            f"put {how} in an earlier simulation stage")
         populated |= filled_here
 

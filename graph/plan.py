@@ -16,7 +16,7 @@ from typing import Any
 
 from takifx.modules.api import shape_of, split_foreign
 
-from .check import all_calls, frame_order, sharing
+from .check import all_calls, frame_order, grid_readers, sharing
 from .model import Emitter, SystemGraph
 from .resolve import Call
 
@@ -43,6 +43,11 @@ class EmitterPlan:
     # the system data interfaces it uses: (name, spec JSON, ((emitter, capacity), ...) of
     # every emitter sharing it, in order); its shared stages compile with theirs
     shared: tuple[tuple[str, str, tuple[tuple[str, int], ...]], ...] = ()
+    # the system grids it only reads, in the same form (the members: their populators)
+    reads: tuple[tuple[str, str, tuple[tuple[str, int], ...]], ...] = ()
+    # (name, reader emitters) of the shared grids it populates that others read: after
+    # its end-of-frame compaction their cell lists are renumbered for them
+    read_by: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
     @property
     def name(self) -> str:
@@ -63,6 +68,8 @@ class Plan:
     # text is, the module script it came from): the calls parents and scripts brought in
     shared: dict = field(default_factory=dict, compare=False)  # system data interface ->
     # indices of the emitters sharing it
+    readers: dict = field(default_factory=dict, compare=False)  # system data interface
+    # -> indices of the emitters that read it without populating it (after its populators)
     groups: tuple[tuple[int, ...], ...] = ()  # emitters whose simulation stages run in
     # lockstep (connected by shared data interfaces), every emitter in one, in frame order
     # (an event's source before its handlers)
@@ -76,7 +83,8 @@ def structure(em: EmitterPlan) -> tuple:
             calls(em.spawn_scripts),
             tuple((k.name, k.stage, k.iterations, calls(k.calls)) for k in em.kernels),
             tuple((n, d.model_dump_json()) for n, d in em.spec.data_interfaces.items()),
-            em.shared, tuple((h.source, h.event) for h in em.spec.event_handlers))
+            em.shared, em.reads, em.read_by,
+            tuple((h.source, h.event) for h in em.spec.event_handlers))
 
 
 def same_kernels(a: EmitterPlan, b: EmitterPlan) -> bool:
@@ -120,15 +128,23 @@ def param_layout(kernels) -> tuple[tuple[str, tuple[float, ...]], ...]:
 def plan(graph: SystemGraph, emitter_calls: list[dict[str, Any]], source: str | None,
          allow_outside_paths: bool = False) -> Plan:
     shared = {n: tuple(es) for n, es in sharing(graph, emitter_calls).items()}
+    readers = {n: tuple(es) for n, es in grid_readers(graph, emitter_calls).items()}
     emitters = []
+
+    def grids(e, table):
+        return tuple((n, graph.data_interfaces[n].model_dump_json(),
+                      tuple((graph.emitters[m].name, graph.emitters[m].capacity)
+                            for m in shared[n]))
+                     for n, es in table.items() if e in es)
     for e, (em, calls) in enumerate(zip(graph.emitters, emitter_calls)):
         ep = fuse(e, em, calls, layout(calls))
-        uses = tuple((n, graph.data_interfaces[n].model_dump_json(),
-                      tuple((graph.emitters[m].name, graph.emitters[m].capacity) for m in members))
-                     for n, members in shared.items() if e in members)
-        emitters.append(dataclasses.replace(ep, shared=uses))
+        read_by = tuple((n, tuple(graph.emitters[r].name for r in readers[n]))
+                        for n, members in shared.items() if e in members and n in readers)
+        emitters.append(dataclasses.replace(ep, shared=grids(e, shared), reads=grids(e, readers),
+                                            read_by=read_by))
     groups = tuple(tuple(g) for g in frame_order(graph, emitter_calls))
-    return Plan(graph, tuple(emitters), source, allow_outside_paths, shared=shared, groups=groups)
+    return Plan(graph, tuple(emitters), source, allow_outside_paths, shared=shared,
+                readers=readers, groups=groups)
 
 
 def shared_names(p: Plan, e: int) -> set[str]:
@@ -144,7 +160,9 @@ def describe(p: Plan) -> str:
         lines.append("user parameters: " + ", ".join(f"{k}={v}" for k, v in g.user.items()))
     for name, di in g.data_interfaces.items():
         users = ", ".join(g.emitters[e].name for e in p.shared.get(name, ())) or "no emitter"
-        lines.append(f"system data interface {name!r} ({di.type}), shared by {users}")
+        readers = ", ".join(g.emitters[e].name for e in p.readers.get(name, ()))
+        lines.append(f"system data interface {name!r} ({di.type}), shared by {users}"
+                     + (f"; read by {readers} (after them)" if readers else ""))
     for group in p.groups:
         if len(group) > 1:
             lines.append("lockstep: " + ", ".join(g.emitters[e].name for e in group)
@@ -200,9 +218,12 @@ def describe(p: Plan) -> str:
 
 
 def _shared_with(p: Plan, em: EmitterPlan, name: str) -> str:
+    if name in em.spec.data_interfaces:
+        return name
     others = [p.emitters[e].name for e in p.shared.get(name, ()) if e != em.index]
-    return name + (f" (shared with {', '.join(others)})" if others and
-                   name not in em.spec.data_interfaces else "")
+    if em.index in p.readers.get(name, ()):
+        return f"{name} (reads the particles of {', '.join(others)})"
+    return name + (f" (shared with {', '.join(others)})" if others else "")
 
 
 def lint(p: Plan) -> list[str]:

@@ -159,6 +159,10 @@ class Module:
     sees_every_attribute: ClassVar[bool] = False
     # A built-in's places: (stage, "first" or "last") — END_OF_FRAME included.
     builtin_at: ClassVar[tuple[tuple[str, str], ...]] = ()
+    # Only reads its grids' cells and the positions in them (ctx.grid_position), so it
+    # may read a system grid that other emitters populate and this one does not (after
+    # their frame: their particles, not its own, are in it).
+    reads_others_grid: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kw: Any) -> None:
         super().__init_subclass__(**kw)
@@ -277,6 +281,11 @@ class Module:
     def interfaces(self) -> dict[str, str]:
         """input name -> data interface name, for inputs that name one (a grid)."""
         return {}
+
+    def interface_problem(self, input: str, spec: Any) -> str | None:
+        """A problem with the data interface (its model, as declared) that input `input`
+        names, for this call (a search radius too wide for its cells); None if fine."""
+        return None
 
     def populates(self) -> set[str]:
         """The data interfaces (grids) this call fills; readers must run in a later stage."""

@@ -159,6 +159,10 @@ class ModuleContext(Protocol):
     def grid(self, name: str) -> Any:
         """Alias of `interface`, for the neighbour-grid modules."""
 
+    def grid_position(self, name: str) -> ReadFunc:
+        """A ti.func(j): the position of the particle at place j of grid `name` (the
+        values its `sorted` holds; on a system grid any populating emitter's particle)."""
+
     attributes: dict[str, str]
     """the emitter's attributes: name -> kind"""
 

@@ -68,6 +68,8 @@ class SystemFields:
         self.seed = seed
         self.particles: dict[str, "ParticleFields"] = {}  # every emitter's, by name
         self.events: dict[tuple[str, str], "EventBuffer"] = {}  # (emitter, event) -> buffer
+        # system grid -> (its storage, [(populating emitter, base, capacity), ...])
+        self.grids: dict[str, tuple[Any, list[tuple[str, int, int]]]] = {}
         ef, ei = self.engine_f, self.engine_i
 
         @ti.kernel
@@ -173,9 +175,18 @@ class BindContext:
         """The runtime storage of data interface `name` (declared by `interfaces()`)."""
         if name not in self.call.module.interfaces().values():
             self._fail(f"uses data interface {name!r} that no input of its interfaces() names")
+        if name in self.em.read_grids:
+            return self.em.grid_for_reading(name)
         return self.em.interfaces[name]
 
     grid = interface  # the neighbour-grid modules read better with it
+
+    def grid_position(self, name: str) -> Callable:
+        """A ti.func(j): the position of the particle at place j of grid `name`'s
+        storage (`sorted` holds these places: an emitter's own index, or on a shared grid
+        base + index of the emitter that populated it)."""
+        self.interface(name)
+        return self.em.grid_position(name)
 
     def stat(self, name: str, dtype: Any = None) -> Any:
         decl = self.call.module.stats.get(name)
@@ -326,6 +337,42 @@ class ParticleFields:
             self.specs[name] = shared.specs[name]
             store = shared.storage[name]  # one emitter alone on it: the storage is its view
             self.interfaces[name] = store.view(base, self.capacity) if len(members) > 1 else store
+        # system grids it reads and others populate: found at compile time (SystemFields.grids)
+        self.read_grids = {name: members for name, _, members in plan.reads}
+        self._reading: dict[str, Any] = {}
+
+    def grid_for_reading(self, name: str) -> Any:
+        """A system grid this emitter reads and does not populate: its storage as an
+        emitter with no particles in it sees it (own(k) is always -1)."""
+        if name not in self._reading:
+            self._reading[name] = self.system.grids[name][0].view(-1, 0)
+        return self._reading[name]
+
+    def grid_position(self, name: str) -> Callable:
+        """A ti.func(j): the position at place j of grid `name` (see BindContext)."""
+        if name in self.read_grids or name in self.system.grids and \
+                name not in self.plan.spec.data_interfaces:
+            parts = [(base, cap, self.system.particles[e].fields["Particles.Position"])
+                     for e, base, cap in self.system.grids[name][1]]
+        else:
+            parts = [(0, self.capacity, self.fields["Particles.Position"])]
+        if len(parts) == 1:
+            f = parts[0][2]
+
+            @ti.func
+            def one(j):
+                return f[j]
+            return one
+        bases, caps, fields = zip(*parts)
+
+        @ti.func
+        def position(j):
+            p = ti.Vector([0.0, 0.0, 0.0])
+            for m in ti.static(range(len(fields))):
+                if bases[m] <= j and j < bases[m] + caps[m]:
+                    p = fields[m][j - bases[m]]
+            return p
+        return position
 
     def kind_of(self, name: str) -> str | None:
         if name in ENGINE:
@@ -541,9 +588,14 @@ class Shared:
 
 def make_compaction(em: ParticleFields):
     """(count_dead, compact): how many the stages removed; a stable in-place compaction
-    of the survivors (UniqueID order is kept)."""
+    of the survivors (UniqueID order is kept). The shared grids it populates that other
+    emitters read (after this one's frame) are renumbered: a survivor's place follows it,
+    a removed one's becomes -1 (readers skip it)."""
     dead, out = em.dead, em.alive_after
     fields = list(em.fields.values())
+    grids = [em.interfaces[name] for name, _ in em.plan.read_by]
+    renumber = bool(grids)
+    moved = ti.field(ti.i32, em.capacity if renumber else 1)
 
     @ti.kernel
     def count_dead(n: ti.i32) -> ti.i32:
@@ -557,14 +609,25 @@ def make_compaction(em: ParticleFields):
         for _ in range(1):  # one thread: dst <= src, so moving forward in place is safe
             k = 0
             for i in range(n):
+                if ti.static(renumber):
+                    moved[i] = -1
                 if dead[i] == 0:
                     if k != i:
                         for f in ti.static(fields):
                             f[k] = f[i]
+                    if ti.static(renumber):
+                        moved[i] = k
                     k += 1
             out[None] = k
         for i in range(n):
             dead[i] = 0
+        for g in ti.static(grids):
+            for a in range(g.start[g.n_cells]):
+                j = g.sorted[a] - g.base
+                if 0 <= j and j < g.capacity:
+                    g.sorted[a] = -1
+                    if moved[j] >= 0:
+                        g.sorted[a] = g.base + moved[j]
 
     return count_dead, compact
 
@@ -639,6 +702,10 @@ class CompiledGroup:
         eps = [plan.emitters[e] for e in group]
         sizes = {n: sum(c for _, c in members) for ep in eps for n, _, members in ep.shared}
         shared = Shared(plan.graph, sorted(sizes), sizes)
+        for n, storage in shared.storage.items():  # readers of other groups find them here
+            members = next(m for ep in eps for name, _, m in ep.shared if name == n)
+            bases = [sum(c for _, c in members[:k]) for k in range(len(members))]
+            system.grids[n] = (storage, [(e, b, c) for (e, c), b in zip(members, bases)])
         names = set(sizes) if len(eps) > 1 else set()
         self.stages = frozenset(s for s, k in enumerate(eps[0].kernels)
                                 if k.stage == "simulation_stage" and

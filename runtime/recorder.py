@@ -126,7 +126,9 @@ def graph_of(plan) -> tuple[list[str], list[str], list[tuple[str, str]], list[tu
         ids.append(node)
         pos.append((x0, k * ROW))
         who = ", ".join(plan.emitters[e].name for e in members)
-        labels.append(f"{name} ({plan.graph.data_interfaces[name].type})\nshared by {who}")
+        readers = ", ".join(plan.emitters[e].name for e in plan.readers.get(name, ()))
+        labels.append(f"{name} ({plan.graph.data_interfaces[name].type})\nshared by {who}"
+                      + (f"; read by {readers}" if readers else ""))
         for call_node, used, fills in uses:
             if used == name:
                 edges.append((call_node, node) if fills else (node, call_node))

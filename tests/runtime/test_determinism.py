@@ -46,6 +46,10 @@ def test_events_bitwise_across_thread_counts():
     assert digest("sparks_on_impact.json", 1, 150) == digest("sparks_on_impact.json", 2, 150)
 
 
+def test_grid_reads_of_another_emitter_bitwise_across_thread_counts():
+    assert digest("swarm_on_rocks.json", 1, 120) == digest("swarm_on_rocks.json", 2, 120)
+
+
 def test_seed_changes_the_result():
     sims = [takifx.Simulation.from_file(ASSETS / "pbd_basic.json", seed=s) for s in (1, 1, 2)]
     for s in sims:

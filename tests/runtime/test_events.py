@@ -2,8 +2,6 @@
 payload read in particle_spawn; exact counts, payloads, capacity losses, frame order,
 validation."""
 
-import copy
-
 import numpy as np
 import pytest
 from conftest import ASSETS
@@ -169,13 +167,17 @@ def test_explain_and_the_viewer_show_the_event_edge():
                                                    ("fountain_splash.json", "Drops", "Splash")])
 def test_the_event_assets_spawn_from_their_sources(asset, source, receiver):
     sim = takifx.Simulation.from_file(ASSETS / asset)
-    sent = spawned = 0
+    sent = spawned = dropped = 0
     for _ in range(150):
         sim.step(1)
         sent += sim.stats(source)["events"]
         spawned += sim.stats(receiver)["spawned"]
+        dropped += sim.stats(receiver)["spawn_dropped"]
         assert sim.stats(source)["event_overflow"] == 0
     assert sent > 5
-    per = copy.deepcopy(sim.plan.emitters[[e.name for e in sim.plan.emitters].index(receiver)]
-                        .spec.event_handlers[0].spawn)
-    assert spawned == per * sent  # nothing dropped
+    handler = sim.plan.emitters[[e.name for e in sim.plan.emitters].index(receiver)] \
+        .spec.event_handlers[0]
+    fewest, most = handler.counts()
+    assert fewest * sent <= spawned <= most * sent and dropped == 0
+    if fewest < most:  # a count drawn per event: neither every fewest nor every most
+        assert fewest * sent < spawned < most * sent
