@@ -503,7 +503,7 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
     known = {**system_interfaces, **em.data_interfaces}
     mine = {n for c in all_calls(calls) for n in c.module.populates()}
     populated: set[str] = set()
-    for stage in [calls["particle_update"], *calls["simulation_stages"]]:
+    for s, stage in enumerate([calls["particle_update"], *calls["simulation_stages"]]):
         filled_here = set()
         for call in stage:
             for inp, grid in call.module.interfaces().items():
@@ -528,6 +528,8 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
                                "it should hold")
                 elif grid in call.module.populates():
                     filled_here.add(grid)
+                elif s == 0 and grid not in mine:
+                    pass  # an interface nothing populates (a plugin's counter), as a stage may
                 elif grid not in populated:
                     fillers = sorted({c.module.name for st in calls["simulation_stages"]
                                       for c in st if grid in c.module.populates()})

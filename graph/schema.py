@@ -14,6 +14,25 @@ CALL_LISTS = {"Emitter": ("emitter_update", "particle_spawn", "particle_update")
               "SimulationStage": ("modules",)}
 
 
+def _namespaced(sub: dict, prefix: str) -> dict:
+    """A module's input schema with its nested models' $defs renamed "<module>.<Model>"
+    (two modules may each have a model called Outputs)."""
+    names = set(sub.get("$defs", {}))
+
+    def walk(v):
+        if isinstance(v, dict):
+            return {k: (f"#/$defs/{prefix}.{v[k][8:]}" if k == "$ref" and isinstance(v[k], str)
+                        and v[k].startswith("#/$defs/") and v[k][8:] in names else walk(v[k]))
+                    for k in v}
+        if isinstance(v, list):
+            return [walk(x) for x in v]
+        return v
+    out = walk(sub)
+    if "$defs" in out:
+        out["$defs"] = {f"{prefix}.{k}": d for k, d in out["$defs"].items()}
+    return out
+
+
 def json_schema(scripts: list[dict] | None = None) -> dict[str, Any]:
     """The JSON Schema of a graph; `scripts` (graph/reuse.library_scripts) adds each module
     script as a call with its inputs (a literal of its type, or any dynamic input)."""
@@ -21,7 +40,7 @@ def json_schema(scripts: list[dict] | None = None) -> dict[str, Any]:
     defs = schema.setdefault("$defs", {})
     refs = []
     for name, cls in sorted(REGISTRY.items()):
-        sub = cls.Inputs.model_json_schema()
+        sub = _namespaced(cls.Inputs.model_json_schema(), name)
         defs.update(sub.pop("$defs", {}))
         for fname, f in cls.Inputs.model_fields.items():  # defaults as a graph writes them
             prop = sub.get("properties", {}).get(f.alias or fname)

@@ -67,6 +67,14 @@ _users: "weakref.WeakSet" = weakref.WeakSet()
 def register(user: object) -> None:
     """`user` (a Simulation) holds fields of the current generation."""
     _users.add(user)
+    _state["used"] = True
+
+
+def fresh() -> bool:
+    """Has no Simulation been built since Taichi was (re-)initialised? Then the next
+    one's fields get the SNode tree ids a new process would give them, and its kernels
+    come from the offline cache when they were compiled before."""
+    return not _state.get("used")
 
 
 def sole_user(user: object) -> bool:
@@ -119,6 +127,6 @@ def _init(arch: str, cpu_threads: int | None) -> str:
         what = "no GPU backend (CUDA, Vulkan, Metal) is" if arch == "gpu" else f"{arch} is not"
         log.warning("takifx: %s available on this machine; running on the CPU (%s)", what,
                     actual)
-    _state.update(key=key, arch=actual, generation=_state["generation"] + 1)
+    _state.update(key=key, arch=actual, generation=_state["generation"] + 1, used=False)
     _users.clear()
     return actual

@@ -19,6 +19,19 @@ def taichi_cpu():
     backend.init("cpu")
 
 
+@pytest.fixture(autouse=True)
+def fresh_taichi():
+    """Each test starts a fresh Taichi program when the test before built a Simulation:
+    its fields then get the SNode tree ids a new process would give them, so kernels
+    compiled before (by another test of the same structure, or an earlier run) come
+    from the offline cache instead of compiling again (a new tree id misses it)."""
+    from takifx.runtime import backend
+
+    if os.environ.get("TAKIFX_TEST_RESTART", "1") == "1" and not backend.fresh():
+        backend.restart()
+    yield
+
+
 def system(emitter: dict, **top) -> dict:
     """A one-emitter system graph around `emitter` (name E, capacity 64 unless given)."""
     em = {"name": "E", "capacity": 64, **copy.deepcopy(emitter)}
