@@ -477,6 +477,11 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
                 report(call.loc + ("module",), f"{call.module.name} cannot run in a simulation "
                        f"stage (it runs in: {allowed})")
 
+    # A module that decides when the scripts spawn (emitter_state) comes first, once.
+    for k, call in enumerate(calls["emitter_update"]):
+        if call.module.gates_spawning and k > 0:
+            report(call.loc + ("module",), f"{call.module.name} decides when the scripts after "
+                   "it spawn: make it the first call of emitter_update (and the only one)")
     # Emitter scripts run on the host: literals and user parameters only.
     for call in calls["emitter_update"]:
         for sub, kind, dyn in call.module.input_refs():

@@ -163,6 +163,9 @@ class Module:
     # may read a system grid that other emitters populate and this one does not (after
     # their frame: their particles, not its own, are in it).
     reads_others_grid: ClassVar[bool] = False
+    # emitter_update: decides when the scripts after it spawn (`spawn_windows`); it must
+    # be the stage's first call
+    gates_spawning: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kw: Any) -> None:
         super().__init_subclass__(**kw)
@@ -317,5 +320,11 @@ class Module:
         raise NotImplementedError
 
     # Emitter scripts (emitter_update) run on the host once a frame.
+    def spawn_windows(self, ctx: Any) -> tuple[list[tuple[float, float]], bool]:
+        """A gates_spawning module: the pieces (time the later scripts see, seconds) of
+        the frame [ctx.time, ctx.time + ctx.dt) in which they spawn, and whether the
+        emitter's particles are removed this frame."""
+        return [(ctx.time, ctx.dt)], False
+
     def spawn_count(self, ctx: Any) -> float:
         raise NotImplementedError

@@ -57,6 +57,7 @@ class _EmitterRun:
         self.frame_stats: dict[str, Any] = {}
         self.ms: dict[str, float] = {}  # this frame's stage times so far
         self.born = self.dropped = 0  # this frame's spawns
+        self.killed = 0  # removed by emitter_state's "kill" this frame
 
 
 class Simulation:
@@ -313,11 +314,21 @@ class Simulation:
         b, cap = e.b, e.b.plan.spec.capacity
         e.ms = ms = {}
         want = 0
+        pieces, kill = [(host.time, host.dt)], False
         for k, call in enumerate(b.plan.spawn_scripts):
-            total = e.carry[k] + call.module.spawn_count(host)
-            whole = math.floor(total)
+            m = call.module
+            if m.gates_spawning:  # emitter_state: the later scripts spawn in its windows
+                pieces, kill = m.spawn_windows(host)
+                continue
+            total = e.carry[k] + sum(m.spawn_count(_HostCtx(self.graph, t, dt))
+                                     for t, dt in pieces)
+            whole = math.floor(total + 1e-6)  # 120/s for 0.25 s is 30, not 29.999…
             e.carry[k] = total - whole
             want += int(whole)
+        e.killed = 0
+        if kill:  # it completes in this frame with inactive_response "kill": its particles
+            e.killed, e.n, want = e.n, 0, 0  # go, and none is born only to go at once
+            b.f.alive[None] = 0
         born = min(want, cap - e.n)
         dropped = want - born
         for buf in b.f.events.values():  # the events it sends this frame start from none
@@ -400,8 +411,10 @@ class Simulation:
             e.n = int(b.f.alive_after[None])
             b.f.alive[None] = e.n
         ms[end[0].label] = (time.perf_counter() - t0) * 1e3
-        s: dict[str, Any] = {"alive": e.n, "spawned": e.born, "died": died,
+        s: dict[str, Any] = {"alive": e.n, "spawned": e.born, "died": died + e.killed,
                              "spawn_dropped": e.dropped}
+        if any(c.module.gates_spawning for c in b.plan.spawn_scripts):
+            s["killed_on_completion"] = e.killed
         # Data interfaces' and modules' stats: per source ("<grid>/<stat>",
         # "<stage>/<module>/<stat>") and combined per name.
         for gname, g in b.f.interfaces.items():

@@ -49,3 +49,14 @@ def load_asset(name: str) -> dict:
     flat, _, _, problems = expand(data, where)
     assert not problems, problems
     return flat
+
+
+def problems_after(graph: dict, edit) -> dict[str, str]:
+    """{path: message} of the load problems of `graph` after `edit(graph)` (it must fail)."""
+    import takifx
+    from takifx.graph.errors import GraphError
+
+    edit(graph)
+    with pytest.raises(GraphError) as e:
+        takifx.Simulation.from_dict(graph)
+    return {p.path: p.message for p in e.value.problems}

@@ -4,10 +4,9 @@ validation."""
 
 import numpy as np
 import pytest
-from conftest import ASSETS
+from conftest import ASSETS, problems_after
 
 import takifx
-from takifx.graph.errors import GraphError
 from takifx.graph.plan import describe
 
 DT = 1.0 / 60.0
@@ -106,18 +105,6 @@ def test_events_are_bitwise_across_runs():
         assert np.array_equal(out[0][k], out[1][k]), k
 
 
-def problems_of(g) -> dict[str, str]:
-    with pytest.raises(GraphError) as e:
-        takifx.Simulation.from_dict(g)
-    return {p.path: p.message for p in e.value.problems}
-
-
-def edited(edit) -> dict:
-    g = events_graph()
-    edit(g)
-    return g
-
-
 @pytest.mark.parametrize("edit,path,message", [
     (lambda g: g["emitters"][0]["event_handlers"][0].update(source="Rock"),
      "emitters[0].event_handlers[0].source", "no emitter 'Rock'; did you mean 'Rocks'?"),
@@ -146,7 +133,7 @@ def edited(edit) -> dict:
      "emitters", "the event handlers form a cycle"),
 ])
 def test_bad_events_are_one_problem_each_with_a_place(edit, path, message):
-    got = problems_of(edited(edit))
+    got = problems_after(events_graph(), edit)
     assert message in got.get(path, ""), got
 
 

@@ -5,9 +5,9 @@ grid; frame order and validation."""
 
 import numpy as np
 import pytest
+from conftest import problems_after
 
 import takifx
-from takifx.graph.errors import GraphError
 from takifx.graph.plan import describe
 
 GRID = {"type": "neighbor_grid_3d", "num_cells": [8, 8, 8], "world_bbox_size": [200, 200, 200]}
@@ -120,18 +120,6 @@ def test_the_viewer_graph_draws_the_grid_to_its_reader():
                                                (node, "Dust/particle_update/1")}
 
 
-def problems_of(g) -> dict[str, str]:
-    with pytest.raises(GraphError) as e:
-        takifx.Simulation.from_dict(g)
-    return {p.path: p.message for p in e.value.problems}
-
-
-def edited(edit) -> dict:
-    g = reader_graph()
-    edit(g)
-    return g
-
-
 @pytest.mark.parametrize("edit,path,message", [
     (lambda g: g["emitters"][0].update(simulation_stages=[{"name": "C", "modules": [
         {"module": "pbd_particle_collision", "grid": "Near"}]}]),
@@ -157,7 +145,7 @@ def edited(edit) -> dict:
      "in lockstep with them"),
 ])
 def test_bad_grid_reads_are_one_problem_each_with_a_place(edit, path, message):
-    got = problems_of(edited(edit))
+    got = problems_after(reader_graph(), edit)
     assert message in got.get(path, ""), got
 
 
