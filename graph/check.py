@@ -20,6 +20,7 @@ from takifx.modules.api import (
     UserRef,
     split_foreign,
 )
+from takifx.modules.inputs.curve import HOST_TIMES
 
 from .errors import Problem, did_you_mean, format_path
 from .load import Locator
@@ -486,10 +487,10 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
     for call in calls["emitter_update"]:
         for sub, kind, dyn in call.module.input_refs():
             if not dyn.on_host:
-                report(call.loc + sub, "an emitter_update input takes a literal or "
-                       "{\"user\": name}")
+                report(call.loc + sub, "an emitter_update input takes a literal, "
+                       "{\"user\": name} or a curve of Emitter.Age or Emitter.LoopedAge")
                 continue
-            _, errs = dyn.reads(kind, users.get)
+            _, errs = dyn.reads(kind, lambda n: HOST_TIMES.get(n) or users.get(n))
             for msg in errs:
                 if isinstance(dyn, UserRef) and msg.startswith("unknown"):
                     msg += did_you_mean(dyn.name, [u[5:] for u in users])
@@ -593,6 +594,9 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
             else:
                 report(loc, f"emitter {emitter!r} has no attribute {attr}"
                        + did_you_mean(attr, others[emitter]))
+        elif name in HOST_TIMES:
+            report(loc, f"{name} is known in emitter_update (a spawn script's input), not in "
+                   "a particle stage")
         elif name.startswith("User."):
             report(loc, f"unknown user parameter {name[5:]!r}"
                    + did_you_mean(name[5:], [u[5:] for u in users]))

@@ -184,6 +184,8 @@ class HostContext(Protocol):
     """What `Module.spawn_count(ctx)` (emitter_update, on the host) sees."""
 
     time: float
+    """seconds since the emitter (re)started (after an emitter_state: since the loop's start)"""
+    age: float
     """seconds since the emitter (re)started"""
     dt: float
     """seconds this frame"""

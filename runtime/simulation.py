@@ -38,13 +38,15 @@ LOSSES = {  # the runtime's own; modules and data interfaces declare theirs (Sta
 
 
 class _HostCtx:
-    """What an emitter script (spawn count) sees on the host."""
+    """What an emitter script (spawn count) sees on the host: its time (the loop's age
+    after an emitter_state), the emitter's age, and the seconds to spawn for."""
 
-    def __init__(self, graph, t: float, dt: float):
+    def __init__(self, graph, t: float, dt: float, age: float | None = None):
         self.graph, self.time, self.dt = graph, t, dt
+        self.age = t if age is None else age
 
     def host(self, dyn) -> Any:
-        return dyn.host_value(self.graph.user)
+        return dyn.host_value(self.graph.user, self)
 
 
 class _EmitterRun:
@@ -320,7 +322,7 @@ class Simulation:
             if m.gates_spawning:  # emitter_state: the later scripts spawn in its windows
                 pieces, kill = m.spawn_windows(host)
                 continue
-            total = e.carry[k] + sum(m.spawn_count(_HostCtx(self.graph, t, dt))
+            total = e.carry[k] + sum(m.spawn_count(_HostCtx(self.graph, t, dt, host.age))
                                      for t, dt in pieces)
             whole = math.floor(total + 1e-6)  # 120/s for 0.25 s is 30, not 29.999…
             e.carry[k] = total - whole

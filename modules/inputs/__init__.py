@@ -107,8 +107,9 @@ class InputKind:
         """A ti.func(i) -> the value (of `kind`) for particle i."""
         raise NotImplementedError
 
-    def host_value(self, user: dict[str, Any]) -> Any:
-        """The value on the host (only kinds with `on_host`)."""
+    def host_value(self, user: dict[str, Any], ctx: Any = None) -> Any:
+        """The value on the host (only kinds with `on_host`); `ctx` is the emitter script's
+        HostContext (its ages), where there is one."""
         raise TypeError(f"{self.key} is not known on the host")
 
     def shape(self) -> Any:

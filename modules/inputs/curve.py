@@ -1,15 +1,24 @@
 """{"curve": [[t, v], ...], "of": "Particles.NormalizedAge"}: piecewise linear in `of`,
 clamped to the first and last key. Key times and values live in the parameter field
-(editable live); the number of keys is compiled in."""
+(editable live); the number of keys is compiled in.
+
+In emitter_update (a spawn rate or burst count over time) `of` is "Emitter.Age" (seconds
+since the emitter started) or "Emitter.LoopedAge" (since its loop started, after an
+emitter_state; its age otherwise), evaluated on the host at the start of the frame (of
+each loop's piece of it)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import numpy as np
+
 from .._base import FLOAT, VEC3, VEC4, WIDTH
 from .._ti import ti
 from . import KIND_WORDS, InputKind, fail, finite, flat, literal, vec_from
+
+HOST_TIMES = {"Emitter.Age": FLOAT, "Emitter.LoopedAge": FLOAT}  # emitter_update's `of`
 
 
 @dataclass(frozen=True)
@@ -47,6 +56,17 @@ class Curve(InputKind):
         return {"type": "object", "properties": {cls.key: {"type": "array", "items": {
             "type": "array", "minItems": 2, "maxItems": 2}}, "of": {"type": "string"}},
             "required": [cls.key], "additionalProperties": False}
+
+    @property
+    def on_host(self) -> bool:  # type: ignore[override]
+        return self.of in HOST_TIMES
+
+    def host_value(self, user: dict[str, Any], ctx: Any = None) -> Any:
+        t = ctx.age if self.of == "Emitter.Age" else ctx.time
+        ts, vals = [k for k, _ in self.keys], [v for _, v in self.keys]
+        if isinstance(vals[0], tuple):
+            return tuple(float(np.interp(t, ts, [v[c] for v in vals])) for c in range(len(vals[0])))
+        return float(np.interp(t, ts, vals))
 
     def reads(self, kind: str, kind_of, known=()) -> tuple[set[str], list[str]]:
         k = kind_of(self.of)

@@ -48,7 +48,7 @@ class Lit(InputKind):
     def compile(self, kind: str, ctx: Any, path: str) -> Callable:
         return param_reader(ctx.params, ctx.param(flat(self.value), path), kind)
 
-    def host_value(self, user: dict[str, Any]) -> Any:
+    def host_value(self, user: dict[str, Any], ctx: Any = None) -> Any:
         return self.value
 
     def shape(self) -> Any:

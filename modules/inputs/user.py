@@ -47,5 +47,5 @@ class UserRef(InputKind):
     def compile(self, kind: str, ctx: Any, path: str) -> Callable:
         return ctx.reader("User." + self.name, kind)
 
-    def host_value(self, user: dict[str, Any]) -> Any:
+    def host_value(self, user: dict[str, Any], ctx: Any = None) -> Any:
         return user[self.name]

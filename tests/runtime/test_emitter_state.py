@@ -107,3 +107,35 @@ def test_kill_on_completion_removes_the_particles_in_the_frame_it_completes():
 def test_emitter_state_must_come_first():
     got = problems_after(graph({}, rate=10.0), lambda g: g["emitters"][0]["emitter_update"].reverse())
     assert "make it the first call of emitter_update" in got["emitters[0].emitter_update[1].module"]
+
+
+def test_a_spawn_rate_follows_a_curve_of_the_emitter_or_loop_age():
+    """spawn_rate {"curve": ..., "of": "Emitter.Age"} ramps over the emitter's life;
+    of Emitter.LoopedAge it ramps again in every loop (evaluated at each piece's start)."""
+    ramp = [[0.0, 0.0], [1.0, 600.0]]
+    for of, state in (("Emitter.Age", None), ("Emitter.LoopedAge", dict(loop_duration=0.5))):
+        scripts = ([{"module": "emitter_state", **state}] if state else []) + [
+            {"module": "spawn_rate", "spawn_rate": {"curve": ramp, "of": of}}]
+        sim = takifx.Simulation.from_dict(system({"capacity": 5000, "emitter_update": scripts}))
+        got, carry, t = [], 0.0, 0.0
+        want = []
+        for _ in range(90):
+            sim.step(1)
+            got.append(sim.stats("E")["spawned"])
+            pieces = [(t, DT)]
+            if state:  # a loop starts at every 0.5 s: a frame across one is two pieces
+                cut = math.floor((t + DT) / 0.5) * 0.5
+                pieces = [(t % 0.5, cut - t), (0.0, t + DT - cut)] if t < cut else [(t % 0.5, DT)]
+            total = carry + sum(min(a, 1.0) * 600.0 * d for a, d in pieces)
+            want.append(math.floor(total + 1e-6))
+            carry = total - want[-1]
+            t += DT
+        assert got == want, of
+        assert sum(got[:30]) < sum(got[30:60])
+
+
+def test_emitter_ages_are_not_known_in_particle_stages():
+    g = system({"particle_spawn": [{"module": "initialize_particle", "mass": {
+        "curve": [[0, 1], [1, 2]], "of": "Emitter.Age"}}]})
+    got = problems_after(g, lambda g: None)
+    assert "Emitter.Age is known in emitter_update" in got["emitters[0].particle_spawn[0].mass"]
