@@ -90,9 +90,12 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _ray_start(args: list[str]) -> subprocess.Popen:
+def _ray_start(args: list[str], cache: Path) -> subprocess.Popen:
+    """A Ray node with its own Taichi kernel cache, as a machine of its own has (and no
+    other process locks it while its workers write it)."""
+    env = dict(ENV, TI_OFFLINE_CACHE_FILE_PATH=str(cache))
     p = subprocess.Popen(["ray", "start", "--node-ip-address", "127.0.0.1", "--num-cpus", "1",
-                          "--disable-usage-stats", "--block", *args], env=ENV, text=True,
+                          "--disable-usage-stats", "--block", *args], env=env, text=True,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
                          executable=str(Path(sys.executable).with_name("ray")))
     seen = []
@@ -104,13 +107,14 @@ def _ray_start(args: list[str]) -> subprocess.Popen:
 
 
 @pytest.fixture
-def cluster():
+def cluster(tmp_path):
     """A head node and a worker node (one CPU each) on 127.0.0.1, as `ray start` makes
     them on two machines."""
     port = _free_port()
-    nodes = [_ray_start(["--head", "--port", str(port), "--include-dashboard", "false"])]
+    nodes = [_ray_start(["--head", "--port", str(port), "--include-dashboard", "false"],
+                        tmp_path / "head-cache")]
     try:
-        nodes.append(_ray_start(["--address", f"127.0.0.1:{port}"]))
+        nodes.append(_ray_start(["--address", f"127.0.0.1:{port}"], tmp_path / "worker-cache"))
         yield f"127.0.0.1:{port}"
     finally:
         for p in reversed(nodes):
