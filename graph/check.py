@@ -81,6 +81,11 @@ def file_problems(plan) -> list[Problem]:
                 if problem:
                     out.append(Problem(f"emitters[{e}].renderers[{r}].{key}", problem,
                                        file=plan.source))
+        for call in [*em.spawn_scripts, *(c for k in em.kernels for c in k.calls)]:
+            for sub, rel in call.module.files():
+                problem = check_path(rel, base, plan.allow_outside_paths, plan.roots)
+                if problem:
+                    out.append(Problem(format_path(call.loc + sub), problem, file=plan.source))
     return out
 
 
@@ -647,6 +652,18 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
             if have and have[0] != kind:
                 report(call.loc + ("module",), f"writes {attr} as {kind}, but it is a {have[0]}")
             written.setdefault(attr, (kind, call.loc))
+    for call in [*calls["emitter_update"], *all_calls(calls)]:  # files modules read
+        named = call.module.files()
+        bad = False
+        for sub, rel in named:
+            problem = check_path(rel, base, allow_outside, getattr(where, "roots", ()))
+            if problem:
+                report(call.loc + sub, problem)
+                bad = True
+        if named and not bad:
+            problem = call.module.read_files({rel: (base / rel).resolve() for _, rel in named})
+            if problem:
+                report(call.loc + named[0][0], problem)
     for r, ren in enumerate(em.renderers):
         for key, (want, optional) in ren.ATTRS.items():
             v = getattr(ren, key)

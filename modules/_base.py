@@ -290,6 +290,17 @@ class Module:
         names, for this call (a search radius too wide for its cells); None if fine."""
         return None
 
+    def files(self) -> list[tuple[tuple, str]]:
+        """(input place, path) of each file the call reads: relative to the graph's file,
+        confined to its folder as a mesh renderer's; `read_files` reads them at load."""
+        return []
+
+    def read_files(self, paths: dict[str, Any]) -> str | None:
+        """Read the files `files()` names ({path as written: resolved Path}) when the
+        graph loads, keeping what `build` needs (and what `structure` should show, so a
+        changed file recompiles); a problem with their contents, or None."""
+        return None
+
     def populates(self) -> set[str]:
         """The data interfaces (grids) this call fills; readers must run in a later stage."""
         return set()

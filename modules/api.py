@@ -143,6 +143,10 @@ class ModuleContext(Protocol):
     def scalar(self, dtype: Any) -> Any:
         """A 0-d field owned by the module (not reported)."""
 
+    def table(self, values: Any) -> Any:
+        """A field the module owns, filled from a numpy array (float32, its shape; a
+        last axis of 2-4 as vectors): data it read in `read_files`."""
+
     def shared_scratch(self, kind: str, n: int) -> Any:
         """A field of `kind`, n long, shared with the calls at the same place of this
         stage in every emitter of a lockstep group (the module's own otherwise)."""

@@ -204,6 +204,19 @@ class BindContext:
         """A 0-d field owned by the module (not reported in stats)."""
         return ti.field(dtype, ())
 
+    def table(self, values) -> Any:
+        """A field the module owns holding a numpy array (read-only data a module loaded:
+        a baked vector field): float32, its shape; a last axis of 2-4 becomes vectors."""
+        import numpy as np
+
+        a = np.ascontiguousarray(values, dtype=np.float32)
+        if a.ndim > 1 and 2 <= a.shape[-1] <= 4:
+            f = ti.Vector.field(a.shape[-1], ti.f32, a.shape[:-1])
+        else:
+            f = ti.field(ti.f32, a.shape)
+        f.from_numpy(a)
+        return f
+
     def _shared_field(self, make: Callable) -> Any:
         if self._share is None:
             return make()

@@ -76,15 +76,25 @@ def _read(path: Path) -> bytes | None:
 
 
 def referenced_files(plan) -> set[Path]:
-    """Files a plan's renderers read (meshes), by the names the graph gives them."""
+    """Files a plan's renderers (meshes) and modules (a vector field) read, by the names
+    the graph gives them."""
     base = _norm(plan.source).parent if plan.source else _norm(Path.cwd())
     return {_norm(base / rel) for em in plan.emitters for r in em.spec.renderers
-            for _, rel in r.files()}
+            for _, rel in r.files()} | module_files(plan)
+
+
+def module_files(plan) -> set[Path]:
+    """The files a plan's modules read when it loads (a change reloads the graph)."""
+    base = _norm(plan.source).parent if plan.source else _norm(Path.cwd())
+    return {_norm(base / rel) for em in plan.emitters
+            for call in [*em.spawn_scripts, *(c for k in em.kernels for c in k.calls)]
+            for _, rel in call.module.files()}
 
 
 def dependencies(plan) -> set[Path]:
-    """The parent and module-script files a plan was built from (graph/reuse.py)."""
-    return {_norm(p) for p in plan.dependencies}
+    """The parent and module-script files a plan was built from (graph/reuse.py), and
+    the files its modules read: a change of one rebuilds the graph."""
+    return {_norm(p) for p in plan.dependencies} | module_files(plan)
 
 
 def describe(e: BaseException) -> str:

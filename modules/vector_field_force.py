@@ -1,0 +1,150 @@
+"""Vector Field Force: a force sampled from a baked 3D vector field (Niagara's Sample
+Vector Field + Apply Vector Field; Houdini's POP Advect by Volumes).
+
+`file` is a `.npy` array, or a `.npz` holding one (named `field` when it holds more),
+of shape (nx, ny, nz, 3), float: the vector at voxel (i, j, k), x first. It is read
+when the graph loads (a path relative to the graph's file that may not leave its
+folder, as a mesh renderer's; a changed file reloads the graph). The field covers the
+box of `size` around `center`: voxel (i, j, k) is the value at the centre of its cell,
+lo + (i + 0.5) * size / n, and a position in between is trilinear in its eight
+neighbours. Outside the centres, `tiling` "clamp" holds the edge value (the field
+extends beyond the box) and "wrap" repeats the box (a periodic field tiles space).
+
+    PhysicsForce += strength * sample           (apply "force", kg cm/s^2 per unit)
+    PhysicsForce += strength * sample * Mass    (apply "acceleration", cm/s^2 per unit)
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+
+from .api import (
+    FLOAT,
+    PARTICLE_UPDATE,
+    VEC3,
+    Float,
+    Lit,
+    Module,
+    ModuleInputs,
+    Piece,
+    Range,
+    Vec3,
+    ti,
+)
+
+MAX_VOXELS = 256 ** 3
+
+
+def read_field(path: Path) -> np.ndarray:
+    """The (nx, ny, nz, 3) float32 array of a .npy or .npz file; ValueError saying what
+    is wrong with it."""
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as e:  # noqa: BLE001 - numpy raises many kinds for a bad file
+        raise ValueError(f"cannot read it as .npy or .npz: {e}") from None
+    if isinstance(data, np.lib.npyio.NpzFile):
+        with data:
+            names = list(data.files)
+            if "field" in names:
+                arr = data["field"]
+            elif len(names) == 1:
+                arr = data[names[0]]
+            else:
+                raise ValueError(f"an .npz with several arrays needs one named 'field' "
+                                 f"(it has: {', '.join(names)})")
+    else:
+        arr = data
+    if arr.ndim != 4 or arr.shape[3] != 3 or min(arr.shape[:3]) < 1:
+        raise ValueError(f"a vector field is an array of shape (nx, ny, nz, 3), not {arr.shape}")
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"a vector field holds numbers, not {arr.dtype}")
+    if int(np.prod(arr.shape[:3])) > MAX_VOXELS:
+        raise ValueError(f"{arr.shape[:3]} voxels: at most {MAX_VOXELS:,}")
+    arr = arr.astype(np.float32)
+    if not np.isfinite(arr).all():
+        raise ValueError("it holds NaN or infinite values")
+    return arr
+
+
+class VectorFieldForce(Module):
+    name = "vector_field_force"
+    stages = frozenset({PARTICLE_UPDATE})
+    summary = "force from a baked vector field (.npy/.npz), trilinear, clamped or tiled"
+    reads = {"Particles.Position": VEC3}
+    optional_reads = {"Particles.PhysicsForce": VEC3, "Particles.Mass": FLOAT}
+    writes = {"Particles.PhysicsForce": VEC3}
+
+    class Inputs(ModuleInputs):
+        file: str
+        """the field: .npy or .npz, shape (nx, ny, nz, 3), relative to the graph file"""
+        center: Vec3 = Lit((0.0, 0.0, 0.0))
+        """centre of the field's box, cm"""
+        size: Annotated[Vec3, Range(gt=0)] = Lit((100.0, 100.0, 100.0))
+        """size of the field's box, cm"""
+        strength: Float = Lit(1.0)
+        """multiplies the sampled vector"""
+        apply: Literal["force", "acceleration"] = "force"
+        """the sample as a force, or as an acceleration (times Mass)"""
+        tiling: Literal["clamp", "wrap"] = "clamp"
+        """outside the voxel centres: hold the edge value, or repeat the box"""
+
+    def files(self) -> list[tuple[tuple, str]]:
+        return [(("file",), self.inputs.file)]
+
+    def read_files(self, paths: dict[str, Path]) -> str | None:
+        path = paths[self.inputs.file]
+        try:
+            self._field = read_field(path)
+        except ValueError as e:
+            return f"{self.inputs.file!r}: {e}"
+        self._digest = hashlib.sha256(self._field.tobytes()).hexdigest()[:16]
+        return None
+
+    def structure(self) -> tuple:  # the field's shape and contents are compiled in
+        return (self.inputs.apply, self.inputs.tiling, getattr(self, "_digest", None))
+
+    def build(self, ctx) -> Piece:
+        arr: Any = getattr(self, "_field", None)
+        if arr is None:
+            raise RuntimeError("vector_field_force: its file was not read (the graph was not "
+                               "checked)")
+        nx, ny, nz = arr.shape[:3]
+        field = ctx.table(arr)
+        dims = ti.Vector([nx, ny, nz], dt=ti.i32)
+        center, size, strength = ctx.input("center"), ctx.input("size"), ctx.input("strength")
+        P, F = ctx.attr("Particles.Position"), ctx.attr("Particles.PhysicsForce")
+        mass = ctx.reader("Particles.Mass")
+        wrap, per_mass = self.inputs.tiling == "wrap", self.inputs.apply == "acceleration"
+
+        @ti.func
+        def index(c):
+            out = ti.min(ti.max(c, 0), dims - 1)
+            if ti.static(wrap):
+                out = c % dims  # Python's modulo: non-negative for a positive divisor
+            return out
+
+        @ti.func
+        def body(i):
+            u = (P[i] - center(i)) / size(i) * ti.cast(dims, ti.f32) + \
+                ti.cast(dims, ti.f32) * 0.5 - 0.5
+            if ti.static(not wrap):
+                u = ti.min(ti.max(u, 0.0), ti.cast(dims - 1, ti.f32))
+            base = ti.cast(ti.floor(u), ti.i32)
+            f = u - ti.cast(base, ti.f32)
+            v = ti.Vector([0.0, 0.0, 0.0])
+            for dx in ti.static(range(2)):
+                for dy in ti.static(range(2)):
+                    for dz in ti.static(range(2)):
+                        w = (dx * f[0] + (1 - dx) * (1.0 - f[0])) * \
+                            (dy * f[1] + (1 - dy) * (1.0 - f[1])) * \
+                            (dz * f[2] + (1 - dz) * (1.0 - f[2]))
+                        v += w * field[index(base + ti.Vector([dx, dy, dz]))]
+            s = strength(i)
+            if ti.static(per_mass):
+                s *= mass(i)
+            F[i] += s * v
+        return Piece(body)
