@@ -179,6 +179,10 @@ class ModuleContext(Protocol):
     def next_draw(self) -> int:
         """The module's next own random draw number (0, 1, ...)."""
 
+    def draws(self, n: int) -> Any:
+        """The module's next n own draws as a ti.func(i, k) -> draw k in [0, 1), k known
+        only at run time (a loop of tries)."""
+
     def uniform(self, draw: int | str) -> ReadFunc:
         """A ti.func(i) -> float in [0, 1): deterministic in (seed, the call's stream,
         draw, UniqueID, and the frame outside particle_spawn)."""

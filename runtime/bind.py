@@ -293,6 +293,22 @@ class BindContext:
             return uniform(ei[1], uid[i], stream, key, frame)
         return u
 
+    def draws(self, n: int) -> Callable:
+        """The module's next n draws as one ti.func(i, k): draw k of them (k may vary at
+        run time: a loop of tries), each as `uniform` would give it."""
+        first = self.next_draw()
+        for _ in range(n - 1):
+            self.next_draw()
+        uid, ei, stream = self.em.fields["Particles.UniqueID"], self.em.system.engine_i, \
+            _as_i32(self.call.stream)
+        per_frame = self.stage != "particle_spawn"
+
+        @ti.func
+        def u(i, k):
+            frame = ei[0] if ti.static(per_frame) else 0
+            return uniform(ei[1], uid[i], stream, first + k, frame)
+        return u
+
 
 def _as_i32(v: int) -> int:
     """The i32 with the bits of u32 `v` (the kernel casts it back to u32)."""
