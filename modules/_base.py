@@ -339,3 +339,30 @@ class Module:
 
     def spawn_count(self, ctx: Any) -> float:
         raise NotImplementedError
+
+
+class FileModule(Module):
+    """A module that reads one file, named by its `file` input, when the graph loads:
+    `load(path)` reads it (raising ValueError with what is wrong) and keeps what `build`
+    needs, and `digest` (set by load) joins its structure, so a changed file recompiles."""
+
+    digest: str | None = None
+
+    def files(self) -> list[tuple[tuple, str]]:
+        return [(("file",), self.inputs.file)]
+
+    def read_files(self, paths: dict[str, Any]) -> str | None:
+        try:
+            self.load(paths[self.inputs.file])
+        except ValueError as e:
+            return f"{self.inputs.file!r}: {e}"
+        return None
+
+    def load(self, path: Any) -> None:
+        raise NotImplementedError
+
+    def loaded(self) -> None:
+        """Stop a build whose file was not read (a graph that skipped the check)."""
+        if self.digest is None:
+            raise RuntimeError(f"{self.name}: its file was not read (the graph was not checked)")
+

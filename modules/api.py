@@ -47,6 +47,7 @@ from ._base import (
     WIDTH,
     Attribute,
     Block,
+    FileModule,
     Module,
     ModuleInputs,
     Piece,
@@ -204,7 +205,8 @@ class HostContext(Protocol):
 
 __all__ = [
     "ATTRIBUTES", "Attribute", "BOOL", "Block", "Bool", "DATA_INTERFACES", "DataInterface",
-    "EMITTER_UPDATE", "END_OF_FRAME", "ENGINE", "FLOAT", "FLOAT32_MAX", "Float", "Helper", "HostContext",
+    "EMITTER_UPDATE", "END_OF_FRAME", "ENGINE", "FLOAT", "FLOAT32_MAX", "FileModule", "Float",
+    "Helper", "HostContext",
     "INPUT_KINDS", "INT", "InputKind", "Int", "KINDS", "KIND_WORDS", "Lit", "Module",
     "ModuleContext", "ModuleInputs", "PARTICLE_SPAWN", "PARTICLE_STAGES", "PARTICLE_UPDATE",
     "PLUGIN_PROBLEMS", "ParamBlock", "Piece", "REGISTRY", "RENDERERS", "Range", "ReadFunc",

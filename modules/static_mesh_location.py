@@ -29,9 +29,9 @@ from .api import (
     INT,
     PARTICLE_SPAWN,
     VEC3,
+    FileModule,
     Float,
     Lit,
-    Module,
     ModuleInputs,
     Piece,
     Stat,
@@ -64,7 +64,7 @@ def read_mesh(path: Path) -> Any:
     return mesh
 
 
-class StaticMeshLocation(Module):
+class StaticMeshLocation(FileModule):
     name = "static_mesh_location"
     stages = frozenset({PARTICLE_SPAWN})
     summary = "spawn on a mesh's surface (uniform by area) or inside a closed mesh"
@@ -86,34 +86,24 @@ class StaticMeshLocation(Module):
         tries: Annotated[int, Field(ge=1, le=64)] = 32
         """volume: points drawn in the bounding box before giving up"""
 
-    def files(self) -> list[tuple[tuple, str]]:
-        return [(("file",), self.inputs.file)]
-
-    def read_files(self, paths: dict[str, Path]) -> str | None:
-        try:
-            mesh = read_mesh(paths[self.inputs.file])
-        except ValueError as e:
-            return f"{self.inputs.file!r}: {e}"
+    def load(self, path: Path) -> None:
+        mesh = read_mesh(path)
         if self.inputs.mode == "volume" and not mesh.is_watertight:
-            return (f"{self.inputs.file!r}: volume sampling needs a closed mesh (this one has "
-                    "holes or open edges); use \"mode\": \"surface\"")
+            raise ValueError("volume sampling needs a closed mesh (this one has holes or open "
+                             "edges); use \"mode\": \"surface\"")
         self._tris = np.asarray(mesh.triangles, dtype=np.float32)  # (n, 3 corners, 3)
         area = np.asarray(mesh.area_faces, dtype=np.float64)
         self._cdf = (np.cumsum(area) / area.sum()).astype(np.float32)
         self._cdf[-1] = 1.0
         self._lo, self._hi = mesh.bounds.astype(np.float32)
         self._centroid = np.asarray(mesh.centroid, dtype=np.float32)
-        digest = hashlib.sha256(self._tris.tobytes())
-        self._digest = digest.hexdigest()[:16]
-        return None
+        self.digest = hashlib.sha256(self._tris.tobytes()).hexdigest()[:16]
 
     def structure(self) -> tuple:  # the triangles are compiled in (their count, contents)
-        return (self.inputs.mode, self.inputs.tries, getattr(self, "_digest", None))
+        return (self.inputs.mode, self.inputs.tries, self.digest)
 
     def build(self, ctx) -> Piece:
-        if getattr(self, "_tris", None) is None:
-            raise RuntimeError("static_mesh_location: its file was not read (the graph was "
-                               "not checked)")
+        self.loaded()
         n = len(self._tris)
         tris, cdf = ctx.table(self._tris.reshape(n, 9)), ctx.table(self._cdf)
         P = ctx.attr("Particles.Position")

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 import numpy as np
 
@@ -26,9 +26,9 @@ from .api import (
     FLOAT,
     PARTICLE_UPDATE,
     VEC3,
+    FileModule,
     Float,
     Lit,
-    Module,
     ModuleInputs,
     Piece,
     Range,
@@ -70,7 +70,7 @@ def read_field(path: Path) -> np.ndarray:
     return arr
 
 
-class VectorFieldForce(Module):
+class VectorFieldForce(FileModule):
     name = "vector_field_force"
     stages = frozenset({PARTICLE_UPDATE})
     summary = "force from a baked vector field (.npy/.npz), trilinear, clamped or tiled"
@@ -92,26 +92,16 @@ class VectorFieldForce(Module):
         tiling: Literal["clamp", "wrap"] = "clamp"
         """outside the voxel centres: hold the edge value, or repeat the box"""
 
-    def files(self) -> list[tuple[tuple, str]]:
-        return [(("file",), self.inputs.file)]
-
-    def read_files(self, paths: dict[str, Path]) -> str | None:
-        path = paths[self.inputs.file]
-        try:
-            self._field = read_field(path)
-        except ValueError as e:
-            return f"{self.inputs.file!r}: {e}"
-        self._digest = hashlib.sha256(self._field.tobytes()).hexdigest()[:16]
-        return None
+    def load(self, path: Path) -> None:
+        self._field = read_field(path)
+        self.digest = hashlib.sha256(self._field.tobytes()).hexdigest()[:16]
 
     def structure(self) -> tuple:  # the field's shape and contents are compiled in
-        return (self.inputs.apply, self.inputs.tiling, getattr(self, "_digest", None))
+        return (self.inputs.apply, self.inputs.tiling, self.digest)
 
     def build(self, ctx) -> Piece:
-        arr: Any = getattr(self, "_field", None)
-        if arr is None:
-            raise RuntimeError("vector_field_force: its file was not read (the graph was not "
-                               "checked)")
+        self.loaded()
+        arr = self._field
         nx, ny, nz = arr.shape[:3]
         field = ctx.table(arr)
         dims = ti.Vector([nx, ny, nz], dt=ti.i32)
