@@ -263,8 +263,9 @@ def _key(v: Variant, arch: str, usd: bool, sheet_frames: Sequence[int]) -> str:
 # ---- the task (runs in a Ray worker) ------------------------------------------------
 _WORKER: dict = {}  # this worker process's Simulation, kept across tasks
 COMPILED_S = 0.5
-"""seconds of Taichi compilation in a program above which kernels were compiled rather
-than loaded from the offline cache (measured: ~7 s cold, ~0.04 s cached for pbd_basic)"""
+"""seconds of Taichi compilation (wall, and CPU of the compiling frames) above which
+kernels were compiled rather than loaded from the offline cache (measured: ~7 s cold,
+~0.04 s cached for pbd_basic on an idle machine)"""
 
 
 def _simulation(plan, arch: str, threads: int):
@@ -333,10 +334,13 @@ def run_variant(job: dict) -> dict:
             with sim.recording(rrd=rrd, usd=usd if job["usd"] else None):
                 if 0 in job["sheet_frames"]:
                     thumbs.update(_thumbs(sim, 0))
+                cpu = 0.0  # CPU seconds of the frames that compiled (or loaded) kernels
                 for f in range(job["frames"]):
-                    t = time.perf_counter()
+                    t, c = time.perf_counter(), time.process_time()
                     sim.step()
-                    if not sim.compiled_in_frame:
+                    if sim.compiled_in_frame:
+                        cpu += time.process_time() - c
+                    else:
                         frame_ms.append((time.perf_counter() - t) * 1e3)
                     for name in sim.emitter_names:
                         series[name].append(sim.stats(name))
@@ -349,7 +353,11 @@ def run_variant(job: dict) -> dict:
                                        for attr, a in sim.particles(name).items()})
         files["thumbs.npz"] = _npz(thumbs)
         # Taichi compiled kernels (rather than loading them from its offline cache)?
-        compiled = _compilation_seconds() - compiled_s >= COMPILED_S
+        res["compile_s"] = round(_compilation_seconds() - compiled_s, 3)
+        # Loading from the cache takes ~0.04 s, but its wall time grows on a busy machine
+        # (0.3 s seen with 4 other busy processes): it also takes CPU time to count.
+        res["compile_cpu_s"] = round(cpu, 3)
+        compiled = res["compile_s"] >= COMPILED_S and cpu >= COMPILED_S
         if compiled:
             _persist_cache()
         res["compiled"] = compiled
@@ -579,7 +587,8 @@ def _row(v: Variant, short: dict, res: dict, folder: Path | None, resumed: bool 
     for k, val in v.params.items():
         row[k] = val
     row.update(frames=v.frames, wall_s=res.get("wall_s"), ms_per_frame=res.get("ms_per_frame"),
-               compiled=res.get("compiled"), resumed=resumed, node=res.get("node"),
+               compiled=res.get("compiled"), compile_s=res.get("compile_s"),
+               compile_cpu_s=res.get("compile_cpu_s"), resumed=resumed, node=res.get("node"),
                pid=res.get("pid"),
                error=res.get("error"), warnings="; ".join(res.get("warnings") or []) or None,
                ray_node=res.get("ray_node"),

@@ -157,7 +157,9 @@ def test_a_wedge_on_a_cluster_equals_single_runs_and_resumes(cluster, tmp_path):
     # 1 in the tasks; the tasks after a worker's first reuse its Simulation)
     ran = ok + [r for r in t if r["status"] == "unstable"]  # the same kernels: a worker
     for worker in {(r["ray_node"], r["pid"]) for r in ran}:  # compiles them at most once
-        assert sum(r["compiled"] for r in ran if (r["ray_node"], r["pid"]) == worker) <= 1
+        mine = [(r["variant"], r["compiled"], r["compile_s"], r["compile_cpu_s"]) for r in ran
+                if (r["ray_node"], r["pid"]) == worker]
+        assert sum(c for _, c, _, _ in mine) <= 1, mine
     assert any(not r["compiled"] for r in ran)  # 6 variants on 2 one-CPU workers
     for row in ok:
         d = out / row["folder"]
