@@ -16,11 +16,11 @@ from takifx.modules.api import (
     ATTRIBUTES,
     DATA_INTERFACES,
     ENGINE,
+    HOST_TIMES,
     EventRef,
     UserRef,
     split_foreign,
 )
-from takifx.modules.inputs.curve import HOST_TIMES
 
 from .errors import Problem, did_you_mean, format_path
 from .load import Locator
@@ -81,7 +81,7 @@ def file_problems(plan) -> list[Problem]:
                 if problem:
                     out.append(Problem(f"emitters[{e}].renderers[{r}].{key}", problem,
                                        file=plan.source))
-        for call in [*em.spawn_scripts, *(c for k in em.kernels for c in k.calls)]:
+        for call in em.calls():
             for sub, rel in call.module.files():
                 problem = check_path(rel, base, plan.allow_outside_paths, plan.roots)
                 if problem:
@@ -219,8 +219,9 @@ def event_problems(graph: SystemGraph, emitter_calls: list[dict[str, Any]],
             why = ("the event handlers form a cycle (A handles B's events and B handles "
                    "A's): no frame order handles each in the frame it is sent")
         out.append(where.problem(("emitters",), why))
+    populators = sharing(graph, emitter_calls)
     for n, readers in grid_readers(graph, emitter_calls).items():  # after the populators:
-        members = sharing(graph, emitter_calls).get(n, [])         # not in lockstep with them
+        members = populators.get(n, [])                            # not in lockstep with them
         for r in readers:
             mates = [graph.emitters[m].name for m in members if m in group_of.get(r, ())]
             if mates:

@@ -63,7 +63,7 @@ def _sources(p: Plan, where: Locator) -> dict:
     None)} for the calls a parent or a module script brought in (explain, the viewer)."""
     out = {}
     for em in p.emitters:
-        for call in list(em.spawn_scripts) + [c for k in em.kernels for c in k.calls]:
+        for call in em.calls():
             if call.module.builtin:
                 continue
             got = where.problem(call.loc, "")

@@ -53,6 +53,10 @@ class EmitterPlan:
     def name(self) -> str:
         return self.spec.name
 
+    def calls(self) -> list[Call]:
+        """Every call: the spawn scripts, then each kernel's in stage order."""
+        return [*self.spawn_scripts, *(c for k in self.kernels for c in k.calls)]
+
 
 @dataclass(frozen=True)
 class Plan:

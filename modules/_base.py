@@ -61,6 +61,8 @@ ATTRIBUTES: dict[str, Attribute] = dict([
 ])
 
 ENGINE = {"Engine.DeltaTime": FLOAT, "Engine.Time": FLOAT}
+# what emitter_update inputs (on the host) may read besides user parameters: a curve's `of`
+HOST_TIMES = {"Emitter.Age": FLOAT, "Emitter.LoopedAge": FLOAT}
 
 
 def split_foreign(name: str) -> tuple[str, str] | None:

@@ -35,6 +35,7 @@ from ._base import (
     ENGINE,
     FLOAT,
     FLOAT32_MAX,
+    HOST_TIMES,
     INT,
     KINDS,
     PARTICLE_SPAWN,
@@ -206,7 +207,7 @@ class HostContext(Protocol):
 __all__ = [
     "ATTRIBUTES", "Attribute", "BOOL", "Block", "Bool", "DATA_INTERFACES", "DataInterface",
     "EMITTER_UPDATE", "END_OF_FRAME", "ENGINE", "FLOAT", "FLOAT32_MAX", "FileModule", "Float",
-    "Helper", "HostContext",
+    "HOST_TIMES", "Helper", "HostContext",
     "INPUT_KINDS", "INT", "InputKind", "Int", "KINDS", "KIND_WORDS", "Lit", "Module",
     "ModuleContext", "ModuleInputs", "PARTICLE_SPAWN", "PARTICLE_STAGES", "PARTICLE_UPDATE",
     "PLUGIN_PROBLEMS", "ParamBlock", "Piece", "REGISTRY", "RENDERERS", "Range", "ReadFunc",

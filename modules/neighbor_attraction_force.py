@@ -94,15 +94,15 @@ class NeighborAttractionForce(Module):
         return {**self.writes, **self.inputs.outputs.kinds()}
 
     def interface_problem(self, input: str, spec) -> str | None:
-        span = self._span(spec.world_bbox_size, spec.num_cells)
+        span = self._span([s / n for s, n in zip(spec.world_bbox_size, spec.num_cells)])
         if span > MAX_SPAN:
             return (f"radius {self.inputs.radius:g} cm spans {span} cells of the grid each way "
                     f"(at most {MAX_SPAN}): use fewer, larger cells or a smaller radius")
         return None
 
-    def _span(self, size, cells) -> int:
+    def _span(self, cell_size) -> int:
         """Cells searched each way: the radius in the grid's smallest cell size."""
-        return math.ceil(self.inputs.radius / min(s / n for s, n in zip(size, cells)) - 1e-9)
+        return math.ceil(self.inputs.radius / min(cell_size) - 1e-9)
 
     def build(self, ctx) -> Piece:
         g = ctx.grid(self.inputs.grid)
@@ -110,7 +110,7 @@ class NeighborAttractionForce(Module):
         P, F = ctx.attr("Particles.Position"), ctx.attr("Particles.PhysicsForce")
         strength, falloff = ctx.input("strength"), ctx.input("falloff_exponent")
         r = float(self.inputs.radius)
-        span = min(self._span(g.cell_size, (1, 1, 1)), MAX_SPAN)  # validated: within
+        span = min(self._span(g.cell_size), MAX_SPAN)  # validated: within
         base, r2, centroid = g.base, r * r, self.inputs.target == "centroid"
         out = self.inputs.outputs
         o_near = ctx.attr(out.nearest_distance) if out.nearest_distance else None

@@ -283,15 +283,12 @@ class BindContext:
     def uniform(self, draw: int | str) -> Callable:
         if isinstance(draw, str):  # an input's draw: keyed by its place within the call
             draw = draw.removeprefix(self.call.path + ".")
-        uid, ei, stream = self.em.fields["Particles.UniqueID"], self.em.system.engine_i, self.call.stream
-        stream, key = _as_i32(stream), _as_i32(draw_id(draw))  # Taichi literals are i32
-        per_frame = self.stage != "particle_spawn"
+        u = self._uniform_at(_as_i32(draw_id(draw)))  # Taichi literals are i32
 
         @ti.func
-        def u(i):
-            frame = ei[0] if ti.static(per_frame) else 0
-            return uniform(ei[1], uid[i], stream, key, frame)
-        return u
+        def one(i):
+            return u(i, 0)
+        return one
 
     def draws(self, n: int) -> Callable:
         """The module's next n draws as one ti.func(i, k): draw k of them (k may vary at
@@ -299,6 +296,11 @@ class BindContext:
         first = self.next_draw()
         for _ in range(n - 1):
             self.next_draw()
+        return self._uniform_at(first)
+
+    def _uniform_at(self, key: int) -> Callable:
+        """ti.func(i, k): the draw with key `key + k` of particle i (keyed by the seed,
+        the call's stream, the UniqueID and, outside particle_spawn, the frame)."""
         uid, ei, stream = self.em.fields["Particles.UniqueID"], self.em.system.engine_i, \
             _as_i32(self.call.stream)
         per_frame = self.stage != "particle_spawn"
@@ -306,7 +308,7 @@ class BindContext:
         @ti.func
         def u(i, k):
             frame = ei[0] if ti.static(per_frame) else 0
-            return uniform(ei[1], uid[i], stream, first + k, frame)
+            return uniform(ei[1], uid[i], stream, key + k, frame)
         return u
 
 
@@ -349,11 +351,10 @@ class ParticleFields:
             self.params.add(list(values), path)
         self.stat_fields: dict[str, tuple[str, Any, Any]] = {}  # key -> (name, Stat, field)
         self.events: dict[str, EventBuffer] = {}  # the events it sends
-        for k in plan.kernels:
-            for call in k.calls:
-                for name, (cap, carried) in call.module.events().items():
-                    self.events[name] = system.events[(plan.name, name)] = EventBuffer(
-                        cap, {n: self.kinds[n] for n in carried})
+        for call in plan.calls():
+            for name, (cap, carried) in call.module.events().items():
+                self.events[name] = system.events[(plan.name, name)] = EventBuffer(
+                    cap, {n: self.kinds[n] for n in carried})
         if plan.spec.event_handlers:  # which handler and event spawned a newborn
             self.event_from = ti.field(ti.i32, self.capacity)
             self.event_index = ti.field(ti.i32, self.capacity)
@@ -361,8 +362,7 @@ class ParticleFields:
         self.interfaces = {name: spec.create(name, self.capacity)
                            for name, spec in self.specs.items()}
         for name, _, members in plan.shared:  # a view of the system's, at this emitter's base
-            names = [m for m, _ in members]
-            base = sum(c for _, c in members[:names.index(plan.name)])
+            base = next(b for e, b, _ in system.grids[name][1] if e == plan.name)
             self.specs[name] = shared.specs[name]
             store = shared.storage[name]  # one emitter alone on it: the storage is its view
             self.interfaces[name] = store.view(base, self.capacity) if len(members) > 1 else store
@@ -379,12 +379,11 @@ class ParticleFields:
 
     def grid_position(self, name: str) -> Callable:
         """A ti.func(j): the position at place j of grid `name` (see BindContext)."""
-        if name in self.read_grids or name in self.system.grids and \
-                name not in self.plan.spec.data_interfaces:
+        if name in self.plan.spec.data_interfaces:  # its own grid: its own particles
+            parts = [(0, self.capacity, self.fields["Particles.Position"])]
+        else:  # a system grid: every populator's, at its base
             parts = [(base, cap, self.system.particles[e].fields["Particles.Position"])
                      for e, base, cap in self.system.grids[name][1]]
-        else:
-            parts = [(0, self.capacity, self.fields["Particles.Position"])]
         if len(parts) == 1:
             f = parts[0][2]
 

@@ -87,8 +87,7 @@ def module_files(plan) -> set[Path]:
     """The files a plan's modules read when it loads (a change reloads the graph)."""
     base = _norm(plan.source).parent if plan.source else _norm(Path.cwd())
     return {_norm(base / rel) for em in plan.emitters
-            for call in [*em.spawn_scripts, *(c for k in em.kernels for c in k.calls)]
-            for _, rel in call.module.files()}
+            for call in em.calls() for _, rel in call.module.files()}
 
 
 def dependencies(plan) -> set[Path]:

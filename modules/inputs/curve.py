@@ -14,11 +14,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .._base import FLOAT, VEC3, VEC4, WIDTH
+from .._base import FLOAT, HOST_TIMES, VEC3, VEC4, WIDTH
 from .._ti import ti
 from . import KIND_WORDS, InputKind, fail, finite, flat, literal, vec_from
-
-HOST_TIMES = {"Emitter.Age": FLOAT, "Emitter.LoopedAge": FLOAT}  # emitter_update's `of`
 
 
 @dataclass(frozen=True)
