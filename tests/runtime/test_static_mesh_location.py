@@ -54,6 +54,21 @@ def test_volume_points_are_uniform_inside_a_closed_torus(tmp_path):
     assert np.array_equal(p, again)
 
 
+def test_tries_bound_the_box_draws_and_misses_are_counted_at_the_centroid(tmp_path):
+    """With one try a particle lands inside with the chance volume / box volume; the
+    rest sit at the centroid and are counted (a loss, warned)."""
+    mesh = trimesh.creation.torus(3.0, 1.0, major_sections=48, minor_sections=24)
+    mesh.export(tmp_path / "torus.stl")
+    sim, p = spawn(tmp_path, "torus.stl", "volume", tries=1)
+    at_centroid = np.linalg.norm(p - mesh.centroid, axis=1) < 1e-5
+    misses = sim.stats("E")["mesh_location_misses"]
+    assert misses == at_centroid.sum()
+    fill = mesh.volume / np.prod(mesh.bounds[1] - mesh.bounds[0])
+    sigma = np.sqrt(len(p) * fill * (1 - fill))
+    assert abs(misses - len(p) * (1 - fill)) < 4 * sigma, (misses, fill)
+    assert any("mesh_location_misses" in m for m in sim.messages)
+
+
 @pytest.mark.parametrize("make,mode,message", [
     (lambda d: (d / "open.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"), "volume",
      "volume sampling needs a closed mesh"),
