@@ -1,5 +1,6 @@
-"""Collision: spheres of CollisionRadius against infinite planes and spheres (an obstacle,
-or with `inside` a bowl or dome that holds particles in), with restitution and friction.
+"""Collision: spheres of CollisionRadius against infinite planes, analytic shapes and
+closed meshes (an obstacle, or with `inside` a bowl or silo that holds particles in),
+with restitution and friction.
 
 For each plane (unit normal n through `point`), a particle whose centre is closer than
 its radius r (0 where the emitter has no CollisionRadius) is projected out along n. A
@@ -27,6 +28,14 @@ contacts. A centre exactly on the sheet is pushed along its normal (local +z; a
 funnel's outward). A particle that crosses a sheet within one step passes through:
 keep speed * dt / substeps below the particle radius. A silo is a tube over a disc
 with an orifice; a hopper a funnel.
+A mesh (`file`: a closed OBJ, PLY, STL or glTF, read with trimesh at load, relative to
+the graph's file and confined to its folder) is placed at offset + orientation *
+(scale * p). Its signed distance field is baked once per process (`_sdf.py`: exact
+within two voxels of the surface, `resolution` voxels along the longest side, the sign
+by ray parity) and s is trilinear in it with the gradient of that interpolation
+(beyond the field's box, 3 voxels past the mesh: the edge value plus the distance out);
+then as a box, an obstacle or (`inside`) a container. Features finer than a voxel are
+rounded; a mesh with holes is a load problem (it has no inside).
 If it moves into the plane (v.n < 0) the normal velocity becomes -restitution * v.n
 (0 when it approaches slower than `bounce_threshold`, 20 cm/s by default as PhysX's
 bounce threshold: without it a resting particle left every frame at restitution * g dt
@@ -55,8 +64,10 @@ In a simulation stage after pbd_particle_collision (same stage), the planes join
 PBD iterations: the ground holds a stack instead of being pushed through between frames.
 """
 
+import hashlib
 from typing import Annotated
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_core import PydanticCustomError
 
@@ -179,6 +190,22 @@ class Funnel(BaseModel):
     """quaternion [x, y, z, w] turning the axis"""
 
 
+class MeshCollider(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    file: str
+    """a closed mesh: OBJ, PLY, STL or glTF, relative to the graph file"""
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """where the mesh's origin goes, cm"""
+    scale: float = Field(1.0, gt=0)
+    """mesh units to cm"""
+    orientation: Quat = (0.0, 0.0, 0.0, 1.0)
+    """quaternion [x, y, z, w] turning the mesh about its origin"""
+    inside: bool = False
+    """false: an obstacle particles stay out of; true: a container they stay in"""
+    resolution: int = Field(48, ge=8, le=192)
+    """voxels of the baked distance field along the mesh's longest side"""
+
+
 class TurningSpheres(Module):
     """The inputs `rolling` (bool) and `rolling_resistance` shared by the contact modules:
     with rolling they read RotationalInertia and write AngularVelocity; a resistance
@@ -205,8 +232,8 @@ class TurningSpheres(Module):
 class Collision(TurningSpheres):
     name = "collision"
     stages = frozenset({PARTICLE_UPDATE, SIMULATION_STAGE})
-    summary = ("collide with planes, spheres, boxes, capsules, cylinders and thin rectangles, "
-               "discs and funnels: projection, restitution, static/kinetic friction, rolling")
+    summary = ("collide with planes, spheres, boxes, capsules, cylinders, closed meshes and "
+               "thin rectangles, discs and funnels: projection, restitution, friction, rolling")
     reads = {"Particles.Position": VEC3, "Particles.Velocity": VEC3}
     optional_reads = {"Particles.CollisionRadius": FLOAT, "Particles.Mass": FLOAT,
                       "Particles.AngularVelocity": VEC3}
@@ -229,6 +256,8 @@ class Collision(TurningSpheres):
         """thin discs, with an orifice of hole_radius [{center, radius, hole_radius, orientation}]"""
         funnels: list[Funnel] = []
         """open cone frustums or tubes, thin [{center, top_radius, bottom_radius, height, orientation}]"""
+        meshes: list[MeshCollider] = []
+        """closed meshes by a baked distance field [{file, offset, scale, orientation, inside, resolution}]"""
         restitution: Annotated[Float, Range(ge=0, le=1)] = Lit(0.0)
         """0: no bounce, 1: elastic"""
         bounce_threshold: Annotated[Float, Range(ge=0)] = Lit(20.0)
@@ -241,6 +270,35 @@ class Collision(TurningSpheres):
         """spheres turn: friction spins Particles.AngularVelocity through RotationalInertia"""
         rolling_resistance: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """mu_r of the torque mu_r r N against rolling and spin (needs rolling; 0.001 steel..0.3 sand)"""
+
+    _meshes: list = []  # per mesh collider: its triangles and their digest, read at load
+
+    def files(self) -> list[tuple[tuple, str]]:
+        return [(("meshes", k, "file"), m.file) for k, m in enumerate(self.inputs.meshes)]
+
+    def read_files(self, paths) -> str | None:
+        from .static_mesh_location import read_mesh
+
+        self._meshes = []
+        for m in self.inputs.meshes:
+            try:
+                mesh = read_mesh(paths[m.file])
+            except ValueError as e:
+                return f"{m.file!r}: {e}"
+            if not mesh.is_watertight:
+                return (f"{m.file!r}: a mesh collider needs a closed mesh (this one has holes or "
+                        "open edges, so it has no inside)")
+            tris = np.asarray(mesh.triangles, dtype=np.float32)
+            self._meshes.append((tris, hashlib.sha256(tris.tobytes()).hexdigest()[:16]))
+        return None
+
+    def mesh_fields(self) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """Each mesh collider's baked distance field (values, origin, voxel size), in mesh
+        units; baked once per process for a mesh and resolution."""
+        if len(self._meshes) != len(self.inputs.meshes):
+            raise RuntimeError("collision: its mesh files were not read (the graph was not checked)")
+        return [baked_field(tris, digest, m.resolution)
+                for (tris, digest), m in zip(self._meshes, self.inputs.meshes)]
 
     def planes(self) -> list[list[float]]:
         """Unit normal and point of each plane: 6 numbers each."""
@@ -261,12 +319,15 @@ class Collision(TurningSpheres):
             (f"{self.path}.cylinders[{k}]", cylinder_values(c))
             for k, c in enumerate(self.inputs.cylinders)] + [
             (f"{self.path}.{kind}[{k}]", sheet_values(kind, x))
-            for kind in SHEETS for k, x in enumerate(getattr(self.inputs, kind))]
+            for kind in SHEETS for k, x in enumerate(getattr(self.inputs, kind))] + [
+            (f"{self.path}.meshes[{k}]", mesh_values(m)) for k, m in enumerate(self.inputs.meshes)]
 
     def structure(self):  # which side of each shape: compiled in
         return tuple(tuple(x.inside for x in getattr(self.inputs, kind))
                      for kind in ("spheres", "boxes", "capsules", "cylinders")) + (
-            self.inputs.rolling, tuple(len(getattr(self.inputs, kind)) for kind in SHEETS))
+            self.inputs.rolling, tuple(len(getattr(self.inputs, kind)) for kind in SHEETS),
+            tuple((m.inside, m.resolution, digest)
+                  for m, (_, digest) in zip(self.inputs.meshes, self._meshes)))
 
     def build(self, ctx) -> Piece:
         e, mus, muk = (ctx.input(n) for n in ("restitution", "static_friction", "kinetic_friction"))
@@ -301,6 +362,13 @@ class Collision(TurningSpheres):
                 base = ctx.param(sheet_values(kind, x), f"{self.path}.{kind}[{k}]")
                 sheets.append((index, vec_from(ctx.params, base, 3),
                                vec_from(ctx.params, base + 3, 3), vec_from(ctx.params, base + 6, 4)))
+        meshes = []  # (offset, scale, quaternion, side, values, origin, h, dims)
+        for k, (m, (values, origin, h)) in enumerate(zip(self.inputs.meshes, self.mesh_fields())):
+            base = ctx.param(mesh_values(m), f"{self.path}.meshes[{k}]")
+            meshes.append((vec_from(ctx.params, base, 3), vec_from(ctx.params, base + 3, 1),
+                           vec_from(ctx.params, base + 4, 4), 1.0 if m.inside else -1.0,
+                           ctx.table(values.reshape(-1)), [float(x) for x in origin], h,
+                           values.shape))
         P, V = ctx.attr("Particles.Position"), ctx.attr("Particles.Velocity")
         radius, dt = ctx.reader("Particles.CollisionRadius"), ctx.reader("Engine.DeltaTime")
         rolling = self.inputs.rolling
@@ -350,6 +418,38 @@ class Collision(TurningSpheres):
                     a = 2
                 s = q[a]
                 g[a] = sign[a]
+            return s, g
+
+        @ti.func
+        def field_distance(k: ti.template(), p):
+            """Mesh k's signed distance and unit gradient at p (mesh units): trilinear
+            between voxel centres; past them, the edge value plus the distance beyond,
+            along the way out."""
+            values = ti.static(meshes[k][4])
+            origin = ti.Vector(meshes[k][5])
+            h, dims = ti.static(meshes[k][6]), ti.static(meshes[k][7])
+            top = ti.Vector([dims[0] - 1, dims[1] - 1, dims[2] - 1], dt=ti.f32)
+            u = (p - origin) / h - 0.5
+            uc = ti.min(ti.max(u, 0.0), top)
+            base = ti.min(ti.cast(ti.floor(uc), ti.i32),
+                          ti.Vector([dims[0] - 2, dims[1] - 2, dims[2] - 2]))
+            f = uc - ti.cast(base, ti.f32)
+            s = 0.0
+            g = ti.Vector([0.0, 0.0, 0.0])
+            for dx, dy, dz in ti.static(ti.ndrange(2, 2, 2)):
+                v = values[((base[0] + dx) * dims[1] + base[1] + dy) * dims[2] + base[2] + dz]
+                w = ti.Vector([f[0] if dx else 1.0 - f[0], f[1] if dy else 1.0 - f[1],
+                               f[2] if dz else 1.0 - f[2]])
+                dw = ti.Vector([1.0 if dx else -1.0, 1.0 if dy else -1.0, 1.0 if dz else -1.0])
+                s += w[0] * w[1] * w[2] * v
+                g += v * ti.Vector([dw[0] * w[1] * w[2], w[0] * dw[1] * w[2], w[0] * w[1] * dw[2]])
+            out = (u - uc) * h
+            beyond = out.norm()
+            if beyond > 0.0:
+                s += beyond
+                g = out / beyond
+            else:
+                g = g / ti.max(g.norm(), 1e-30)
             return s, g
 
         @ti.func
@@ -469,6 +569,13 @@ class Collision(TurningSpheres):
                     if d > 1e-6:
                         n = delta / d
                     respond(i, r - d, rotate(q, n), r, h)
+            for k in ti.static(range(len(meshes))):
+                offset, scale, q, side = meshes[k][0](), meshes[k][1](), meshes[k][2](), meshes[k][3]
+                local = rotate(conjugate(q), P[i] - offset) / scale
+                s, g = field_distance(k, local)
+                depth = side * s * scale + r
+                if depth > 0.0:
+                    respond(i, depth, -side * rotate(q, g), r, h)
         return Piece(body)
 
 
@@ -487,6 +594,25 @@ def sheet_values(kind: str, x) -> list[float]:
              "discs": lambda: [x.radius, x.hole_radius, 0.0],
              "funnels": lambda: [x.bottom_radius, x.top_radius, x.height / 2]}[kind]()
     return [*x.center, *shape, *unit_quaternion(x.orientation)]
+
+
+def mesh_values(m: MeshCollider) -> list[float]:
+    """offset, scale, unit quaternion: 8 numbers."""
+    return [*m.offset, m.scale, *unit_quaternion(m.orientation)]
+
+
+_BAKED: dict[tuple[str, int], tuple] = {}
+
+
+def baked_field(tris: np.ndarray, digest: str, resolution: int) -> tuple:
+    """The mesh's distance field at `resolution` (values, origin, h), baked in Taichi the
+    first time this process asks (`_sdf`; a preview's rebuilds reuse it)."""
+    key = (digest, resolution)
+    if key not in _BAKED:
+        from ._sdf import bake
+
+        _BAKED[key] = bake(tris, resolution)
+    return _BAKED[key]
 
 
 def box_values(b: Box) -> list[float]:

@@ -14,6 +14,7 @@ import gc
 import io
 import logging
 import os
+import sys
 import weakref
 
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
@@ -91,11 +92,12 @@ def restart() -> None:
     program). Unchanged kernels compile again from the offline cache."""
     arch, cpu_threads = _state["key"]
     # ti.reset() carries every Kernel object ever made into the new program (so that
-    # module-level kernels keep working); ours are closures over fields that die with
-    # the old program: drop them, or each rebuild would keep its kernels (~1 MB).
+    # module-level kernels keep working); our stage kernels are closures over fields
+    # that die with the old program: drop them, or each rebuild would keep its kernels
+    # (~1 MB). Module-level ones (the mesh bake's) are kept, as Taichi's own.
     rt = ti.lang.impl.get_runtime()
-    rt.kernels[:] = [k for k in rt.kernels
-                     if not getattr(k.func, "__module__", "").startswith("takifx.")]
+    rt.kernels[:] = [k for k in rt.kernels if _module_level(k)
+                     or not getattr(k.func, "__module__", "").startswith("takifx.")]
     _init(arch, cpu_threads)
     # The kept (Taichi's own) kernels map template arguments, fields included, to their
     # compiled instances; reset() dropped the instances but not the map, which would
@@ -104,6 +106,13 @@ def restart() -> None:
         mapper = getattr(k, "mapper", None)
         if mapper is not None:
             mapper.mapping.clear()
+
+
+def _module_level(kernel) -> bool:
+    """Is this Taichi Kernel a module's global (@ti.kernel at module level)?"""
+    func = getattr(kernel, "func", None)
+    glob = getattr(sys.modules.get(getattr(func, "__module__", "")), getattr(func, "__name__", ""), None)
+    return getattr(glob, "_primal", None) is kernel
 
 
 def _init(arch: str, cpu_threads: int | None) -> str:

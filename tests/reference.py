@@ -170,3 +170,85 @@ def pbd_restitution(x, v, v_before, r, m, u, e, in_grid, upct=1.0, simulate=True
         if cnt:
             out[i] = v[i] + dv / cnt
     return out
+
+
+def triangle_distance(p, tris):
+    """Distance from each point p (m, 3) to each triangle (n, 3, 3): (m, n), brute force
+    over the closest point on the plane, the edges and the corners."""
+    a, b, c = (tris[None, :, k] for k in range(3))
+    q = p[:, None]
+    n = np.cross(b - a, c - a)
+    nn = np.maximum((n * n).sum(-1), 1e-300)
+    foot = q - ((q - a) * n).sum(-1)[..., None] * n / nn[..., None]
+    # the foot inside the triangle when its three sub-areas agree in sign with n
+    inside = np.ones(foot.shape[:2], bool)
+    for u, v in ((a, b), (b, c), (c, a)):
+        inside &= (np.cross(v - u, foot - u) * n).sum(-1) >= 0
+    best = np.where(inside, np.linalg.norm(q - foot, axis=-1), np.inf)
+    for u, v in ((a, b), (b, c), (c, a)):
+        e = v - u
+        t = np.clip(((q - u) * e).sum(-1) / np.maximum((e * e).sum(-1), 1e-300), 0, 1)
+        best = np.minimum(best, np.linalg.norm(q - (u + t[..., None] * e), axis=-1))
+    return best
+
+
+def winding_number(p, tris):
+    """The generalised winding number of the closed mesh at each point p (m, 3): the sum
+    of its triangles' solid angles / 4 pi (Van Oosterom & Strackee 1983); 1 inside, 0
+    outside an outward-wound mesh."""
+    a, b, c = (tris[None, :, k] - p[:, None] for k in range(3))
+    la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+    det = (a * np.cross(b, c)).sum(-1)
+    div = la * lb * lc + (a * b).sum(-1) * lc + (a * c).sum(-1) * lb + (b * c).sum(-1) * la
+    return (2 * np.arctan2(det, div)).sum(1) / (4 * np.pi)
+
+
+def mesh_sdf(p, tris):
+    """Signed distance of points p (m, 3) to a closed mesh, negative inside."""
+    d = np.concatenate([triangle_distance(p[s:s + 2048], tris).min(1)
+                        for s in range(0, len(p), 2048)])
+    w = np.concatenate([winding_number(p[s:s + 2048], tris) for s in range(0, len(p), 2048)])
+    return np.where(np.abs(w) > 0.5, -d, d)
+
+
+def trilinear(values, origin, h, x):
+    """A voxel-centred grid (nx, ny, nz) at x (3,): value and gradient, the position
+    clamped to the centres' box and the distance past it added (mesh colliders)."""
+    dims = np.array(values.shape)
+    u = (x - origin) / h - 0.5
+    uc = np.clip(u, 0, dims - 1)
+    base = np.minimum(np.floor(uc).astype(int), dims - 2)
+    f = uc - base
+    s, g = 0.0, np.zeros(3)
+    for dx in (0, 1):
+        for dy in (0, 1):
+            for dz in (0, 1):
+                v = values[base[0] + dx, base[1] + dy, base[2] + dz]
+                w = [f[0] if dx else 1 - f[0], f[1] if dy else 1 - f[1], f[2] if dz else 1 - f[2]]
+                dw = [1 if dx else -1, 1 if dy else -1, 1 if dz else -1]
+                s += w[0] * w[1] * w[2] * v
+                g += v * np.array([dw[0] * w[1] * w[2], w[0] * dw[1] * w[2], w[0] * w[1] * dw[2]])
+    out = (u - uc) * h
+    if np.abs(out).max() > 0:
+        return s + np.linalg.norm(out), out / np.linalg.norm(out)
+    return s, g / max(np.linalg.norm(g), 1e-30)
+
+
+def collision_reference(x, v, r, normal, point, e, mus, muk, threshold=20.0, dt=1.0 / 60.0):
+    """collision against one plane (unit normal through point), per particle."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    x, v = x.copy(), v.copy()
+    for i in range(len(x)):
+        depth = r[i] - (x[i] - point).dot(n)
+        if depth > 0:
+            x[i] += depth * n
+            vn = v[i].dot(n)
+            if vn < 0:
+                vt = v[i] - vn * n
+                ei = e if -vn >= threshold else 0.0  # slower approaches do not bounce
+                dvn = -(1 + ei) * vn
+                st = np.linalg.norm(vt)
+                vt_new = np.zeros(3) if st < mus * dvn else vt * max(1 - muk * dvn / st, 0) if st > 0 else vt
+                v[i] = vt_new - ei * vn * n
+                x[i] += (vt_new - vt) * dt
+    return x, v

@@ -81,6 +81,26 @@ def test_silo_discharges_through_its_orifice_only():
     assert sim.stats("Grains")["grid_out_of_grid"] == 0
 
 
+def test_rockfall_grains_settle_on_and_around_the_mesh_rock():
+    """The rock is a closed mesh collider: no pebble inside it (its brute-force signed
+    distance, less a fifth of a voxel's interpolation), some resting on its top, none
+    lost, all at rest after 4 s."""
+    trimesh = pytest.importorskip("trimesh")
+    import reference as ref
+
+    sim = takifx.Simulation.from_file(ASSETS / "rockfall.json")
+    sim.step(240)
+    p = sim.particles("Pebbles")
+    rock = trimesh.load(ASSETS / "meshes" / "rock.obj", force="mesh")
+    local = (p["Position"].astype(np.float64) - [0, 0, 16.5]) / 30.0
+    clearance = ref.mesh_sdf(local, np.asarray(rock.triangles)) * 30.0 - p["CollisionRadius"]
+    assert len(local) == 600 and clearance.min() > -0.3, clearance.min()
+    assert ((clearance < 0.5) & (p["Position"][:, 2] > 35.0)).sum() >= 5
+    stats = sim.stats("Pebbles")
+    assert stats["grid_out_of_grid"] == 0 and stats["grid_overflow"] == 0
+    assert np.linalg.norm(p["Velocity"], axis=1).mean() < 0.05
+
+
 def test_debris_tumbles_then_rolls_to_rest():
     """The chunks' spin comes from their contacts: on the ground they roll (the contact
     point's slip small against their speed), and rolling resistance brings them to rest."""

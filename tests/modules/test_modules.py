@@ -139,25 +139,6 @@ def test_point_attraction_gravity_drag_and_solve(falloff):
     assert (np.linalg.norm(v1, axis=1) >= 59.99).any()  # the limit was exercised
 
 
-def collision_reference(x, v, r, normal, point, e, mus, muk, threshold=20.0):
-    n = np.asarray(normal, float) / np.linalg.norm(normal)
-    x, v = x.copy(), v.copy()
-    for i in range(len(x)):
-        depth = r[i] - (x[i] - point).dot(n)
-        if depth > 0:
-            x[i] += depth * n
-            vn = v[i].dot(n)
-            if vn < 0:
-                vt = v[i] - vn * n
-                ei = e if -vn >= threshold else 0.0  # slower approaches do not bounce
-                dvn = -(1 + ei) * vn
-                st = np.linalg.norm(vt)
-                vt_new = np.zeros(3) if st < mus * dvn else vt * max(1 - muk * dvn / st, 0) if st > 0 else vt
-                v[i] = vt_new - ei * vn * n
-                x[i] += (vt_new - vt) * DT
-    return x, v
-
-
 @pytest.mark.parametrize("e,mus,muk,thr", [(0.0, 0.0, 0.0, 20.0), (0.5, 0.2, 0.1, 20.0),
                                            (0.0, 0.9, 0.5, 20.0), (0.7, 0.2, 0.1, 150.0)])
 def test_collision_against_plane(e, mus, muk, thr):
@@ -173,7 +154,7 @@ def test_collision_against_plane(e, mus, muk, thr):
                              "restitution": e, "static_friction": mus, "kinetic_friction": muk,
                              "bounce_threshold": thr}]})
     _, p = run(g, state=st)
-    x, v = collision_reference(f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"]),
+    x, v = ref.collision_reference(f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"]),
                                [0, 0.2, 1], np.array([0, 0, 1.0]), e, mus, muk, thr)
     assert np.abs(p["Position"] - x).max() < 1e-4
     assert np.abs(p["Velocity"] - v).max() < 1e-3
@@ -598,7 +579,7 @@ def test_collision_against_spheres(inside):
         unit = d / np.linalg.norm(d)
         normal = -unit if inside else unit
         point = c + unit * big
-        xi, vi = collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
+        xi, vi = ref.collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
                                      0.4, 0.3, 0.2)
         xs[i], vs[i] = xi[0], vi[0]
     assert np.abs(p["Position"] - xs).max() < 1e-3
@@ -645,7 +626,7 @@ def _collider_matches_its_sdf(collider, st, sdf, inside):
             normal = -grad if inside else grad
             # the tangent plane through the particle's surface point: depth = r - (x - q).n
             point = x0[i] - normal * (r[i] - depth)
-            xi, vi = collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
+            xi, vi = ref.collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
                                          0.4, 0.3, 0.2)
             xs[i], vs[i] = xi[0], vi[0]
     touched = np.abs(xs - x0).max(axis=1) > 1e-6
