@@ -59,6 +59,12 @@ def test_turning_grains_moving_emitters_and_granular_stats_bitwise_across_thread
         assert digest(asset, 1, frames) == digest(asset, 2, frames), asset
 
 
+def test_mesh_collider_bitwise_across_thread_counts():
+    """The rock's distance field is baked on the thread count given (min and integer
+    atomics only), and pebbles land on it."""
+    assert digest("rockfall.json", 1, 60) == digest("rockfall.json", 2, 60)
+
+
 def test_seed_changes_the_result():
     sims = [takifx.Simulation.from_file(ASSETS / "pbd_basic.json", seed=s) for s in (1, 1, 2)]
     for s in sims:
