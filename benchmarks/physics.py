@@ -237,13 +237,34 @@ def rolling_piles() -> list[Row]:
 BEVERLOO = {"C": 0.58, "k": 1.4, "exponent": 2.5}  # Beverloo et al. 1961; Nedderman 1992
 
 
-def silo_rates(holes=(4.0, 4.5, 5.0, 5.5, 6.0), settle=40, rest=120, transient=15, window=80):
+def as_hopper(g: dict, hole: float, half_angle: float) -> None:
+    """silo_discharge with a conical hopper for a floor: a funnel from the tube's radius
+    down to the orifice, `half_angle` degrees from the vertical, below the tube; the
+    gate, the flux plane, the kill box and the grid moved down with the orifice."""
+    col = modules_named(g, "collision")[0]
+    tube = col["funnels"][0]["top_radius"]
+    height = (tube - hole) / math.tan(math.radians(half_angle))
+    col["funnels"].append({"center": [0.0, 0.0, -height / 2], "top_radius": tube,
+                           "bottom_radius": hole, "height": height})
+    col["discs"] = []
+    col["rectangles"][0]["center"] = [0.0, 0.0, -height - 1.0]
+    modules_named(g, "measure_flux")[0]["point"] = [0.0, 0.0, -height]
+    modules_named(g, "kill_particles_in_volume")[0]["center"] = [0.0, 0.0, -height - 25.0]
+    grid = g["emitters"][0]["data_interfaces"]["Grid"]
+    cells = math.ceil((86.0 + height) / 2.0)
+    grid["num_cells"][2], grid["world_bbox_size"][2] = cells, 2.0 * cells
+    grid["center"][2] = 78.0 - cells
+
+
+def silo_rates(holes=(4.0, 4.5, 5.0, 5.5, 6.0), settle=40, rest=120, transient=15, window=80,
+               hopper: float | None = None):
     """The silo_discharge scene (2000 grains of d = 2 cm in a tube of 30 cm over a disc,
     the orifice closed by a gate while the bed settles): for each orifice radius the
     steady discharge (grains/s over `window` frames after `transient`), the two halves
     of that window, the fill's packing fraction before the gate opens, and the bed's mean
     speed then (the first orifice's bed settles for `rest` frames, the others for
-    `settle`). One Simulation: the orifice and the gate are value edits (no recompile)."""
+    `settle`). One Simulation: the orifice and the gate are value edits (no recompile).
+    With `hopper` (a half-angle, degrees) the floor is a conical hopper (as_hopper)."""
     from takifx.graph import compile_data
     from takifx.graph.load import Locator
 
@@ -251,6 +272,8 @@ def silo_rates(holes=(4.0, 4.5, 5.0, 5.5, 6.0), settle=40, rest=120, transient=1
         g = scene("silo_discharge")
         col = modules_named(g, "collision")[0]
         col["discs"][0]["hole_radius"] = hole
+        if hopper is not None:
+            as_hopper(g, hole, hopper)
         if not gate:
             col["rectangles"] = [{**col["rectangles"][0], "center": [0.0, 0.0, -1000.0]}]
         return g
@@ -322,6 +345,32 @@ def beverloo() -> list[Row]:
         Row(f"{how}: Beverloo, free", f"exponent (counting noise +- {spread:.2f})", exponent,
             BEVERLOO["exponent"], "reported (k and exponent trade off over D/d 4-6)", True),
         Row(f"{how}: discharge", "|second half / first half - 1|, all orifices", drift, 0.0,
+            "rate independent of fill height; < 10%", drift < 0.1),
+    ]
+
+
+ROSE_TANAKA = -0.35  # W ~ (tan theta)^-0.35 below the stagnant zone's angle (Rose & Tanaka 1956)
+
+
+def hopper() -> list[Row]:
+    """Conical hoppers of half-angle 30 and 20 degrees with the silo's orifice D/d = 5:
+    each faster than the flat-bottomed silo (a hopper's walls replace the stagnant zone),
+    the steeper faster by Rose & Tanaka's factor (tan 20 / tan 30)^-0.35 = 1.175, and
+    each rate independent of the fill height."""
+    flat = silo_rates(holes=(5.0,))[0]
+    steep, wide = (silo_rates(holes=(5.0,), hopper=a)[0] for a in (20.0, 30.0))
+    want = (math.tan(math.radians(20)) / math.tan(math.radians(30))) ** ROSE_TANAKA
+    ratio = steep[1] / wide[1]
+    drift = max(abs(r[3] / r[2] - 1) for r in (steep, wide))
+    how = "hopper, d 2 cm, D 10 cm, 16 substeps x 4, sleep_speed 1"
+    return [
+        Row(f"{how}: half-angle 30 deg", "rate / flat-bottomed silo's", wide[1] / flat[1], None,
+            "> 1 (Rose & Tanaka's factor >= 1)", wide[1] > flat[1]),
+        # the counts (about 600 and 750 in the window) carry +-4% Poisson noise each
+        Row(f"{how}: 20 deg against 30 deg", "rate ratio", ratio, want,
+            "Rose & Tanaka (tan ratio)^-0.35; within 10% (2 sigma of counting)",
+            abs(ratio / want - 1) < 0.1),
+        Row(f"{how}: discharge", "|second half / first half - 1|, both hoppers", drift, 0.0,
             "rate independent of fill height; < 10%", drift < 0.1),
     ]
 
@@ -407,7 +456,8 @@ def iterations_vs_substeps() -> list[tuple[int, int, tuple[float, float]]]:
     return [(it, sub, overlap_after(state, it, sub)) for it, sub in ((8, 1), (4, 2), (2, 4), (1, 8))]
 
 
-SCENES_ALL = (sliding, slopes, rolling, bed, stack, piles, rolling_piles, beverloo, depenetration, box)
+SCENES_ALL = (sliding, slopes, rolling, bed, stack, piles, rolling_piles, beverloo, hopper,
+              depenetration, box)
 
 
 def main() -> None:
