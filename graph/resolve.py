@@ -133,11 +133,11 @@ def insert_builtins(calls: dict[str, Any], e: int) -> None:
                for a in c.module.write_set()} | {a for m in sim for a in m.write_set()}
     movers = [c.module for c in calls["emitter_update"] if c.module.moves_emitter]
     if movers:  # markers for emitter_motion's builtin_inputs (not attributes)
-        from takifx.modules.emitter_motion import INTERPOLATES, LOCAL, MOVES
+        from takifx.modules.emitter_motion import INTERPOLATES, LOCAL, MOVES, TURNS
 
         how = movers[0].inputs
         written |= {MOVES} | ({INTERPOLATES} if how.interpolated_spawning else set()) | (
-            {LOCAL} if how.local_space else set())
+            {LOCAL} if how.local_space else set()) | ({TURNS} if movers[0].turns() else set())
     builtins = sorted((n, c) for n, c in REGISTRY.items() if c.builtin)
     for stage in ("particle_spawn", "particle_update", "end_of_frame"):
         loc = ("emitters", e) + ((stage,) if stage != "end_of_frame" else ())

@@ -325,11 +325,15 @@ class Simulation:
             pieces, kill = scripts[0].module.spawn_windows(host)  # the others spawn in its windows
         mover = next((c.module for c in scripts if c.module.moves_emitter), None)
         path = None  # the emitter's position at the frame's start and end
+        frame = None  # emitter_motion's numbers (its docstring)
         if mover is not None:  # in the loop's time after an emitter_state
             first, last = (pieces[0], pieces[-1]) if pieces else ((host.time, host.dt),) * 2
             begin, end = first[0], last[0] + last[1]
-            path = (mover.position_at(_HostCtx(self.graph, begin, host.dt, host.age)),
-                    mover.position_at(_HostCtx(self.graph, end, host.dt, host.age + host.dt)))
+            t0, t1 = (mover.transform_at(_HostCtx(self.graph, begin, host.dt, host.age)),
+                      mover.transform_at(_HostCtx(self.graph, end, host.dt, host.age + host.dt)))
+            path = (tuple(t0[:3]), tuple(t1[:3]))
+            frame = [*t0[:3], *t1[:3], 0.0, 0.0, self.dt, *t0[3:7], *t1[3:7], *t0[7:], *t1[7:],
+                     self.time]
         for k, call in enumerate(scripts):
             m = call.module
             if m.gates_spawning:
@@ -374,11 +378,12 @@ class Simulation:
             if decl.reset == "frame":  # counters that accumulate over the frame's stages
                 f[None] = 0
         spawn = b.kernels[0]
-        if path is not None:  # the frame's path, for emitter_motion's calls
+        if frame is not None:  # the frame's path, for emitter_motion's calls
+            frame[6:8] = float(e.n), float(born)
             for c in b.plan.calls():
                 if c.module.name == "emitter_motion":
                     base, _ = b.f.params.slots[c.module.frame_slot()]
-                    for k, x in enumerate([*path[0], *path[1], float(e.n), float(born), self.dt]):
+                    for k, x in enumerate(frame):
                         b.f.params.field[base + k] = x
         t0 = time.perf_counter()
         if born > 0:

@@ -149,3 +149,117 @@ def test_local_space_particles_move_with_the_emitter(substeps):
     assert np.abs(x[:, 0] - SPEED * frames * DT).max() < 1e-3
     assert np.abs(x[:, 2] - RISE * age).max() < 1e-3
     assert len(np.unique(np.round(age, 5))) == frames  # whole frames: no interpolation
+
+
+def _quat(deg):
+    from takifx.modules.emitter_transform import euler_quaternion
+
+    return np.array(euler_quaternion(deg))
+
+
+def _turn(q, x):
+    u, w = q[:3], q[3]
+    t = 2 * np.cross(u, x)
+    return x + w * t + np.cross(u, t)
+
+
+def test_euler_order_is_x_then_y_then_z():
+    q = _quat((90.0, 0.0, 90.0))  # x -> x, then z: y -> z -> z; x -> x -> y
+    assert np.allclose(_turn(q, np.array([1.0, 0, 0])), [0, 1, 0], atol=1e-12)
+    assert np.allclose(_turn(q, np.array([0, 1.0, 0])), [0, 0, 1], atol=1e-12)
+
+
+def _burst(transform=None, update=()):
+    g = {"name": "rot", "fixed_dt": DT, "seed": 3, "emitters": [{
+        "name": "E", "capacity": 64,
+        "emitter_update": [{"module": "spawn_burst_instantaneous", "count": 40}],
+        "particle_spawn": [{"module": "initialize_particle", "lifetime": 10.0},
+                           {"module": "box_location", "size": [10, 6, 4], "center": [2, 1, 0]},
+                           {"module": "add_velocity", "velocity": {
+                               "random_range": [[-50, -50, -50], [50, 50, 50]]}}],
+        "particle_update": list(update)}]}
+    if transform:
+        g["emitters"][0]["emitter_update"].insert(0, {"module": "emitter_transform", **transform})
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(1)
+    p = sim.particles("E")
+    order = np.argsort(p["UniqueID"])
+    return p["Position"][order].astype(np.float64), p["Velocity"][order].astype(np.float64)
+
+
+@pytest.mark.parametrize("interpolated", [True, False])
+def test_rotation_and_scale_place_newborns_in_the_emitters_frame(interpolated):
+    """A burst's points and velocities are the emitter frame's: position + R (scale * x)
+    and R v, against the same draws without a transform (a constant transform: the same
+    with interpolation, but for the back-step along v, which a burst at f = 1/2 takes)."""
+    x, v = _burst()
+    rot, scale, at = (30.0, -20.0, 90.0), np.array([2.0, 1.0, 0.5]), np.array([100.0, -5.0, 8.0])
+    y, w = _burst({"position": list(at), "rotation": list(rot), "scale": list(scale),
+                   "interpolated_spawning": interpolated})
+    q = _quat(rot)
+    want_v = np.array([_turn(q, a) for a in v])
+    n = len(x)
+    f = (np.arange(n) + 0.5) / n if interpolated else np.zeros(n)
+    want_x = at + np.array([_turn(q, a) for a in scale * x]) - want_v * (f * DT)[:, None]
+    assert np.abs(w - want_v).max() < 1e-3
+    assert np.abs(y - want_x).max() < 1e-3
+
+
+def test_a_turning_emitter_sprays_along_its_arc():
+    """Rotation as a curve of Emitter.Age (a full turn a second about z, 6 degrees a
+    frame): newborn k of a frame's n leaves at fraction (k + 1/2) / n of the frame's
+    turn, the nlerp of the frame's two rotations (numpy twin)."""
+    g = graph(position=[0.0, 0.0, 0.0])
+    em = g["emitters"][0]
+    em["emitter_update"][0]["rotation"] = {"curve": [[0.0, [0, 0, 0]], [1.0, [0, 0, 360.0]]],
+                                           "of": "Emitter.Age"}
+    em["particle_spawn"][1] = {"module": "set_parameters", "values": {"Particles.Position": [10.0, 0, 0]}}
+    em["particle_update"] = []
+    frames = 5
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(frames)
+    p = sim.particles("E")
+    got = p["Position"][np.argsort(p["UniqueID"])].astype(np.float64)
+    per = int(round(RATE * DT))
+    want = []
+    for j in range(frames):
+        a, b = _quat((0, 0, 360.0 * j * DT)), _quat((0, 0, 360.0 * (j + 1) * DT))
+        if a @ b < 0:
+            b = -b
+        for k in range(per):
+            f = (k + 0.5) / per
+            q = (1 - f) * a + f * b
+            want.append(_turn(q / np.linalg.norm(q), np.array([10.0, 0, 0])))
+    assert np.abs(got - np.array(want)).max() < 1e-4
+    angle = np.degrees(np.arctan2(got[:, 1], got[:, 0]))
+    assert np.all(np.diff(angle) > 0) and 28 < angle[-1] < 30  # one stream, in order
+
+
+@pytest.mark.parametrize("substeps", [1, 3])
+def test_local_space_particles_turn_with_the_emitter(substeps):
+    """A quarter turn a second about z and a doubling of x scale, in local space: after
+    one second every particle is where the emitter's frame carries its birth point, and
+    its velocity is turned by the quarter turn (no solver moves them here)."""
+    x, v = _burst()
+    g_rot = {"position": [5.0, 0.0, 0.0], "local_space": True,
+             "rotation": {"curve": [[0.0, [0, 0, 0]], [1.0, [0, 0, 90.0]]], "of": "Emitter.Age"},
+             "scale": {"curve": [[0.0, [1, 1, 1]], [1.0, [2, 1, 1]]], "of": "Emitter.Age"}}
+    g = {"name": "rot", "fixed_dt": DT, "seed": 3, "emitters": [{
+        "name": "E", "capacity": 64, "substeps": substeps,
+        "emitter_update": [{"module": "emitter_transform", **g_rot},
+                           {"module": "spawn_burst_instantaneous", "count": 40}],
+        "particle_spawn": [{"module": "initialize_particle", "lifetime": 10.0},
+                           {"module": "box_location", "size": [10, 6, 4], "center": [2, 1, 0]},
+                           {"module": "add_velocity", "velocity": {
+                               "random_range": [[-50, -50, -50], [50, 50, 50]]}}],
+        "particle_update": []}]}
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(60)
+    p = sim.particles("E")
+    order = np.argsort(p["UniqueID"])
+    y, w = p["Position"][order].astype(np.float64), p["Velocity"][order].astype(np.float64)
+    q = _quat((0, 0, 90.0))
+    # born in the frame at t = 0 (scale 1, no turn), carried to t = 1 s
+    want = [5.0, 0, 0] + np.array([_turn(q, a) for a in x * [2.0, 1.0, 1.0]])
+    assert np.abs(y - want).max() < 2e-3
+    assert np.abs(w - np.array([_turn(q, a) for a in v])).max() < 2e-3
