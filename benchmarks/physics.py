@@ -375,6 +375,82 @@ def hopper() -> list[Row]:
     ]
 
 
+def pair(positions, velocities, masses, frames=1, **pbd):
+    """Two spheres of radius 1 in zero gravity (assets/validation/pair.json) with these
+    pbd_particle_collision inputs: their particles after `frames` frames, and before."""
+    g = scene("pair")
+    modules_named(g, "pbd_particle_collision")[0].update(pbd)
+    sim = sim_of(g)
+    m = np.array(masses, float)
+    state = {"Position": np.array(positions, float), "Velocity": np.array(velocities, float),
+             "Mass": m, "CollisionRadius": np.ones(2), "RotationalInertia": 0.4 * m,
+             "AngularVelocity": np.zeros((2, 3))}
+    sim.set_particles("P", state)
+    sim.step(frames)
+    return state, sim.particles("P")
+
+
+FOERSTER = (("glass", 0.97), ("cellulose acetate", 0.87))  # Foerster et al. 1994, Phys. Fluids 6
+
+
+def restitution() -> list[Row]:
+    """Head-on collisions of equal spheres at 120 cm/s: the rebound (vB - vA) / v0 is the
+    input's e (the velocity pass after the position iterations, Mueller et al. 2020)."""
+    rows = []
+    v0 = 120.0
+    for name, e in (*FOERSTER, ("half", 0.5)):
+        _, p = pair([[-2.5, 0, 0], [0.5, 0, 0]], [[v0, 0, 0], [0, 0, 0]], [1, 1], restitution=e)
+        got = float(p["Velocity"][1, 0] - p["Velocity"][0, 0]) / v0
+        rows.append(Row(f"head-on pair, equal masses, restitution {e} ({name})",
+                        "rebound (vB - vA) / v0", got, e, "2%", abs(got / e - 1) < 0.02))
+    return rows
+
+
+ONE_SIDED = {"expr": "0.5 if Particles.UniqueID < 0.5 else 0.0"}  # A: 0.5, B: 0
+
+
+def momentum() -> list[Row]:
+    """Isolated pairs, each input that once broke it: total momentum after one frame
+    against before, relative to the momentum that moved (the larger sum of m |v| of the
+    two states); float32 rounding is ~1e-7."""
+    still = [[0, 0, 0], [0, 0, 0]]
+    cases = (
+        ("friction 0.5 on A, 0 on B, oblique", [[-1.5, 0, 0], [0.8, 0.9, 0]], [[60, 0, 0], [0, 0, 0]],
+         [1, 1], {"static_friction": ONE_SIDED, "kinetic_friction": ONE_SIDED}),
+        ("stack_mass_scaling 0.5, resting overlap", [[0, 0, 0], [0, 0, 1.6]], still, [1, 1],
+         {"stack_mass_scaling": 0.5}),
+        ("max_depenetration_speed 5, masses 4:1", [[0, 0, 0], [1.2, 0, 0]], still, [4, 1],
+         {"max_depenetration_speed": 5.0}),
+        ("restitution 0.9, masses 3:1", [[-2.5, 0, 0], [0.5, 0, 0]], [[120, 0, 0], [-30, 0, 0]],
+         [3, 1], {"restitution": 0.9}),
+        ("rolling, rolling_resistance 0.1, friction 0.5, masses 1:2", [[-1.5, 0, 0], [0.8, 0.9, 0]],
+         [[60, 0, 0], [0, 0, 0]], [1, 2], {"rolling": True, "rolling_resistance": 0.1,
+                                            "static_friction": 0.5, "kinetic_friction": 0.4}),
+    )
+    rows = []
+    for name, x, v, m, inputs in cases:
+        before, p = pair(x, v, m, **inputs)
+        mass = np.array(m, float)[:, None]
+        p0, v1 = (mass * before["Velocity"]).sum(0), p["Velocity"].astype(np.float64)
+        scale = max((mass * np.abs(before["Velocity"])).sum(), (mass * np.abs(v1)).sum())
+        drift = float(np.linalg.norm((mass * v1).sum(0) - p0) / scale)
+        rows.append(Row(f"isolated pair: {name}", "|momentum change| / momentum moved", drift, 0.0,
+                        "float32: < 1e-5", drift < 1e-5))
+    # A bed: each contact's correction is shared by mass, then each particle averages its
+    # own by its contact count (Jacobi averaging, the seed's and Macklin 2014's), which is
+    # not symmetric between two particles of different counts: reported.
+    g = scene("depenetration")
+    g["emitters"][0]["particle_spawn"][0]["mass"] = {"random_range": [1.0, 4.0]}
+    sim = sim_of(g)
+    sim.step(1)
+    p = sim.particles("P")
+    mv = p["Mass"][:, None].astype(np.float64) * p["Velocity"]
+    drift = float(np.linalg.norm(mv.sum(0)) / np.linalg.norm(mv, axis=1).sum())
+    rows.append(Row("1000 overlapping spheres at rest, masses 1-4", "|momentum| / sum m|v| after "
+                    "frame 1", drift, 0.0, "reported (Jacobi averaging by contact count)", True))
+    return rows
+
+
 def depenetration() -> list[Row]:
     rows = []
     for cap in (30.0, None):
@@ -457,7 +533,7 @@ def iterations_vs_substeps() -> list[tuple[int, int, tuple[float, float]]]:
 
 
 SCENES_ALL = (sliding, slopes, rolling, bed, stack, piles, rolling_piles, beverloo, hopper,
-              depenetration, box)
+              restitution, momentum, depenetration, box)
 
 
 def main() -> None:
