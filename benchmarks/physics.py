@@ -349,6 +349,28 @@ def beverloo() -> list[Row]:
     ]
 
 
+def poured_bed() -> list[Row]:
+    """1600 grains (d = 2 cm) poured from a random non-overlapping cloud (φ 0.3,
+    random_packing_location) into a 21 x 13 cm box: the settled bed's packing fraction in
+    its interior after 3 s, and its motion then — the mean displacement over the next
+    0.5 s, and the Velocity attribute's mean (grains wedged at a wall report a rolling
+    velocity they do not move by; docs/physics.md)."""
+    sim = sim_of(scene("poured_bed"))
+    sim.step(180)
+    phi = sim.stats("Grains")["packing_fraction"]
+    p = sim.particles("Grains")
+    x0, reported = p["Position"].astype(np.float64), float(np.linalg.norm(p["Velocity"], axis=1).mean())
+    sim.step(30)
+    moved = float(np.linalg.norm(sim.particles("Grains")["Position"] - x0, axis=1).mean()) / 0.5
+    how = "poured bed, d 2 cm, 1600 grains, 16 substeps x 4, sleep_speed 1"
+    return [Row(f"{how}: after 3 s", "packing fraction", phi, None, "0.55-0.64 (random packing)",
+                0.55 <= phi <= 0.64),
+            Row(f"{how}: after 3 s", "mean displacement / time, cm/s", moved, 0.0,
+                "at rest: < 0.05", moved < 0.05),
+            Row(f"{how}: after 3 s", "mean |Velocity|, cm/s", reported, None,
+                "reported (wall-wedged grains, above)", True)]
+
+
 ROSE_TANAKA = -0.35  # W ~ (tan theta)^-0.35 below the stagnant zone's angle (Rose & Tanaka 1956)
 
 
@@ -533,7 +555,7 @@ def iterations_vs_substeps() -> list[tuple[int, int, tuple[float, float]]]:
 
 
 SCENES_ALL = (sliding, slopes, rolling, bed, stack, piles, rolling_piles, beverloo, hopper,
-              restitution, momentum, depenetration, box)
+              poured_bed, restitution, momentum, depenetration, box)
 
 
 def main() -> None:

@@ -1,0 +1,149 @@
+"""Random Packing Location: `count` non-overlapping random points in a box — spheres of
+`radius` that do not touch the box's walls or each other — for fills and pours that
+must start without overlaps (a jittered lattice keeps its order; a random box location
+overlaps, and the solver's push-apart then throws grains).
+
+The points are placed once, on the host when the graph compiles, by random sequential
+addition in batches: candidates uniform in the box, each kept unless it lies within
+2 radius of a point kept before it or of an earlier candidate of its batch (a grid of
+cells of 2 radius / sqrt 3 holds at most one point each, so a candidate checks the 125
+cells around it). The draws come from `seed` alone, not from the graph's seed: the
+packing is a fixed shape, as a mesh is, made when the graph loads. Random sequential addition
+jams near a volume fraction of 0.38, and slows well before it, so count is limited to a
+fraction of 0.3 of the box (a load problem beyond); a pour of such a cloud settles to a
+random packing (0.61 in `benchmarks/physics.py`'s poured bed).
+
+Particle k (its UniqueID, modulo count) takes point k, at `center` + the point's offset
+(center may be edited live; size, radius, count and seed compile in).
+"""
+
+import math
+from typing import Annotated
+
+import numpy as np
+from pydantic import Field
+
+from ._rng import fnv1a32
+from .api import INT, PARTICLE_SPAWN, VEC3, Lit, Module, ModuleInputs, Piece, Vec3, ti
+
+MAX_FRACTION = 0.3
+MAX_POINTS = 50_000  # about 0.5 ms a point here: 10k in 5 s, once per process
+
+
+_PACKED: dict[tuple, np.ndarray] = {}
+
+
+def packed(size, radius: float, count: int, seed: int) -> np.ndarray:
+    """pack(), once per process for the same inputs (a preview's reloads reuse it)."""
+    key = (tuple(size), radius, count, seed)
+    if key not in _PACKED:
+        _PACKED[key] = pack(size, radius, count, fnv1a32(f"random_packing_location#{seed}"))
+    return _PACKED[key]
+
+
+def pack(size, radius: float, count: int, seed: int) -> np.ndarray:
+    """(count, 3) offsets from the box's centre, float32, pairwise at least 2 radius
+    apart and radius inside the walls (module docstring); fewer where 50 batches in a
+    row keep none (the box is jammed)."""
+    rng = np.random.default_rng(seed)
+    half = np.asarray(size, np.float64) / 2 - radius
+    d2 = (2.0 * radius) ** 2
+    cell = 2.0 * radius / math.sqrt(3.0)
+    dims = np.maximum(np.ceil(2 * half / cell).astype(np.int64), 1)
+    owner = np.full(int(np.prod(dims)), -1, np.int64)  # the kept point in each cell
+    pts = np.empty((count, 3), np.float64)
+    reach = np.array([(a, b, c) for a in range(-2, 3) for b in range(-2, 3) for c in range(-2, 3)])
+    n, idle = 0, 0
+    while n < count and idle < 50:
+        m = int(min(max(2 * (count - n), 256), 65_536))
+        cand = -half + rng.random((m, 3)) * (2 * half)
+        c = np.minimum(((cand + half) / cell).astype(np.int64), dims - 1)
+        ok = np.ones(m, bool)
+        for off in reach:  # against the points kept before
+            nb = c + off
+            valid = np.all((nb >= 0) & (nb < dims), axis=1)
+            j = np.where(valid, owner[np.ravel_multi_index(np.clip(nb, 0, dims - 1).T, dims)], -1)
+            near = (j >= 0) & (((cand - pts[np.maximum(j, 0)]) ** 2).sum(1) < d2)
+            ok &= ~near
+        cand, c = cand[ok], c[ok]
+        k = len(cand)
+        idle = idle + 1 if k == 0 else 0
+        if k == 0:
+            continue
+        lin = np.ravel_multi_index(c.T, dims)
+        first = np.full(len(owner), k, np.int64)  # the earliest candidate in each cell
+        np.minimum.at(first, lin, np.arange(k))
+        keep = first[lin] == np.arange(k)
+        for off in reach:  # against earlier candidates of this batch
+            nb = c + off
+            valid = np.all((nb >= 0) & (nb < dims), axis=1)
+            j = np.where(valid, first[np.ravel_multi_index(np.clip(nb, 0, dims - 1).T, dims)], k)
+            jj = np.minimum(j, k - 1)
+            keep &= ~((j < np.arange(k)) & (((cand - cand[jj]) ** 2).sum(1) < d2))
+        new = cand[keep][: count - n]
+        owner[lin[keep][: len(new)]] = np.arange(n, n + len(new))
+        pts[n:n + len(new)] = new
+        n += len(new)
+    return pts[:n].astype(np.float32)
+
+
+class RandomPackingLocation(Module):
+    name = "random_packing_location"
+    stages = frozenset({PARTICLE_SPAWN})
+    summary = "non-overlapping random points in a box (random sequential addition), for fills and pours"
+    reads = {"Particles.UniqueID": INT}
+    writes = {"Particles.Position": VEC3}
+
+    class Inputs(ModuleInputs):
+        size: tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)],
+                    Annotated[float, Field(gt=0)]] = (100.0, 100.0, 100.0)
+        """box edge lengths, cm (compiled in)"""
+        center: Vec3 = Lit((0.0, 0.0, 0.0))
+        """cm"""
+        radius: float = Field(1.0, gt=0)
+        """of the spheres: points at least 2 radius apart and radius inside the walls, cm"""
+        count: int = Field(1000, ge=1, le=MAX_POINTS)
+        """points (the spheres' volume at most 0.3 of the box's)"""
+        seed: int = Field(0, ge=0)
+        """which packing (with the call's place)"""
+
+    @classmethod
+    def parse(cls, raw):
+        inputs, errors = super().parse(raw)
+        if inputs is None:
+            return inputs, errors
+        inner = [s - 2 * inputs.radius for s in inputs.size]
+        if min(inner) < 0:
+            return None, [(("radius",), f"a sphere of radius {inputs.radius:g} cm does not fit "
+                           f"in a box of {min(inputs.size):g} cm", "takifx")]
+        fraction = inputs.count * 4 / 3 * math.pi * inputs.radius ** 3 / math.prod(inputs.size)
+        if fraction > MAX_FRACTION:
+            most = int(MAX_FRACTION * math.prod(inputs.size) / (4 / 3 * math.pi * inputs.radius ** 3))
+            return None, [(("count",), f"{inputs.count} spheres fill {fraction:.2f} of the box; "
+                           f"random sequential addition places at most {MAX_FRACTION} "
+                           f"({most}): enlarge size or lower count", "takifx")]
+        placed = len(packed(inputs.size, inputs.radius, inputs.count, inputs.seed))
+        if placed < inputs.count:
+            return None, [(("count",), f"only {placed} of {inputs.count} spheres fit without "
+                           "touching (the box is jammed): enlarge size or lower count", "takifx")]
+        return inputs, errors
+
+    def structure(self):
+        i = self.inputs
+        return (tuple(i.size), i.radius, i.count, i.seed)
+
+    def bounds(self):
+        c = self.literal("center")
+        return None if c is None else (tuple(x - h / 2 for x, h in zip(c, self.inputs.size)),
+                                       tuple(x + h / 2 for x, h in zip(c, self.inputs.size)))
+
+    def build(self, ctx) -> Piece:
+        i = self.inputs
+        points = ctx.table(packed(i.size, i.radius, i.count, i.seed))
+        n, center = i.count, ctx.input("center")
+        P, uid = ctx.attr("Particles.Position"), ctx.attr("Particles.UniqueID")
+
+        @ti.func
+        def body(k):
+            P[k] = center(k) + points[uid[k] % n]
+        return Piece(body)
