@@ -618,17 +618,7 @@ def _collider_matches_its_sdf(collider, st, sdf, inside):
     _, p = run(g, state=st)
     x0, v0, r = f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"])
     n = len(x0)
-    xs, vs = x0.copy(), v0.copy()
-    for i in range(n):
-        s, grad = sdf(x0[i])
-        depth = s + r[i] if inside else r[i] - s
-        if depth > 0:
-            normal = -grad if inside else grad
-            # the tangent plane through the particle's surface point: depth = r - (x - q).n
-            point = x0[i] - normal * (r[i] - depth)
-            xi, vi = ref.collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
-                                         0.4, 0.3, 0.2)
-            xs[i], vs[i] = xi[0], vi[0]
+    xs, vs = ref.collision_at_sdf(x0, v0, r, sdf, inside, 0.4, 0.3, 0.2)
     touched = np.abs(xs - x0).max(axis=1) > 1e-6
     assert 5 < touched.sum() < n
     assert np.abs(p["Position"] - xs).max() < 1e-3

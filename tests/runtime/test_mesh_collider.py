@@ -97,17 +97,11 @@ def test_response_follows_the_trilinear_field(tmp_path, inside):
     values = ref.mesh_sdf(origin + (at + 0.5) * h, tris).reshape(dims)
     inv = quat * [-1, -1, -1, 1]
     x0, v0, r = f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"])
-    xs, vs = x0.copy(), v0.copy()
-    for i in range(n):
-        s, g = ref.trilinear(values, origin, h, _rotate(inv, x0[i] - offset) / scale)
-        s *= scale
-        depth = s + r[i] if inside else r[i] - s
-        if depth > 0:
-            normal = _rotate(quat, -g if inside else g)
-            point = x0[i] - normal * (r[i] - depth)
-            xi, vi = ref.collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
-                                             0.4, 0.3, 0.2)
-            xs[i], vs[i] = xi[0], vi[0]
+
+    def sdf(x):
+        s, g = ref.trilinear(values, origin, h, _rotate(inv, x - offset) / scale)
+        return s * scale, _rotate(quat, g)
+    xs, vs = ref.collision_at_sdf(x0, v0, r, sdf, inside, 0.4, 0.3, 0.2)
     touched = np.abs(xs - x0).max(axis=1) > 1e-6
     assert 5 < touched.sum() < n
     assert np.abs(p["Position"] - xs).max() < 2e-3
