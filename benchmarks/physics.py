@@ -379,8 +379,8 @@ def hopper() -> list[Row]:
     each faster than the flat-bottomed silo (a hopper's walls replace the stagnant zone),
     the steeper faster by Rose & Tanaka's factor (tan 20 / tan 30)^-0.35 = 1.175, and
     each rate independent of the fill height."""
-    flat = silo_rates(holes=(5.0,))[0]
-    steep, wide = (silo_rates(holes=(5.0,), hopper=a)[0] for a in (20.0, 30.0))
+    flat = silo_rates(holes=(5.0,), rest=60)[0]
+    steep, wide = (silo_rates(holes=(5.0,), rest=60, hopper=a)[0] for a in (20.0, 30.0))
     want = (math.tan(math.radians(20)) / math.tan(math.radians(30))) ** ROSE_TANAKA
     ratio = steep[1] / wide[1]
     drift = max(abs(r[3] / r[2] - 1) for r in (steep, wide))

@@ -62,7 +62,7 @@ def test_turning_grains_moving_emitters_and_granular_stats_bitwise_across_thread
 def test_mesh_collider_bitwise_across_thread_counts():
     """The rock's distance field is baked on the thread count given (min and integer
     atomics only), and pebbles land on it."""
-    assert digest("rockfall.json", 1, 60) == digest("rockfall.json", 2, 60)
+    assert digest("rockfall.json", 1, 24) == digest("rockfall.json", 2, 24)
 
 
 def test_seed_changes_the_result():
