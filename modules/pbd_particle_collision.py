@@ -406,8 +406,32 @@ class PbdParticleCollision(TurningSpheres):
                 return offset, shift, spin, count, worst
             return contact
 
-        def make_scan(contact):
-            """Sum `contact` over the 27 cells around cell coordinates cc."""
+        def make_scan(contact, unrolled):
+            """Sum `contact` over the 27 cells around cell coordinates cc, row by row (9
+            rows of 3 cells in x). `unrolled`: the 9 rows as 9 copies of the code, which
+            runs ~5% faster at 100k and compiles ~9 times longer — for the small fast
+            contact; the general one (friction, rolling) loops at run time."""
+
+            @ti.func
+            def row_sum(n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll,
+                        offset, shift, spin, count, worst):
+                """Row n (0..8) of the 9 rows of 3 cells around cc, added to the sums."""
+                z, y = cc[2] + n // 3 - 1, cc[1] + n % 3 - 1
+                if 0 <= z and z < nz and 0 <= y and y < ny:
+                    row = (z * ny + y) * nx
+                    if ti.static(capped):
+                        for x in range(x0, x1 + 1):
+                            s = g.start[row + x]
+                            for k in range(s, s + g.count[row + x]):
+                                offset, shift, spin, count, worst = contact(
+                                    xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap,
+                                    roll, offset, shift, spin, count, worst)
+                    else:
+                        for k in range(g.start[row + x0], g.start[row + x1 + 1]):
+                            offset, shift, spin, count, worst = contact(
+                                xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap,
+                                roll, offset, shift, spin, count, worst)
+                return offset, shift, spin, count, worst
 
             @ti.func
             def scan(cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll):
@@ -417,27 +441,21 @@ class PbdParticleCollision(TurningSpheres):
                 count = 0
                 worst = ti.Vector([0.0, 0.0])
                 x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
-                for dz in ti.static(range(-1, 2)):
-                    for dy in ti.static(range(-1, 2)):
-                        z, y = cc[2] + dz, cc[1] + dy
-                        if 0 <= z and z < nz and 0 <= y and y < ny:
-                            row = (z * ny + y) * nx
-                            if ti.static(capped):
-                                for x in range(x0, x1 + 1):
-                                    s = g.start[row + x]
-                                    for k in range(s, s + g.count[row + x]):
-                                        offset, shift, spin, count, worst = contact(
-                                            xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap,
-                                            roll, offset, shift, spin, count, worst)
-                            else:
-                                for k in range(g.start[row + x0], g.start[row + x1 + 1]):
-                                    offset, shift, spin, count, worst = contact(
-                                        xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap,
-                                        roll, offset, shift, spin, count, worst)
+                if ti.static(unrolled):
+                    for n in ti.static(range(9)):
+                        offset, shift, spin, count, worst = row_sum(
+                            n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll,
+                            offset, shift, spin, count, worst)
+                else:
+                    for n in range(9):
+                        offset, shift, spin, count, worst = row_sum(
+                            n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll,
+                            offset, shift, spin, count, worst)
                 return offset, shift, spin, count, worst
             return scan
 
-        scan_general, scan_fast = make_scan(make_contact(True)), make_scan(make_contact(False))
+        scan_general = make_scan(make_contact(True), False)
+        scan_fast = make_scan(make_contact(False), True)
 
         out = self.inputs.outputs
         o_hit = ctx.attr(out.collided) if out.collided else None
@@ -543,25 +561,24 @@ class PbdParticleCollision(TurningSpheres):
                     count = 0
                     cc = g.unlinear(g.cell[base + i])
                     x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
-                    for dz in ti.static(range(-1, 2)):
-                        for dy in ti.static(range(-1, 2)):
-                            z, y = cc[2] + dz, cc[1] + dy
-                            if 0 <= z and z < nz and 0 <= y and y < ny:
-                                row = (z * ny + y) * nx
-                                for x in range(x0, x1 + 1):
-                                    s = g.start[row + x]
-                                    for q in range(s, s + g.count[row + x]):
-                                        delta = xi - sx[q]
-                                        d = delta.norm()
-                                        if d > 1e-5 and d < (ri + sr[q]) * TOUCH:
-                                            n = delta / d
-                                            before = (svpre[k] - svpre[q]).dot(n)
-                                            if before < 0.0:  # they were approaching
-                                                e = ecombine(ei, se[q])
-                                                vn = (sv[k] - sv[q]).dot(n)
-                                                w = weight(mi, sm[q], ui, q, pct)
-                                                dv += (-e * before - vn) * (1.0 - w) * n
-                                            count += 1
+                    for row9 in range(9):  # the 9 rows of 3 cells (as the scan)
+                        z, y = cc[2] + row9 // 3 - 1, cc[1] + row9 % 3 - 1
+                        if 0 <= z and z < nz and 0 <= y and y < ny:
+                            row = (z * ny + y) * nx
+                            for x in range(x0, x1 + 1):
+                                s = g.start[row + x]
+                                for q in range(s, s + g.count[row + x]):
+                                    delta = xi - sx[q]
+                                    d = delta.norm()
+                                    if d > 1e-5 and d < (ri + sr[q]) * TOUCH:
+                                        n = delta / d
+                                        before = (svpre[k] - svpre[q]).dot(n)
+                                        if before < 0.0:  # they were approaching
+                                            e = ecombine(ei, se[q])
+                                            vn = (sv[k] - sv[q]).dot(n)
+                                            w = weight(mi, sm[q], ui, q, pct)
+                                            dv += (-e * before - vn) * (1.0 - w) * n
+                                        count += 1
                     if count > 0:
                         V[i] = sv[k] + dv / count
 
