@@ -11,7 +11,7 @@ cells around it). The draws come from `seed` alone, not from the graph's seed: t
 packing is a fixed shape, as a mesh is, made when the graph loads. Random sequential addition
 jams near a volume fraction of 0.38, and slows well before it, so count is limited to a
 fraction of 0.3 of the box (a load problem beyond); a pour of such a cloud settles to a
-random packing (0.61 in `benchmarks/physics.py`'s poured bed).
+random packing (0.60 in `benchmarks/physics.py`'s poured bed).
 
 Particle k (its UniqueID, modulo count) takes point k, at `center` + the point's offset
 (center may be edited live; size, radius, count and seed compile in).
@@ -27,7 +27,7 @@ from ._rng import fnv1a32
 from .api import INT, PARTICLE_SPAWN, VEC3, Lit, Module, ModuleInputs, Piece, Vec3, ti
 
 MAX_FRACTION = 0.3
-MAX_POINTS = 50_000  # about 0.5 ms a point here: 10k in 5 s, once per process
+MAX_POINTS = 200_000  # placed once per process: 10k points in 1.7 s here, 100k in 33 s
 
 
 _PACKED: dict[tuple, np.ndarray] = {}
@@ -50,36 +50,37 @@ def pack(size, radius: float, count: int, seed: int) -> np.ndarray:
     d2 = (2.0 * radius) ** 2
     cell = 2.0 * radius / math.sqrt(3.0)
     dims = np.maximum(np.ceil(2 * half / cell).astype(np.int64), 1)
-    owner = np.full(int(np.prod(dims)), -1, np.int64)  # the kept point in each cell
-    pts = np.empty((count, 3), np.float64)
-    reach = np.array([(a, b, c) for a in range(-2, 3) for b in range(-2, 3) for c in range(-2, 3)])
+    padded = dims + 4  # two empty cells around: neighbour indices need no bounds checks
+    strides = np.array([padded[1] * padded[2], padded[2], 1])
+    reach = np.array([(a, b, c) for a in range(-2, 3) for b in range(-2, 3) for c in range(-2, 3)
+                      if (max(abs(a) - 1, 0) ** 2 + max(abs(b) - 1, 0) ** 2
+                          + max(abs(c) - 1, 0) ** 2) < 3]) @ strides  # cells within 2 radius
+    owner = np.full(int(np.prod(padded)), -1, np.int64)  # the kept point in each cell
+    first = np.full(len(owner), np.iinfo(np.int64).max, np.int64)  # per batch, reset after
+    pts = np.empty((count + 1, 3), np.float64)
+    pts[count] = np.inf  # what an empty cell's -1 reads: never near
     n, idle = 0, 0
     while n < count and idle < 50:
         m = int(min(max(2 * (count - n), 256), 65_536))
         cand = -half + rng.random((m, 3)) * (2 * half)
-        c = np.minimum(((cand + half) / cell).astype(np.int64), dims - 1)
+        lin = (np.minimum(((cand + half) / cell).astype(np.int64), dims - 1) + 2) @ strides
         ok = np.ones(m, bool)
         for off in reach:  # against the points kept before
-            nb = c + off
-            valid = np.all((nb >= 0) & (nb < dims), axis=1)
-            j = np.where(valid, owner[np.ravel_multi_index(np.clip(nb, 0, dims - 1).T, dims)], -1)
-            near = (j >= 0) & (((cand - pts[np.maximum(j, 0)]) ** 2).sum(1) < d2)
-            ok &= ~near
-        cand, c = cand[ok], c[ok]
+            ok &= ((cand - pts[owner[lin + off]]) ** 2).sum(1) >= d2
+        cand, lin = cand[ok], lin[ok]
         k = len(cand)
         idle = idle + 1 if k == 0 else 0
         if k == 0:
             continue
-        lin = np.ravel_multi_index(c.T, dims)
-        first = np.full(len(owner), k, np.int64)  # the earliest candidate in each cell
-        np.minimum.at(first, lin, np.arange(k))
-        keep = first[lin] == np.arange(k)
+        order = np.arange(k)
+        np.minimum.at(first, lin, order)  # the earliest candidate in each cell
+        keep = first[lin] == order
         for off in reach:  # against earlier candidates of this batch
-            nb = c + off
-            valid = np.all((nb >= 0) & (nb < dims), axis=1)
-            j = np.where(valid, first[np.ravel_multi_index(np.clip(nb, 0, dims - 1).T, dims)], k)
-            jj = np.minimum(j, k - 1)
-            keep &= ~((j < np.arange(k)) & (((cand - cand[jj]) ** 2).sum(1) < d2))
+            j = first[lin + off]
+            earlier = j < order
+            jj = np.where(earlier, j, 0)
+            keep &= ~(earlier & (((cand - cand[jj]) ** 2).sum(1) < d2))
+        first[lin] = np.iinfo(np.int64).max
         new = cand[keep][: count - n]
         owner[lin[keep][: len(new)]] = np.arange(n, n + len(new))
         pts[n:n + len(new)] = new
