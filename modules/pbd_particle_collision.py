@@ -408,10 +408,10 @@ class PbdParticleCollision(TurningSpheres):
 
         def make_scan(contact, unrolled):
             """Sum `contact` over the 27 cells around cell coordinates cc, row by row (9
-            rows of 3 cells in x). `unrolled`: the 3 planes in z as 3 copies of the code
-            (a run-time loop over all 9 rows cost ~5% of the 100k frame; 9 copies compile
-            3 times longer for no measurable gain) — for the small fast contact; the
-            general one (friction, rolling) loops over all 9 at run time."""
+            rows of 3 cells in x). `unrolled`: the 9 rows as 9 copies of the code — for
+            the small fast contact, where a run-time loop cost ~5% of the 100k frame and
+            3 copies ~10% of the 10k one; the general one (friction, rolling) loops at
+            run time, one copy (docs/benchmarks.md)."""
 
             @ti.func
             def row_sum(n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll,
@@ -443,11 +443,10 @@ class PbdParticleCollision(TurningSpheres):
                 worst = ti.Vector([0.0, 0.0])
                 x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
                 if ti.static(unrolled):
-                    for a in ti.static(range(3)):
-                        for b in range(3):
-                            offset, shift, spin, count, worst = row_sum(
-                                3 * a + b, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks,
-                                cap, roll, offset, shift, spin, count, worst)
+                    for n in ti.static(range(9)):
+                        offset, shift, spin, count, worst = row_sum(
+                            n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll,
+                            offset, shift, spin, count, worst)
                 else:
                     for n in range(9):
                         offset, shift, spin, count, worst = row_sum(
