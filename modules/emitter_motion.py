@@ -72,6 +72,15 @@ class EmitterMotion(Module):
     def frame_slot(self) -> str:
         return f"{self.path}.frame"
 
+    @staticmethod
+    def frame_numbers(start: list[float], end: list[float], dt: float, time: float) -> list[float]:
+        """The FRAME numbers `build` reads, from emitter_transform's transforms at the
+        frame's start and end (transform_at's 10 numbers each), the frame's dt and start
+        time; places 6 and 7 (the first newborn's slot, the newborns' count) are left 0
+        for the host to fill once it knows them."""
+        return [*start[:3], *end[:3], 0.0, 0.0, dt, *start[3:7], *end[3:7], *start[7:],
+                *end[7:], time]
+
     def params(self):  # the host's numbers for this frame (zeros until it writes them)
         return super().params() + [(self.frame_slot(), [0.0] * FRAME)]
 
@@ -98,23 +107,29 @@ class EmitterMotion(Module):
         @ti.func
         def at(f):
             """The emitter's frame at fraction f of this frame: position, rotation
-            (nlerp), scale."""
-            b = q1()
-            if q0().dot(b) < 0.0:
-                b = -b
-            return p0() + (p1() - p0()) * f, ((1.0 - f) * q0() + f * b).normalized(), \
-                s0() + (s1() - s0()) * f
+            (nlerp), scale (no turn and unit scale where it does not turn)."""
+            q = ti.Vector([0.0, 0.0, 0.0, 1.0])
+            sc = ti.Vector([1.0, 1.0, 1.0])
+            if ti.static(turns):
+                b = q1()
+                if q0().dot(b) < 0.0:
+                    b = -b
+                q = ((1.0 - f) * q0() + f * b).normalized()
+                sc = s0() + (s1() - s0()) * f
+            return p0() + (p1() - p0()) * f, q, sc
 
         @ti.func
         def place(i, f, back):
             """A newborn (its frame's point and direction) into the world at fraction f,
             moved back along its velocity by `back` seconds."""
             p, q, sc = at(f)
-            v = V(i)
-            if ti.static(turns_v):
-                v = rotate(q, v)
-                Vw[i] = v
-            P[i] = p + rotate(q, sc * P[i]) - v * back
+            x, v = P[i], V(i)
+            if ti.static(turns):
+                x = rotate(q, sc * x)
+                if ti.static(turns_v):
+                    v = rotate(q, v)
+                    Vw[i] = v
+            P[i] = x + (p - v * back)
 
         @ti.func
         def body(i):
@@ -128,8 +143,8 @@ class EmitterMotion(Module):
                     Vw[i] = rotate(qb, rotate(inv, Vw[i]))
             elif ti.static(updating):  # local space: carried along, this step's share
                 P[i] += (p1() - p0()) * (dt(i) / ti.max(frame_dt(), 1e-30))
-            elif ti.static(turns):
-                f = 1.0  # "end"
+            else:  # a newborn: along the path, at its end, or (local) at its start, where
+                f = 1.0  # this frame's update carries it along
                 back = 0.0
                 if ti.static(mode == "interpolated"):
                     f = (ti.cast(i, ti.f32) - lo() + 0.5) / ti.max(born(), 1.0)
@@ -139,13 +154,4 @@ class EmitterMotion(Module):
                 elif ti.static(mode == "local"):
                     f = 0.0
                 place(i, f, back)
-            elif ti.static(mode == "interpolated"):
-                f = (ti.cast(i, ti.f32) - lo() + 0.5) / ti.max(born(), 1.0)
-                P[i] += p0() + (p1() - p0()) * f - V(i) * (f * dt(i))
-                if ti.static(aged):
-                    A[i] -= f * dt(i)
-            elif ti.static(mode == "end"):
-                P[i] += p1()
-            else:  # local: where the emitter was; this frame's update carries it along
-                P[i] += p0()
         return Piece(body)

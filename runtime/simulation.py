@@ -26,6 +26,7 @@ from takifx.graph import Plan, compile_data, compile_file
 from takifx.graph.load import Locator
 from takifx.modules._rng import fnv1a32, np_uniform
 from takifx.modules.api import BOOL, FLOAT32_MAX, INT, WIDTH, default_of
+from takifx.modules.emitter_motion import EmitterMotion
 
 from . import backend
 from .bind import CompiledEmitter, CompiledGroup, SystemFields, user_floats
@@ -332,8 +333,7 @@ class Simulation:
             t0, t1 = (mover.transform_at(_HostCtx(self.graph, begin, host.dt, host.age)),
                       mover.transform_at(_HostCtx(self.graph, end, host.dt, host.age + host.dt)))
             path = (tuple(t0[:3]), tuple(t1[:3]))
-            frame = [*t0[:3], *t1[:3], 0.0, 0.0, self.dt, *t0[3:7], *t1[3:7], *t0[7:], *t1[7:],
-                     self.time]
+            frame = EmitterMotion.frame_numbers(t0, t1, self.dt, self.time)
         for k, call in enumerate(scripts):
             m = call.module
             if m.gates_spawning:
@@ -381,7 +381,7 @@ class Simulation:
         if frame is not None:  # the frame's path, for emitter_motion's calls
             frame[6:8] = float(e.n), float(born)
             for c in b.plan.calls():
-                if c.module.name == "emitter_motion":
+                if isinstance(c.module, EmitterMotion):
                     base, _ = b.f.params.slots[c.module.frame_slot()]
                     for k, x in enumerate(frame):
                         b.f.params.field[base + k] = x
