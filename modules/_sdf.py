@@ -84,6 +84,15 @@ def _distance(tris: ti.template(), t, p):
 
 
 @ti.func
+def _voxels(a, b, c, origin, h, pad, dims):
+    """The voxel index range (lo, hi, inclusive) covering triangle abc's bounds, `pad`
+    voxels wider, clamped to the grid of `dims`."""
+    lo = ti.max(ti.cast(ti.floor((ti.min(a, b, c) - origin) / h - 0.5), ti.i32) - pad, 0)
+    hi = ti.min(ti.cast(ti.ceil((ti.max(a, b, c) - origin) / h - 0.5), ti.i32) + pad, dims - 1)
+    return lo, hi
+
+
+@ti.func
 def _centre(origin, h, i, j, k):
     return origin + (ti.Vector([i, j, k], dt=ti.f32) + 0.5) * h
 
@@ -96,8 +105,7 @@ def _band(tris: ti.types.ndarray(), origin: ti.math.vec3, h: ti.f32, dist: ti.ty
     dims = ti.Vector([dist.shape[0], dist.shape[1], dist.shape[2]])
     for t in range(tris.shape[0]):
         a, b, c = _corner(tris, t, 0), _corner(tris, t, 1), _corner(tris, t, 2)
-        lo = ti.max(ti.cast(ti.floor((ti.min(a, b, c) - origin) / h - 0.5), ti.i32) - BAND, 0)
-        hi = ti.min(ti.cast(ti.ceil((ti.max(a, b, c) - origin) / h - 0.5), ti.i32) + BAND, dims - 1)
+        lo, hi = _voxels(a, b, c, origin, h, BAND, dims)
         for i, j, k in ti.ndrange((lo[0], hi[0] + 1), (lo[1], hi[1] + 1), (lo[2], hi[2] + 1)):
             p = _centre(origin, h, i, j, k)
             d = (p - _closest(p, a, b, c)).norm()
@@ -134,9 +142,8 @@ def _crossings(tris: ti.types.ndarray(), origin: ti.math.vec3, h: ti.f32,
     centres i - 1 and i."""
     for t in range(tris.shape[0]):
         a, b, c = _corner(tris, t, 0), _corner(tris, t, 1), _corner(tris, t, 2)
-        lo = ti.max(ti.cast(ti.floor((ti.min(a, b, c) - origin) / h - 0.5), ti.i32), 0)
-        hi = ti.min(ti.cast(ti.ceil((ti.max(a, b, c) - origin) / h - 0.5), ti.i32),
-                    ti.Vector([cross.shape[0], cross.shape[1], cross.shape[2]]) - 1)
+        lo, hi = _voxels(a, b, c, origin, h, 0,
+                         ti.Vector([cross.shape[0], cross.shape[1], cross.shape[2]]))
         for j, k in ti.ndrange((lo[1], hi[1] + 1), (lo[2], hi[2] + 1)):
             y = origin[1] + (ti.cast(j, ti.f32) + 0.5 + JITTER[0]) * h
             z = origin[2] + (ti.cast(k, ti.f32) + 0.5 + JITTER[1]) * h
