@@ -64,7 +64,6 @@ In a simulation stage after pbd_particle_collision (same stage), the planes join
 PBD iterations: the ground holds a stack instead of being pushed through between frames.
 """
 
-import hashlib
 from typing import Annotated
 
 import numpy as np
@@ -277,7 +276,7 @@ class Collision(TurningSpheres):
         return [(("meshes", k, "file"), m.file) for k, m in enumerate(self.inputs.meshes)]
 
     def read_files(self, paths) -> str | None:
-        from .static_mesh_location import read_mesh
+        from .static_mesh_location import mesh_triangles, read_mesh
 
         self._meshes = []
         for m in self.inputs.meshes:
@@ -288,8 +287,7 @@ class Collision(TurningSpheres):
             if not mesh.is_watertight:
                 return (f"{m.file!r}: a mesh collider needs a closed mesh (this one has holes or "
                         "open edges, so it has no inside)")
-            tris = np.asarray(mesh.triangles, dtype=np.float32)
-            self._meshes.append((tris, hashlib.sha256(tris.tobytes()).hexdigest()[:16]))
+            self._meshes.append(mesh_triangles(mesh))
         return None
 
     def mesh_fields(self) -> list[tuple[np.ndarray, np.ndarray, float]]:

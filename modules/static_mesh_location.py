@@ -64,6 +64,13 @@ def read_mesh(path: Path) -> Any:
     return mesh
 
 
+def mesh_triangles(mesh: Any) -> tuple[np.ndarray, str]:
+    """A mesh's triangles (n, 3 corners, 3) as float32 and a digest of them (for a
+    module's structure: a changed file recompiles)."""
+    tris = np.asarray(mesh.triangles, dtype=np.float32)
+    return tris, hashlib.sha256(tris.tobytes()).hexdigest()[:16]
+
+
 class StaticMeshLocation(FileModule):
     name = "static_mesh_location"
     stages = frozenset({PARTICLE_SPAWN})
@@ -91,13 +98,12 @@ class StaticMeshLocation(FileModule):
         if self.inputs.mode == "volume" and not mesh.is_watertight:
             raise ValueError("volume sampling needs a closed mesh (this one has holes or open "
                              "edges); use \"mode\": \"surface\"")
-        self._tris = np.asarray(mesh.triangles, dtype=np.float32)  # (n, 3 corners, 3)
+        self._tris, self.digest = mesh_triangles(mesh)
         area = np.asarray(mesh.area_faces, dtype=np.float64)
         self._cdf = (np.cumsum(area) / area.sum()).astype(np.float32)
         self._cdf[-1] = 1.0
         self._lo, self._hi = mesh.bounds.astype(np.float32)
         self._centroid = np.asarray(mesh.centroid, dtype=np.float32)
-        self.digest = hashlib.sha256(self._tris.tobytes()).hexdigest()[:16]
 
     def structure(self) -> tuple:  # the triangles are compiled in (their count, contents)
         return (self.inputs.mode, self.inputs.tries, self.digest)
