@@ -396,6 +396,9 @@ def memory_problems(plan, where: Locator) -> list[Problem]:
         values = sum(WIDTH[k] for k in em.attributes.values())
         n = em.spec.capacity * (values + 1) * 4 + sum(  # + 1: the dead flag
             di.memory_bytes(em.spec.capacity) for di in em.spec.data_interfaces.values())
+        if em.cell_order:  # the reorder's two index fields, a buffer of each kind (bools
+            kinds = {"int" if k == "bool" else k for k in em.attributes.values()} | {"int"}
+            n += em.spec.capacity * (2 + sum(WIDTH[k] for k in kinds)) * 4  # are ints)
         need.append((n, e, values))
     for name, members in plan.shared.items():  # a shared grid, sized for all its emitters,
         di = plan.graph.data_interfaces[name]   # counts with its first
@@ -409,7 +412,8 @@ def memory_problems(plan, where: Locator) -> list[Problem]:
     return [where.problem(("emitters", e, "capacity"), (
         f"the graph needs at least {total / 1e9:.1f} GB (this emitter {n / 1e9:.1f} GB: "
         f"{plan.emitters[e].spec.capacity:,} particles × {values} "
-        f"values, plus its data interfaces) but the budget is {budget / 1e9:.1f} GB "
+        f"values, plus its data interfaces"
+        f"{' and the buffers of its cell order' if plan.emitters[e].cell_order else ''}) but the budget is {budget / 1e9:.1f} GB "
         f"({source}; set TAKIFX_MAX_MEMORY or \"limits\": {{\"memory_mb\": …}} to change it)"))]
 
 

@@ -48,6 +48,9 @@ class EmitterPlan:
     # (name, reader emitters) of the shared grids it populates that others read: after
     # its end-of-frame compaction their cell lists are renumbered for them
     read_by: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    # the neighbour grid whose cell order its particles are stored in (`cell_order`), or
+    # None: UniqueID order
+    cell_order: str | None = None
 
     @property
     def name(self) -> str:
@@ -87,7 +90,7 @@ def structure(em: EmitterPlan) -> tuple:
             calls(em.spawn_scripts),
             tuple((k.name, k.stage, k.iterations, calls(k.calls)) for k in em.kernels),
             tuple((n, d.model_dump_json()) for n, d in em.spec.data_interfaces.items()),
-            em.shared, em.reads, em.read_by,
+            em.shared, em.reads, em.read_by, em.cell_order,
             tuple((h.source, h.event) for h in em.spec.event_handlers))
 
 
@@ -145,10 +148,48 @@ def plan(graph: SystemGraph, emitter_calls: list[dict[str, Any]], source: str | 
         read_by = tuple((n, tuple(graph.emitters[r].name for r in readers[n]))
                         for n, members in shared.items() if e in members and n in readers)
         emitters.append(dataclasses.replace(ep, shared=grids(e, shared), reads=grids(e, readers),
-                                            read_by=read_by))
+                                            read_by=read_by,
+                                            cell_order=cell_order(graph, emitter_calls, e)))
     groups = tuple(tuple(g) for g in frame_order(graph, emitter_calls))
     return Plan(graph, tuple(emitters), source, allow_outside_paths, shared=shared,
                 readers=readers, groups=groups)
+
+
+def cell_order(graph: SystemGraph, emitter_calls: list[dict[str, Any]], e: int) -> str | None:
+    """The grid emitter e's particles are stored in the cell order of (docs/design.md,
+    "Particle order"): the first neighbour_grid_3d it populates, where `particle_order`
+    is "auto" and nothing depends on the store's order — no other emitter's attribute is
+    read by it or its attributes by another (those pair particles by place or find them
+    by UniqueID), it sends no events (they are sent in store order), every data interface
+    it uses is a neighbour grid (their particle places are renumbered with the store),
+    and every capped grid is its own (a full cell keeps its first particles by UniqueID).
+    None: UniqueID order."""
+    from takifx.modules.data_interfaces.neighbor_grid_3d import NeighborGrid3D
+
+    em = graph.emitters[e]
+    if em.particle_order != "auto":
+        return None
+    calls = all_calls(emitter_calls[e])
+
+    def spec(name):
+        return em.data_interfaces.get(name) or graph.data_interfaces.get(name)
+    populated = [n for c in calls for n in sorted(c.module.populates())]
+    used = {n for c in calls for n in c.module.interfaces().values()}
+    if not populated or not all(isinstance(spec(n), NeighborGrid3D) for n in used | set(populated)):
+        return None
+    if any(spec(n).max_neighbors_per_cell and n not in em.data_interfaces
+           for n in used | set(populated)):
+        return None
+
+    def foreign(c):
+        return {split_foreign(n)[0] for n in set(c.module.read_set()) | input_reads(c.module)
+                if split_foreign(n)}
+    if any(foreign(c) - {em.name} or c.module.events() for c in calls):
+        return None
+    for o, calls_o in enumerate(emitter_calls):
+        if o != e and any(em.name in foreign(c) for c in all_calls(calls_o)):
+            return None
+    return populated[0]
 
 
 def shared_names(p: Plan, e: int) -> set[str]:
@@ -217,7 +258,9 @@ def describe(p: Plan) -> str:
                     lines.append("      uses   " + ", ".join(
                         _shared_with(p, em, n) for n in m.interfaces().values()))
             if k.stage == "end_of_frame":
-                lines.append("    then the removed particles go; the rest keep UniqueID order")
+                lines.append("    then the removed particles go; the rest are stored in "
+                             + (f"{em.cell_order!r}'s cell order (read back in UniqueID order)"
+                                if em.cell_order else "UniqueID order"))
     return "\n".join(lines)
 
 

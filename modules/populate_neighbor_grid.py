@@ -1,10 +1,13 @@
 """Populate Neighbor Grid: cell lists of a neighbor_grid_3d by counting sort.
 
 Counts per cell (atomic), an exclusive prefix sum, a scatter, then each cell's list
-sorted by particle index so that the order never depends on thread timing. With the
-grid's `max_neighbors_per_cell`, only the first that many (in UniqueID order) stay in
-a cell, as in Niagara; the rest are counted as grid_overflow. A particle outside the
-box, or not finite, is in no cell and is counted as grid_out_of_grid.
+sorted by particle index so that the order never depends on thread timing (the store
+may be in cell order, EmitterPlan.cell_order: then that is the previous frame's cell
+order). With the grid's `max_neighbors_per_cell`, only the first that many in UniqueID
+order stay in a cell (a grid of one emitter sorts such cells by UniqueID; a shared one,
+whose emitters are stored in UniqueID order, by index), as in Niagara; the rest are
+counted as grid_overflow. A particle outside the box, or not finite, is in no cell and
+is counted as grid_out_of_grid.
 
 On a grid shared by emitters each emitter bins its own particles (at global index
 base + i); the blocks of all of them run interleaved in one lockstep kernel (every
@@ -13,7 +16,7 @@ the prefix sum and the sort are each done by every emitter to the same result, a
 each emitter counts only its own particles left out.
 """
 
-from .api import SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece, nonfinite_vec, ti
+from .api import INT, SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece, nonfinite_vec, ti
 
 
 class PopulateNeighborGrid(Module):
@@ -21,6 +24,7 @@ class PopulateNeighborGrid(Module):
     stages = frozenset({SIMULATION_STAGE})
     summary = "build the cell lists of a neighbor_grid_3d"
     reads = {"Particles.Position": VEC3}
+    optional_reads = {"Particles.UniqueID": INT}
 
     class Inputs(ModuleInputs):
         grid: str
@@ -76,13 +80,24 @@ class PopulateNeighborGrid(Module):
             if k >= 0:
                 g.sorted[g.start[k] + ti.atomic_add(g.cursor[k], 1)] = base + i
 
+        by_id = cap > 0 and not g.shared  # a full cell keeps its first by UniqueID
+        uid = ctx.attr("Particles.UniqueID") if by_id else None
+
+        @ti.func
+        def key(v):
+            k = v
+            if ti.static(by_id):
+                k = uid[v]
+            return k
+
         @ti.func
         def sort_cell(c):
             lo, hi = g.start[c], g.start[c + 1]
             for a in range(lo + 1, hi):  # insertion sort: cells hold a handful
                 v = g.sorted[a]
+                kv = key(v)
                 b = a
-                while b > lo and g.sorted[b - 1] > v:
+                while b > lo and key(g.sorted[b - 1]) > kv:
                     g.sorted[b] = g.sorted[b - 1]
                     b -= 1
                 g.sorted[b] = v

@@ -660,6 +660,65 @@ def make_compaction(em: ParticleFields):
     return count_dead, compact
 
 
+def make_reorder(em: ParticleFields):
+    """reorder(n): the end of frame of an emitter stored in cell order (plan.cell_order):
+    the survivors (dead 0) move to the order of that grid's last population — its cells
+    in order, then the particles in none by place — every attribute permuted in
+    parallel through a buffer of its kind; `alive_after` is their count. Each grid it
+    uses is renumbered to the new places (a removed particle's entry becomes -1) and its
+    per-particle cells permuted, so the cell lists stay true for whoever reads them
+    before the next population (grid_cells, readers of a shared grid). Deterministic: the
+    order is the grid's, which is sorted within each cell."""
+    dead, out, cap = em.dead, em.alive_after, em.capacity
+    g = em.interfaces[em.plan.cell_order]
+    grids = list({id(v): v for v in em.interfaces.values()}.values())
+    canon = {BOOL: INT}
+    temps = {k: new_field(k, cap) for k in {canon.get(k, k) for k in em.kinds.values()} | {INT}}
+    pairs = [(f, temps[canon.get(em.kinds[a], em.kinds[a])]) for a, f in em.fields.items()]
+    cells = temps[INT]
+    src, moved = ti.field(ti.i32, cap), ti.field(ti.i32, cap)
+    base = g.base
+
+    @ti.kernel
+    def reorder(n: ti.i32):
+        for i in range(n):
+            moved[i] = -1
+        for _ in range(1):  # one thread: the new order, walking the grid's
+            m = 0
+            for a in range(g.start[g.n_cells]):
+                j = g.sorted[a] - base
+                if 0 <= j and j < n:  # (on a shared grid, others' entries are not)
+                    if dead[j] == 0:
+                        src[m], moved[j] = j, m
+                        m += 1
+            for i in range(n):
+                if g.cell[base + i] < 0 and dead[i] == 0:
+                    src[m], moved[i] = i, m
+                    m += 1
+            out[None] = m
+        for f, t in ti.static(pairs):
+            for k in range(out[None]):
+                t[k] = f[src[k]]
+            for k in range(out[None]):
+                f[k] = t[k]
+        for i in range(n):
+            dead[i] = 0
+        for gr in ti.static(grids):
+            for a in range(gr.cursor_out[None]):
+                j = gr.sorted[a] - gr.base
+                if 0 <= j and j < n:
+                    gr.sorted[a] = -1
+                    if moved[j] >= 0:
+                        gr.sorted[a] = gr.base + moved[j]
+            for k in range(n):
+                cells[k] = -1
+                if k < out[None]:
+                    cells[k] = gr.cell[gr.base + src[k]]
+            for k in range(n):
+                gr.cell[gr.base + k] = cells[k]
+    return reorder
+
+
 class CompiledEmitter:
     """An emitter ready to step: fields, stage kernels, spawn scripts. Its fields are
     made first (`SystemFields.particles` knows them: another emitter's modules may read
@@ -688,6 +747,7 @@ class CompiledEmitter:
         if p.values:
             p.field.from_numpy(_f32(p.values))
         self.count_dead, self.compact = make_compaction(self.f)
+        self.reorder = make_reorder(self.f) if self.plan.cell_order else None
         handlers = self.plan.spec.event_handlers
         self.assign_events = make_event_assignment(self.f) if handlers else None
         self.assign_listed = make_listed_assignment(self.f) if handlers else None

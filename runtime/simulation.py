@@ -53,6 +53,12 @@ class _HostCtx:
         return dyn.host_value(self.graph.user, self)
 
 
+# A store in cell order is put back in its grid's order every this many frames (and in
+# any frame with removals): the permutation costs about 10% of a 1M PBD frame and the
+# order decays slowly (docs/benchmarks.md).
+REORDER_EVERY = 4
+
+
 class _EmitterRun:
     def __init__(self, bound: CompiledEmitter, t0: float = 0.0):
         self.b = bound
@@ -64,6 +70,7 @@ class _EmitterRun:
         self.ms: dict[str, float] = {}  # this frame's stage times so far
         self.born = self.dropped = 0  # this frame's spawns
         self.killed = 0  # removed by emitter_state's "kill" this frame
+        self.id_order: np.ndarray | None = None  # Simulation._id_order's, until the store changes
 
 
 class Simulation:
@@ -222,6 +229,7 @@ class Simulation:
         e.n, e.next_id, e.t0 = state["n"], state["next_id"], state["t0"]
         e.b.f.alive[None] = e.n
         e.carry, e.frame_stats = list(state["carry"]), dict(state["frame_stats"])
+        e.id_order = None
 
     @property
     def emitter_names(self) -> list[str]:
@@ -272,6 +280,7 @@ class Simulation:
             e.frame_stats = {}
             e.b.f.dead.fill(0)
             e.b.f.alive[None] = 0
+            e.id_order = None
 
     def recording(self, rrd: str | Path | None = None, usd: str | Path | None = None,
                   **viewer: Any) -> "_Recording":
@@ -306,6 +315,8 @@ class Simulation:
 
     def _frame(self) -> None:
         self.system.set_engine(self.time, self.dt, self.frame, self.seed & 0x7FFFFFFF)
+        for e in self._emitters.values():
+            e.id_order = None
         for runs, shared in self._groups:
             for e in runs:
                 self._spawn(e, _HostCtx(self.graph, self.time - e.t0, self.dt))
@@ -432,7 +443,11 @@ class Simulation:
         if e.n:
             end[1](0, e.n, 0, 0)  # the end-of-frame built-ins mark what goes
             died = int(b.count_dead(e.n))
-        if died:
+        if b.reorder is not None and e.n and (died or self.frame % REORDER_EVERY == 0):
+            b.reorder(e.n)  # stored in cell order: removals and the reorder in one
+            e.n = int(b.f.alive_after[None])
+            b.f.alive[None] = e.n
+        elif died:
             b.compact(e.n)
             e.n = int(b.f.alive_after[None])
             b.f.alive[None] = e.n
@@ -490,23 +505,36 @@ class Simulation:
     def particles(self, name: str, attributes: Any = None) -> dict[str, np.ndarray]:
         """Alive particles of emitter `name`, ordered by UniqueID; keys drop 'Particles.'.
 
-        `attributes` (names, with or without 'Particles.') limits what is read back. The
-        store is in UniqueID order by construction: spawns append increasing ids and
-        compaction is stable.
+        `attributes` (names, with or without 'Particles.') limits what is read back. A
+        store in UniqueID order (spawns append increasing ids, compaction is stable) is
+        read as it is; one in cell order (EmitterPlan.cell_order) is put in UniqueID
+        order here.
         """
         e = self._get(name)
         f = e.b.f
         wanted = None if attributes is None else {
             a if a.startswith("Particles.") else "Particles." + a for a in attributes}
+        order = self._id_order(e)
         out = {}
         for attr, field in f.fields.items():
             if wanted is not None and attr not in wanted:
                 continue
             a = field.to_numpy()[: e.n]
+            if order is not None:
+                a = a[order]
             if f.kinds[attr] == BOOL:
                 a = a != 0
             out[attr.removeprefix("Particles.")] = a
         return out
+
+    def _id_order(self, e: _EmitterRun) -> np.ndarray | None:
+        """The store places of emitter e's particles in UniqueID order, or None where
+        the store is in that order; kept until the next frame."""
+        if not e.b.plan.cell_order or e.n < 2:
+            return None
+        if e.id_order is None:
+            e.id_order = unique_id_order(e.b.f.fields["Particles.UniqueID"].to_numpy()[: e.n])
+        return e.id_order
 
     def set_particles(self, name: str, values: dict[str, np.ndarray]) -> None:
         """Replace emitter `name`'s particles: n = the arrays' length; attributes not given
@@ -536,6 +564,7 @@ class Simulation:
             field.from_numpy(host)
         f.dead.fill(0)
         e.n = n
+        e.id_order = None
         f.alive[None] = n
         e.next_id = int(full["Particles.UniqueID"].max()) + 1 if n else 0
 
@@ -544,12 +573,20 @@ class Simulation:
         -1 if none), `start`/`count` (per cell) and `sorted` (particle indices). On a grid
         shared by emitters, `sorted` holds global indices: emitter `name`'s particle i is
         `base + i` (returned too; the bases follow emitter order, each its capacity)."""
-        g = self._get(name).b.f.interfaces[grid]
-        n = self._get(name).n
+        e = self._get(name)
+        g, n = e.b.f.interfaces[grid], e.n
         start = g.start.to_numpy()
-        return {"cell": g.cell.to_numpy()[g.base:g.base + n], "start": start[:-1],
-                "count": g.count.to_numpy(), "sorted": g.sorted.to_numpy()[: start[-1]],
-                "base": g.base}
+        cell, listed = g.cell.to_numpy()[g.base:g.base + n], g.sorted.to_numpy()[: start[-1]]
+        order = self._id_order(e)
+        if order is not None:  # store places -> places in UniqueID order, as particles()
+            rank = np.empty_like(order)
+            rank[order] = np.arange(len(order), dtype=order.dtype)
+            cell = cell[order]
+            mine = (listed >= g.base) & (listed < g.base + n)
+            listed = listed.copy()
+            listed[mine] = g.base + rank[listed[mine] - g.base]
+        return {"cell": cell, "start": start[:-1], "count": g.count.to_numpy(),
+                "sorted": listed, "base": g.base}
 
     def stats(self, name: str) -> dict[str, Any]:
         """Counters of the last frame for emitter `name` (see README, "Stats")."""
@@ -592,6 +629,18 @@ def event_counts(seed: int, emitter: str, handler: int, frame: int, n: int, fewe
     stream = fnv1a32(f"{emitter}.event_handlers[{handler}]")
     u = np_uniform(seed & 0x7FFFFFFF, np.arange(n), stream, 0, frame)
     return np.minimum(fewest + (u * (most - fewest + 1)).astype(np.int64), most)
+
+
+def unique_id_order(ids: np.ndarray) -> np.ndarray:
+    """argsort of distinct ids: by scattering when they span little more than their
+    count (a burst's, 5-10x faster than a sort), else by sorting."""
+    lo = int(ids.min())
+    span = int(ids.max()) - lo + 1
+    if span > 4 * len(ids):
+        return np.argsort(ids, kind="stable")
+    at = np.full(span, -1, np.int64)
+    at[ids - lo] = np.arange(len(ids))
+    return at[at >= 0]
 
 
 def _width(v: Any) -> int:

@@ -6,6 +6,7 @@ runs of their graphs, a failing and an unstable variant, resume; a local Ray ins
 
 import json
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -90,10 +91,11 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _ray_start(args: list[str], cache: Path) -> subprocess.Popen:
+def _ray_start(args: list[str], cache: Path, token: Path) -> subprocess.Popen:
     """A Ray node with its own Taichi kernel cache, as a machine of its own has (and no
-    other process locks it while its workers write it)."""
-    env = dict(ENV, TI_OFFLINE_CACHE_FILE_PATH=str(cache))
+    other process locks it while its workers write it), and the cluster's token (Ray
+    2.61 starts clusters with token authentication: every node and client needs it)."""
+    env = dict(ENV, TI_OFFLINE_CACHE_FILE_PATH=str(cache), RAY_AUTH_TOKEN_PATH=str(token))
     p = subprocess.Popen(["ray", "start", "--node-ip-address", "127.0.0.1", "--num-cpus", "1",
                           "--disable-usage-stats", "--block", *args], env=env, text=True,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
@@ -111,32 +113,38 @@ def cluster(tmp_path):
     """A head node and a worker node (one CPU each) on 127.0.0.1, as `ray start` makes
     them on two machines."""
     port = _free_port()
+    token = tmp_path / "ray_token"  # as `ray get-auth-token --generate` writes one
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
     nodes = [_ray_start(["--head", "--port", str(port), "--include-dashboard", "false"],
-                        tmp_path / "head-cache")]
+                        tmp_path / "head-cache", token)]
     try:
-        nodes.append(_ray_start(["--address", f"127.0.0.1:{port}"], tmp_path / "worker-cache"))
-        yield f"127.0.0.1:{port}"
+        nodes.append(_ray_start(["--address", f"127.0.0.1:{port}"], tmp_path / "worker-cache",
+                                token))
+        yield f"127.0.0.1:{port}", token
     finally:
         for p in reversed(nodes):
             p.send_signal(signal.SIGTERM)
             p.wait(60)
 
 
-def _wedge(*args, **kw):
-    return subprocess.run([TAKIFX, "wedge", *map(str, args)], env=ENV, capture_output=True,
+def _wedge(*args, token: Path | None = None, **kw):
+    env = ENV if token is None else dict(ENV, RAY_AUTH_TOKEN_PATH=str(token))
+    return subprocess.run([TAKIFX, "wedge", *map(str, args)], env=env, capture_output=True,
                           text=True, timeout=300, **kw)
 
 
-def test_a_wedge_on_a_cluster_equals_single_runs_and_resumes(cluster, tmp_path):
+def test_a_wedge_on_a_cluster_equals_single_runs_and_resumes(cluster, tmp_path, monkeypatch):
     import pyarrow.parquet as pq
     from PIL import Image
 
     from takifx import Simulation
 
     out = tmp_path / "w"
+    address, token = cluster
     args = [BASIC, "--set", "User.AttractionStrength=100,400,3e38", "--set", f"{FRICTION}=0.5,-1",
-            "--seeds", "1-2", "--frames", 25, "--out", out, "--ray", cluster, "--usd"]
-    r = _wedge(*args)
+            "--seeds", "1-2", "--frames", 25, "--out", out, "--ray", address, "--usd"]
+    r = _wedge(*args, token=token)
     assert r.returncode == 1, r.stderr  # some variants failed: the others ran
     assert "12 variant(s): 4 ok, 2 unstable (NaN), 6 failed" in r.stdout, r.stdout + r.stderr
     t = pq.read_table(out / "wedge.parquet").to_pylist()
@@ -187,7 +195,7 @@ def test_a_wedge_on_a_cluster_equals_single_runs_and_resumes(cluster, tmp_path):
         assert im.size[0] >= 4 * 200 and im.size[1] >= 3 * 200  # 12 thumbnails, 4 x 3
     # resume: the same command skips every variant that ran to its end
     before = {p: p.read_bytes() for p in out.glob("v*/result.json")}
-    again = _wedge(*args)
+    again = _wedge(*args, token=token)
     assert again.returncode == 1 and "4 ok (6 done before), 2 unstable" in again.stdout, again.stdout
     assert again.stderr.count("(done before)") == 6
     assert {p: p.read_bytes() for p in out.glob("v*/result.json")} == before  # none ran again
@@ -195,8 +203,9 @@ def test_a_wedge_on_a_cluster_equals_single_runs_and_resumes(cluster, tmp_path):
     # the Python API is the same wedge: its keys find the command's variants
     import takifx
 
+    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))
     table = takifx.wedge(BASIC, ["User.AttractionStrength=100,400,3e38", f"{FRICTION}=0.5,-1"],
-                         seeds="1-2", frames=25, out=out, address=cluster, usd=True, sheet=False)
+                         seeds="1-2", frames=25, out=out, address=address, usd=True, sheet=False)
     assert table.column("resumed").to_pylist().count(True) == 6
     assert table.column("status").to_pylist() == [row["status"] for row in t]
 
