@@ -1,10 +1,16 @@
-"""takifx's compiled pbd_10k graph vs a hand-fused Taichi baseline, in the same run.
+"""takifx's compiled pbd_10k graph vs hand-written frames of the same scene, in the same run.
 
     python benchmarks/pbd_frame.py            # N = 10k, 100k, 1M
     python benchmarks/pbd_frame.py --quick    # N = 10k, few frames (CI keeps it alive)
 
-ms/frame: both sides in one process, interleaved frame by frame (medians), so that the
-machine's drift hits both alike. Compile times and peak RSS: each side in its own
+The sides: takifx; `baseline_pbd.py` (the frame hand-written in Taichi on takifx's own
+layout: a measure of takifx's overhead); and, where `../shared/peers/` (or
+$TAKIFX_PEERS) is there, its hand-fused Taichi peers A2 (particles reordered by cell
+every frame, sorted cell lists) and A5 (A2 with a branch-free contact test), the
+fastest hand-written frames we have (numba, C and Warp are slower on these cores),
+handed takifx's state after 4 frames and reset to it before each of their frames.
+ms/frame: every side in one process, interleaved frame by frame (medians), so that the
+machine's drift hits all alike. Compile times and peak RSS: each side in its own
 process; cold compile on an empty Taichi offline cache, cached on the warm one.
 """
 
@@ -36,6 +42,41 @@ def scaled_graph(n: int) -> dict:
     return g
 
 
+PEERS = Path(os.environ.get("TAKIFX_PEERS", ROOT.parent / "shared" / "peers"))
+PEER_SIDES = ("A2", "A5")
+
+
+def peers_available() -> bool:
+    return (PEERS / "impl_taichi.py").is_file()
+
+
+def build_peers(sim) -> dict:
+    """The peers' frames, on the state of takifx's Simulation `sim` (as vs_peers.py)."""
+    import numpy as np
+    import taichi as ti
+
+    sys.path.insert(0, str(PEERS))
+    import impl_taichi
+
+    sim.step(3)
+    p = sim.particles("Spheres")
+    r = p["CollisionRadius"].astype(np.float32)
+    sc = dict(x=p["Position"].astype(np.float32), v=p["Velocity"].astype(np.float32),
+              m=p["Mass"].astype(np.float32), r=r, h=np.float32(2 * r.max()),
+              R=np.float64(0), seed=np.int64(0))
+    out = {}
+    for name in PEER_SIDES:
+        peer = impl_taichi.TaichiPBD(sc, name)
+
+        def reset(peer=peer):  # untimed: back to takifx's state before each frame
+            peer.reset()
+            ti.sync()
+        reset()
+        peer.frame()
+        out[name] = (peer.frame, reset)
+    return out
+
+
 def build(side: str, n: int):
     """A step function for one side; the first frame (compile) already run."""
     import taichi as ti
@@ -45,6 +86,7 @@ def build(side: str, n: int):
 
         sim = takifx.Simulation.from_dict(scaled_graph(n))
         sim.step(1)
+        build.sim = sim
         return sim.step
     from baseline_pbd import HandPBD
 
@@ -66,16 +108,24 @@ def worker(side: str, n: int, frames: int, warmup: int) -> dict:
     t0 = time.perf_counter()
     sides = ["takifx", "baseline"] if side == "both" else [side]
     steps = {s: build(s, n) for s in sides}
+    if side == "both" and peers_available():
+        steps.update(build_peers(build.sim))
     first = time.perf_counter() - t0
     import taichi as ti
 
     for _ in range(warmup):
         for step in steps.values():
+            if isinstance(step, tuple):
+                step[1]()
+                step = step[0]
             step()
     ti.sync()
-    times: dict[str, list[float]] = {s: [] for s in sides}
+    times: dict[str, list[float]] = {s: [] for s in steps}
     for _ in range(frames):
         for s, step in steps.items():
+            if isinstance(step, tuple):  # (frame, its untimed preparation)
+                step[1]()
+                step = step[0]
             t = time.perf_counter()
             step()
             ti.sync()
@@ -114,15 +164,21 @@ def main() -> None:
             ours = run_worker("takifx", n, 1, 0, cache)
             base = run_worker("baseline", n, 1, 0, cache)
             both = run_worker("both", n, frames, warmup, cache)["ms"]
+        peers = [k for k in PEER_SIDES if k in both]
         rows.append((n, both["takifx"], both["baseline"], both["takifx"] / both["baseline"],
-                     cold["first_s"], ours["first_s"], ours["rss_mb"], base["rss_mb"]))
+                     cold["first_s"], ours["first_s"], ours["rss_mb"], base["rss_mb"],
+                     [(both[k], both["takifx"] / both[k]) for k in peers]))
     head = ("N", "takifx ms/frame", "hand ms/frame", "ratio", "cold compile s",
-            "cached compile s", "takifx RSS MB", "hand RSS MB")
+            "cached compile s", "takifx RSS MB", "hand RSS MB") + tuple(
+        x for k in peers for x in (f"{k} ms/frame", f"takifx / {k}"))
     print(" | ".join(head))
     print(" | ".join("-" * len(h) for h in head))
     for r in rows:
         print(f"{r[0]:,} | {r[1]:.2f} | {r[2]:.2f} | {r[3]:.3f} | {r[4]:.2f} | {r[5]:.2f} | "
-              f"{r[6]:.0f} | {r[7]:.0f}")
+              f"{r[6]:.0f} | {r[7]:.0f}" + "".join(f" | {ms:.2f} | {q:.3f}" for ms, q in r[8]))
+    if not peers:
+        print(f"\n(no peers: {PEERS} has no impl_taichi.py; set TAKIFX_PEERS to compare "
+              "against the hand-fused peers)")
     print(f"\n(CPU threads: {os.cpu_count()}; compile = graph build + first frame, "
           "which includes Taichi's JIT; ms/frame = median over interleaved frames after "
           "warm-up)")
