@@ -115,9 +115,10 @@ class Emitter(_Strict):
     renderers: list[Renderer] = []
     particle_order: Literal["auto", "unique_id"] = "auto"
     """how the particles are stored: "auto", in the cell order of the first neighbour
-    grid it populates where nothing depends on the store's order (neighbour scans read
-    memory in order: ~1.7x faster at 1M); "unique_id", always in UniqueID order. Read
-    back (Simulation.particles, recordings) they are in UniqueID order either way"""
+    grid it populates, from a capacity of 32768 and where nothing depends on the store's
+    order (neighbour scans read memory in order: 1.6x faster at 1M); "unique_id", always
+    in UniqueID order. Read back (Simulation.particles, recordings) they are in UniqueID
+    order either way"""
 
 
 def _user_value(v: Any) -> Any:

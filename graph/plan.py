@@ -155,10 +155,16 @@ def plan(graph: SystemGraph, emitter_calls: list[dict[str, Any]], source: str | 
                 readers=readers, groups=groups)
 
 
+# Below this capacity the store fits in cache whatever its order: a reorder gains nothing
+# measurable (10k particles, docs/benchmarks.md) and its kernel costs ~0.6 s to compile.
+CELL_ORDER_MIN_CAPACITY = 32_768
+
+
 def cell_order(graph: SystemGraph, emitter_calls: list[dict[str, Any]], e: int) -> str | None:
     """The grid emitter e's particles are stored in the cell order of (docs/design.md,
     "Particle order"): the first neighbour_grid_3d it populates, where `particle_order`
-    is "auto" and nothing depends on the store's order — no other emitter's attribute is
+    is "auto", the capacity is at least CELL_ORDER_MIN_CAPACITY, and nothing depends on
+    the store's order — no other emitter's attribute is
     read by it or its attributes by another (those pair particles by place or find them
     by UniqueID), it sends no events (they are sent in store order), every data interface
     it uses is a neighbour grid (their particle places are renumbered with the store),
@@ -167,7 +173,7 @@ def cell_order(graph: SystemGraph, emitter_calls: list[dict[str, Any]], e: int) 
     from takifx.modules.data_interfaces.neighbor_grid_3d import NeighborGrid3D
 
     em = graph.emitters[e]
-    if em.particle_order != "auto":
+    if em.particle_order != "auto" or em.capacity < CELL_ORDER_MIN_CAPACITY:
         return None
     calls = all_calls(emitter_calls[e])
 

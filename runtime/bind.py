@@ -696,7 +696,7 @@ def make_reorder(em: ParticleFields):
                     src[m], moved[i] = i, m
                     m += 1
             out[None] = m
-        for f, t in ti.static(pairs):
+        for f, t in ti.static(pairs):  # through the buffer of its kind
             for k in range(out[None]):
                 t[k] = f[src[k]]
             for k in range(out[None]):

@@ -13,8 +13,20 @@ from test_pbd import GRID, pbd_graph, random_state
 
 import takifx
 from takifx.graph.compile import compile_data
-from takifx.graph.plan import describe
+from takifx.graph.plan import CELL_ORDER_MIN_CAPACITY, describe
 from takifx.runtime.simulation import REORDER_EVERY, unique_id_order
+
+
+def big(g: dict) -> dict:
+    """The graph with every emitter's capacity at the least that is stored in cell order."""
+    g = copy.deepcopy(g)
+    for em in g["emitters"]:
+        em["capacity"] = CELL_ORDER_MIN_CAPACITY
+    return g
+
+
+def ordered_pbd_graph(**pbd) -> dict:
+    return big(pbd_graph(**pbd))
 
 
 def cell_order(g: dict) -> list:
@@ -37,15 +49,16 @@ def store(sim, name="E") -> dict:
 
 
 def test_where_cell_order_is_on():
-    assert cell_order(pbd_graph()) == ["G"]
-    off = pbd_graph()
+    assert cell_order(pbd_graph()) == [None]  # 128 places: it fits in cache anyway
+    assert cell_order(ordered_pbd_graph()) == ["G"]
+    off = ordered_pbd_graph()
     off["emitters"][0]["particle_order"] = "unique_id"
     assert cell_order(off) == [None]
-    capped = pbd_graph()
+    capped = ordered_pbd_graph()
     capped["emitters"][0]["data_interfaces"]["G"] = {**GRID, "max_neighbors_per_cell": 4}
     assert cell_order(capped) == ["G"]  # its own capped grid: cells sorted by UniqueID
     # a grid shared by two emitters: on for both, unless it is capped
-    shared = pbd_graph()
+    shared = ordered_pbd_graph()
     em = shared["emitters"][0]
     del em["data_interfaces"]
     shared["emitters"] = [{**copy.deepcopy(em), "name": n} for n in "AB"]
@@ -54,19 +67,20 @@ def test_where_cell_order_is_on():
     shared["data_interfaces"]["G"] = {**GRID, "max_neighbors_per_cell": 4}
     assert cell_order(shared) == [None, None]
     # another emitter's attribute read, either way round: off for both
-    reading = pbd_graph()
+    reading = ordered_pbd_graph()
     reading["emitters"].append({"name": "R", "capacity": 8, "particle_update": [
         {"module": "set_parameters", "values": {"Particles.Velocity": {
             "attribute": "E.Particles.Velocity"}}}]})
     assert cell_order(reading) == [None, None]
     # no grid, or events sent (numbered in store order): off
-    assert cell_order(system({"particle_spawn": [{"module": "set_parameters", "values": {
-        "Particles.Position": [0, 0, 0]}}]})) == [None]
-    plan = compile_data(load_asset("sparks_on_impact.json"))
+    assert cell_order(big(system({"particle_spawn": [{"module": "set_parameters", "values": {
+        "Particles.Position": [0, 0, 0]}}]}))) == [None]
+    plan = compile_data(big(load_asset("sparks_on_impact.json")))
     sending = [em for em in plan.emitters if any(c.module.events() for c in em.calls())]
     assert sending and all(em.cell_order is None for em in sending)
     assert "are stored in 'G''s cell order (read back in UniqueID order)" in \
-        describe(compile_data(pbd_graph()))
+        describe(compile_data(ordered_pbd_graph()))
+    assert "are stored in UniqueID order" in describe(compile_data(off))
 
 
 def run(g: dict, frames: int, st: dict):
@@ -78,7 +92,7 @@ def run(g: dict, frames: int, st: dict):
 
 def test_the_store_is_permuted_and_read_back_in_unique_id_order():
     st = random_state(90, seed=5)
-    g = with_kills(pbd_graph())
+    g = with_kills(ordered_pbd_graph())
     ordered, plain = copy.deepcopy(g), copy.deepcopy(g)
     plain["emitters"][0]["particle_order"] = "unique_id"
     for frames in (3, 4, 2 * REORDER_EVERY + 1):
@@ -103,7 +117,7 @@ def test_after_a_reorder_the_cells_hold_consecutive_places():
     particle_update, before the grid's stage), and what grid_cells reports is
     consistent: each listed particle's cell is its cell."""
     st = random_state(90, seed=6)
-    sim = run(with_kills(pbd_graph()), 4, st)  # frame 3 removes and reorders
+    sim = run(with_kills(ordered_pbd_graph()), 4, st)  # frame 3 removes and reorders
     e = sim._emitters["E"]
     g = e.b.f.interfaces["G"]
     n_in = int(g.start.to_numpy()[-1])
@@ -122,6 +136,7 @@ def test_a_full_cell_keeps_its_lowest_unique_ids_in_a_reordered_store():
     import reference as ref
 
     g, spec = grid_graph(cap=3)
+    g = big(g)
     g["emitters"][0]["particle_update"] = [{"module": "solve_forces_and_velocity"}]
     sim = takifx.Simulation.from_dict(g)
     rng = np.random.default_rng(4)
