@@ -383,7 +383,10 @@ def hopper() -> list[Row]:
     steep, wide = (silo_rates(holes=(5.0,), rest=60, hopper=a)[0] for a in (20.0, 30.0))
     want = (math.tan(math.radians(20)) / math.tan(math.radians(30))) ** ROSE_TANAKA
     ratio = steep[1] / wide[1]
-    drift = max(abs(r[3] / r[2] - 1) for r in (steep, wide))
+    # each half of the window counts ~300-400 grains: the halves' ratio carries
+    # sqrt(1/c1 + 1/c2), ~7-8%, of Poisson noise; the band is 2 sigma of the hopper's own
+    drift, band = max((abs(r[3] / r[2] - 1), 2 * math.sqrt(1 / r[2] + 1 / r[3]))
+                      for r in (steep, wide))
     how = "hopper, d 2 cm, D 10 cm, 16 substeps x 4, sleep_speed 1"
     return [
         Row(f"{how}: half-angle 30 deg", "rate / flat-bottomed silo's", wide[1] / flat[1], None,
@@ -392,8 +395,9 @@ def hopper() -> list[Row]:
         Row(f"{how}: 20 deg against 30 deg", "rate ratio", ratio, want,
             "Rose & Tanaka (tan ratio)^-0.35; within 10% (2 sigma of counting)",
             abs(ratio / want - 1) < 0.1),
-        Row(f"{how}: discharge", "|second half / first half - 1|, both hoppers", drift, 0.0,
-            "rate independent of fill height; < 10%", drift < 0.1),
+        Row(f"{how}: discharge", "|second half / first half - 1|, the hopper drifting more", drift,
+            0.0, f"rate independent of fill height; < {band:.1%} (2 sigma of counting)",
+            drift < band),
     ]
 
 

@@ -226,8 +226,8 @@ def _task_pids() -> set[int]:
 
 
 def test_a_killed_worker_fails_its_variant_and_ctrl_c_keeps_the_finished(tmp_path):
-    """On the default local Ray: the worker of a long variant is killed (and its one
-    retry too): that variant fails with Ray's error, the others go on; then Ctrl-C
+    """On the default local Ray: the worker of a long variant is killed (and its
+    retries too): that variant fails with Ray's error, the others go on; then Ctrl-C
     cancels what is left, exits 130 and leaves the table and the finished variants."""
     import pyarrow.parquet as pq
 
@@ -243,9 +243,21 @@ def test_a_killed_worker_fails_its_variant_and_ctrl_c_keeps_the_finished(tmp_pat
                               what="two long tasks")
             victim = min(first)
             os.kill(victim, signal.SIGKILL)
-            retry = _wait_for(lambda: _task_pids() - first, what="the retry")
-            os.kill(retry.pop(), signal.SIGKILL)
-            _wait_for(lambda: "[2/3]" in log.read_text(), what="the failed variant")
+            other = first - {victim}  # the other long variant's worker: left alone
+
+            def kill_retries():
+                """Kill whatever runs the victim's variant again until Ray gives it up (a
+                worker killed while it starts, as on a loaded machine, may not count as
+                the retry: its task is simply started once more)."""
+                if "[2/3]" in log.read_text():
+                    return True
+                for pid in _task_pids() - other:
+                    try:
+                        os.kill(pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                return False
+            _wait_for(kill_retries, what="the failed variant")
             p.send_signal(signal.SIGINT)
             p.wait(60)
         finally:
