@@ -102,6 +102,9 @@ class ModuleContext(Protocol):
     """0-d i32 field: the running iteration of the stage (0 .. iterations - 1)"""
     iterations: int
     """how many times the stage runs per step (a simulation stage's `iterations`)"""
+    stage_writes: frozenset[str]
+    """the attributes the calls of this stage write (this one's included): what no call
+    of the stage changes may be read once per step instead of every iteration"""
     params: ParamBlock
     """the emitter's parameter block (read it through `vec_from`)"""
 

@@ -2,7 +2,9 @@
 
 One Jacobi iteration (run it `iterations` times in its simulation stage). Reads come
 from a snapshot taken before the iteration, gathered in cell order so the 27-cell scan
-reads memory contiguously (9 runs of 3 cells in x). For every neighbour j with
+reads memory contiguously (9 runs of 3 cells in x); radii, masses and unyielding flags,
+where no call of the stage writes them (ctx.stage_writes) and the grid is the emitter's
+own, are gathered at the step's first iteration only. For every neighbour j with
 d = |xi - xj| > 1e-5 and overlap o = ri + rj - d > 1e-5:
 
     w = mi / (mi + mj), lerped toward 0 by unyielding_mass_percentage when only j is
@@ -275,13 +277,22 @@ class PbdParticleCollision(TurningSpheres):
         any_restitution = ctx.shared_scalar(ti.i32)
         base = g.base
         every = g.total if g.shared else "particles"  # the snapshot's places to fill
+        # radius, mass and unyielding are snapshotted once per step where no call of the
+        # stage writes them (on a grid of its own: a shared one's emitters may differ)
+        steady = not g.shared and not ctx.stage_writes & {
+            "Particles.CollisionRadius", "Particles.Mass", "Particles.Unyielding"}
+        # the flags' pass, unless its inputs are literal zeros (on a shared grid always:
+        # every emitter's blocks must line up)
+        flags = g.shared or not all(isinstance(v, Lit) and v.value == 0.0 for v in (
+            self.inputs.static_friction, self.inputs.kinetic_friction, self.inputs.restitution))
 
         @ti.func
         def reset(_):
             contacts[None] = 0
             max_overlap[None] = 0.0
             overlap_sum[None] = 0
-            any_unyielding[None] = 0
+            if not ti.static(steady) or iteration[None] == 0:
+                any_unyielding[None] = 0
             any_friction[None] = 0
             any_restitution[None] = 0
 
@@ -308,9 +319,10 @@ class PbdParticleCollision(TurningSpheres):
                 if ti.static(rebounds):
                     if any_restitution[None] != 0 and iteration[None] == 0:
                         svpre[k], se[k] = V[j], rest(j)  # the velocities before the stage
-                sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
-                if su[k] != 0:
-                    any_unyielding[None] = 1  # every writer writes 1: the value is race-free
+                if not ti.static(steady) or iteration[None] == 0:
+                    sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
+                    if su[k] != 0:
+                        any_unyielding[None] = 1  # every writer writes 1: race-free
 
         @ti.func
         def weight(mi, mj, ui, k, pct):
@@ -588,7 +600,8 @@ class PbdParticleCollision(TurningSpheres):
             mean_overlap[None] = ti.cast(overlap_sum[None], ti.f32) * 1e-7 / ti.max(
                 ti.cast(contacts[None], ti.f32), 1.0)
 
-        return Piece(body=solve, pre=[Block(reset, 1), Block(find_flags), Block(gather, every)],
+        pre = [Block(reset, 1)] + ([Block(find_flags)] if flags else []) + [Block(gather, every)]
+        return Piece(body=solve, pre=pre,
                      post=([Block(gather_velocity, every), Block(rebound, every)] if rebounds
                            else []) + [Block(average, 1)],
                      order=None if g.shared else g.sorted)

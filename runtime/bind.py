@@ -98,9 +98,11 @@ class BindContext:
     """The runtime's ModuleContext (takifx.modules.api): what a module's `build` sees."""
 
     def __init__(self, em: "ParticleFields", call, stage: str, stat_key: str = "",
-                 iterations: int = 1, share: tuple | None = None):
+                 iterations: int = 1, share: tuple | None = None,
+                 stage_writes: frozenset[str] = frozenset()):
         self.em, self.call, self.stage, self.stat_key = em, call, stage, stat_key
         self.iterations = iterations
+        self.stage_writes = stage_writes | frozenset(call.module.write_set())
         self._draw = 0
         self._share, self._shared = share, 0  # (the group's store, this call's place)
         m = call.module
@@ -507,8 +509,10 @@ def as_kind(read: Callable, have: str, kind: str | None) -> Callable:
 
 
 def _pieces_for(k: KernelPlan, em: ParticleFields, store: dict | None = None) -> list[Piece]:
+    writes = frozenset(a for call in k.calls for a in call.module.write_set())
     return [call.module.build(BindContext(em, call, k.stage, key, k.iterations,
-                                          None if store is None else (store, (k.label, c))))
+                                          None if store is None else (store, (k.label, c)),
+                                          writes))
             for c, (call, key) in enumerate(zip(k.calls, stat_keys(k)))]
 
 

@@ -95,8 +95,12 @@ def test_the_store_is_permuted_and_read_back_in_unique_id_order():
     g = with_kills(ordered_pbd_graph())
     ordered, plain = copy.deepcopy(g), copy.deepcopy(g)
     plain["emitters"][0]["particle_order"] = "unique_id"
+    a, b = run(ordered, 0, st), run(plain, 0, st)
+    done = 0
     for frames in (3, 4, 2 * REORDER_EVERY + 1):
-        a, b = run(ordered, frames, st), run(plain, frames, st)
+        a.step(frames - done)
+        b.step(frames - done)
+        done = frames
         raw, pa, pb = store(a), a.particles("E"), b.particles("E")
         assert np.array_equal(pa["UniqueID"], pb["UniqueID"])  # the same survivors,
         assert np.all(np.diff(pa["UniqueID"]) > 0)               # read in UniqueID order

@@ -64,6 +64,35 @@ def reference_frame(st, iterations=4, relax=1.0, upct=1.0, mus=0.0, muk=0.0, sim
     return x, v, contacts, worst
 
 
+def test_a_radius_grown_within_the_stage_is_read_every_iteration():
+    """A call of the PBD stage that writes CollisionRadius (here after the collision,
+    +0.5 cm each iteration: iteration k sees r + 0.5 k for every particle) makes the
+    collision re-read it every iteration (ctx.stage_writes); where nothing in the stage
+    writes it, it is snapshotted once per step."""
+    st = random_state(70, seed=8)
+    g = pbd_graph()
+    g["emitters"][0]["simulation_stages"][1]["modules"].append({
+        "module": "set_parameters",
+        "values": {"Particles.CollisionRadius": {"expr": "Particles.CollisionRadius + 0.5"}}})
+    sim = takifx.Simulation.from_dict(g)
+    sim.set_particles("E", st)
+    sim.step(1)
+    f32 = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
+    x0, v0 = f32(st["Position"]), f32(st["Velocity"])
+    r, m, u = f32(st["CollisionRadius"]), f32(st["Mass"]), st["Unyielding"]
+    prev, v, x = ref.solve_forces(x0, v0, np.zeros_like(x0), m, np.zeros(len(m)), DT)
+    in_grid = ref.grid_cells(x, GRID["num_cells"], GRID["world_bbox_size"], GRID["center"]) >= 0
+    for it in range(4):
+        x, v, prev, _, _ = ref.pbd_iteration(
+            x, prev, r + 0.5 * it, m, u, DT, in_grid, 1.0, 1.0, 0.0, 0.0, True, v, 1.0,
+            0.0, None, 4, "average")
+    got = sim.particles("E")
+    assert np.allclose(got["CollisionRadius"], r + 2.0)
+    assert np.abs(got["Position"] - x).max() <= 1e-4
+    stale = reference_frame(st)[0]  # what a once-per-step snapshot of the radii gives
+    assert np.abs(got["Position"] - stale).max() > 1e-2
+
+
 CASES = [
     dict(),
     dict(static_friction=0.3, kinetic_friction=0.2),
