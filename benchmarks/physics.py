@@ -465,15 +465,25 @@ def momentum() -> list[Row]:
     # A bed: each contact's correction is shared by mass, then each particle averages its
     # own by its contact count (Jacobi averaging, the seed's and Macklin 2014's), which is
     # not symmetric between two particles of different counts: reported.
-    g = scene("depenetration")
-    g["emitters"][0]["particle_spawn"][0]["mass"] = {"random_range": [1.0, 4.0]}
-    sim = sim_of(g)
-    sim.step(1)
-    p = sim.particles("P")
-    mv = p["Mass"][:, None].astype(np.float64) * p["Velocity"]
-    drift = float(np.linalg.norm(mv.sum(0)) / np.linalg.norm(mv, axis=1).sum())
-    rows.append(Row("1000 overlapping spheres at rest, masses 1-4", "|momentum| / sum m|v| after "
-                    "frame 1", drift, 0.0, "reported (Jacobi averaging by contact count)", True))
+    # With averaging "pair" each contact's correction is divided by the larger count of
+    # its two particles instead: both get the same impulse, and the bed keeps its momentum.
+    for averaging in ("particle", "pair"):
+        g = scene("depenetration")
+        g["emitters"][0]["particle_spawn"][0]["mass"] = {"random_range": [1.0, 4.0]}
+        for call in modules_named(g, "pbd_particle_collision"):
+            call["averaging"] = averaging
+        sim = sim_of(g)
+        sim.step(1)
+        p = sim.particles("P")
+        mv = p["Mass"][:, None].astype(np.float64) * p["Velocity"]
+        drift = float(np.linalg.norm(mv.sum(0)) / np.linalg.norm(mv, axis=1).sum())
+        if averaging == "particle":
+            rows.append(Row("1000 overlapping spheres at rest, masses 1-4", "|momentum| / sum "
+                            "m|v| after frame 1", drift, 0.0,
+                            "reported (Jacobi averaging by each particle's count)", True))
+        else:
+            rows.append(Row("the same bed, averaging pair", "|momentum| / sum m|v| after frame 1",
+                            drift, 0.0, "float32: < 1e-5", drift < 1e-5))
     return rows
 
 

@@ -56,6 +56,15 @@ Inputs beyond Niagara, each off by default (the seed's result is unchanged):
   dv = (target - vn) (1 - w) n, averaged over those pairs. A literal 0: no velocity pass
   is compiled (Niagara's behaviour: the contact is resolved in position only; editing it
   to a value recompiles).
+- averaging "pair" (default "particle", the seed's): each contact's correction (its
+  friction, shifts and spin included) is divided by max(count_i, count_j), the larger
+  contact count of its two particles (from a counting pass over the snapshot before the
+  solve), and a particle adds the sum over relaxation_amount. Both spheres of a contact
+  then get the same impulse, so a dense bed keeps its linear momentum (with "particle"
+  each divides by its own count: a pair of different counts moves the bed's centre of
+  mass). It converges more slowly (each contact's weight is at most its particle's) and
+  the counting pass costs about as much as the scan. The restitution pass keeps its own
+  per-particle averaging.
 - rolling (off: Niagara's spheres do not turn): friction acts on the slip of the
   contact points, D = Dt - dt (ri wi + rj wj) x n (w: Particles.AngularVelocity, rad/s),
   and its correction p (kg cm) is shared between the positions and the spins: with
@@ -202,6 +211,11 @@ class PbdParticleCollision(TurningSpheres):
         """cm/s; a touching particle slower after the step is put back at rest (none: off)"""
         stack_mass_scaling: Annotated[Float, Range(ge=0)] = Lit(0.0)
         """k in exp(-k * height), 1/cm (0: off)"""
+        averaging: Literal["particle", "pair"] = "particle"
+        """how corrections are averaged: "particle" (Niagara's: each particle divides its
+        sum by its own contact count) or "pair" (each contact's by the larger count of its
+        two particles: both get the same impulse, so a dense bed keeps its momentum; a
+        counting pass per iteration)"""
         rolling: bool = False
         """spheres turn: friction acts on the contact points' slip and spins
         Particles.AngularVelocity through RotationalInertia"""
@@ -223,7 +237,8 @@ class PbdParticleCollision(TurningSpheres):
         return not (isinstance(e, Lit) and e.value == 0.0)
 
     def structure(self) -> tuple:
-        return (self.restitution_pass(), tuple(self.inputs.outputs.kinds()), self.inputs.rolling)
+        return (self.restitution_pass(), tuple(self.inputs.outputs.kinds()), self.inputs.rolling,
+                self.inputs.averaging)
 
     def lockstep(self) -> tuple:
         return (("restitution (a literal 0 or not)", self.restitution_pass()),
@@ -231,6 +246,7 @@ class PbdParticleCollision(TurningSpheres):
                  self.inputs.max_depenetration_speed is not None),
                 ("friction_combine", self.inputs.friction_combine),
                 ("rolling", self.inputs.rolling),
+                ("averaging", self.inputs.averaging),
                 ("restitution_combine", self.inputs.restitution_combine))
 
     def build(self, ctx) -> Piece:
@@ -269,6 +285,9 @@ class PbdParticleCollision(TurningSpheres):
             mur = ctx.input("rolling_resistance")
             sw, sinv, smur = snap(VEC3), snap(FLOAT), snap(FLOAT)
         se, sv, svpre = (snap(FLOAT), snap(VEC3), snap(VEC3)) if rebounds else (None, None, None)
+        pairwise = self.inputs.averaging == "pair"
+        # pair averaging: each particle's contact count this iteration, by global index
+        scount = ctx.shared_scratch(INT, g.total) if pairwise else None
         per_iteration = 1.0 / ctx.iterations  # the depenetration cap is per step
         contacts, max_overlap = ctx.stat("contacts"), ctx.stat("max_overlap")
         # summed in fixed point (1e-7 cm): integer adds do not depend on thread order
@@ -370,13 +389,21 @@ class PbdParticleCollision(TurningSpheres):
                     spin -= ci * ti.min(sr_ / (ci + cj), most) * relw / sr_
             return offset, spin
 
+        @ti.func
+        def part(f, x):
+            """x, times this contact's share under pair averaging (else as it is)."""
+            r = x
+            if ti.static(pairwise):
+                r = x * f
+            return r
+
         def make_contact(general: bool):
             """One neighbour's contribution. `general` compiles friction, stack mass scaling
             and the depenetration cap in; the fast copy, used while friction and scaling
             are 0 everywhere, leaves them out (with them 0 they change nothing)."""
 
             @ti.func
-            def contact(xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap, roll, offset, shift,
+            def contact(xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap, ci, roll, offset, shift,
                         spin, count, worst):
                 xj = sx[k]
                 delta = xi - xj
@@ -385,6 +412,9 @@ class PbdParticleCollision(TurningSpheres):
                 if d > 1e-5 and o > 1e-5:
                     w = weight(mi, sm[k], ui, k, pct)
                     n = delta / d
+                    f = 1.0  # pair averaging: this contact's share, 1 / the larger count
+                    if ti.static(pairwise):
+                        f = 1.0 / ti.max(ci, ti.cast(scount[g.sorted[k]], ti.f32))
                     oc = o
                     if ti.static(capped_speed):
                         # of the overlap the pair had before this step at most `cap` per
@@ -392,27 +422,30 @@ class PbdParticleCollision(TurningSpheres):
                         # it); the rest is resolved too, moving x and Prev together
                         before = ri + sr[k] - ((xi - di) - sprev[k]).norm()
                         oc = ti.min(o, ti.max(o - ti.max(before, 0.0), 0.0) + ti.min(cap, scap[k]))
-                        shift += (1.0 - w) * (o - oc) * n
-                    offset += (1.0 - w) * oc * n
+                        shift += part(f, (1.0 - w) * (o - oc) * n)
+                    offset += part(f, (1.0 - w) * oc * n)
                     if ti.static(general):
                         if ks != 0.0:  # the scaled split's excess moves x and Prev together
                             ws = weight(mi, sm[k] * ti.exp(-ks * (xj[2] - xi[2])), ui, k, pct)
-                            shift += (w - ws) * o * n
+                            shift += part(f, (w - ws) * o * n)
                         if ti.static(rolling) or any_friction[None] != 0:
                             smu = fcombine(s_mu, smus[k])
                             kmu = fcombine(k_mu, smuk[k])
                             rel = di - (xj - sprev[k])
                             dt_ = rel - rel.dot(n) * n
                             if ti.static(rolling):
+                                o0, s0 = offset, spin
                                 offset, spin = rolling_contact(roll, n, dt_, o, w, ri, mi, ui, k,
                                                                pct, smu, kmu, offset, spin)
+                                if ti.static(pairwise):
+                                    offset, spin = o0 + f * (offset - o0), s0 + f * (spin - s0)
                             else:
                                 lt = dt_.norm()
                                 if lt > 0.0:
                                     if lt < smu * o:
-                                        offset -= (1.0 - w) * dt_
+                                        offset -= part(f, (1.0 - w) * dt_)
                                     else:
-                                        offset -= (1.0 - w) * dt_ * ti.min(kmu * o / lt, 1.0)
+                                        offset -= part(f, (1.0 - w) * dt_ * ti.min(kmu * o / lt, 1.0))
                     count += 1
                     worst = ti.Vector([ti.max(worst[0], o), worst[1] + o])  # deepest, sum
                 return offset, shift, spin, count, worst
@@ -426,7 +459,7 @@ class PbdParticleCollision(TurningSpheres):
             run time, one copy (docs/benchmarks.md)."""
 
             @ti.func
-            def row_sum(n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll,
+            def row_sum(n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll,
                         offset, shift, spin, count, worst):
                 """Row n (0..8) of the 9 rows of 3 cells around cc, added to the sums."""
                 z, y = cc[2] + n // 3 - 1, cc[1] + n % 3 - 1
@@ -437,17 +470,17 @@ class PbdParticleCollision(TurningSpheres):
                             s = g.start[row + x]
                             for k in range(s, s + g.count[row + x]):
                                 offset, shift, spin, count, worst = contact(
-                                    xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap,
+                                    xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap, ci,
                                     roll, offset, shift, spin, count, worst)
                     else:
                         for k in range(g.start[row + x0], g.start[row + x1 + 1]):
                             offset, shift, spin, count, worst = contact(
-                                xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap,
+                                xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap, ci,
                                 roll, offset, shift, spin, count, worst)
                 return offset, shift, spin, count, worst
 
             @ti.func
-            def scan(cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll):
+            def scan(cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll):
                 offset = ti.Vector([0.0, 0.0, 0.0])
                 shift = ti.Vector([0.0, 0.0, 0.0])
                 spin = ti.Vector([0.0, 0.0, 0.0])
@@ -457,12 +490,12 @@ class PbdParticleCollision(TurningSpheres):
                 if ti.static(unrolled):
                     for n in ti.static(range(9)):
                         offset, shift, spin, count, worst = row_sum(
-                            n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll,
+                            n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll,
                             offset, shift, spin, count, worst)
                 else:
                     for n in range(9):
                         offset, shift, spin, count, worst = row_sum(
-                            n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll,
+                            n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll,
                             offset, shift, spin, count, worst)
                 return offset, shift, spin, count, worst
             return scan
@@ -503,6 +536,9 @@ class PbdParticleCollision(TurningSpheres):
                 ri, mi, ui = radius(i), mass(i), unyielding(i) != 0
                 pct, s_mu, k_mu, ks = upct(i), mus(i), muk(i), kstack(i)
                 cap = 0.0
+                ci = 1.0  # pair averaging: its count from the counting pass
+                if ti.static(pairwise):
+                    ci = ti.cast(scount[base + i], ti.f32)
                 if ti.static(capped_speed):
                     cap = cap_speed(i) * dt(i) * per_iteration
                 di = xi - previ
@@ -517,20 +553,22 @@ class PbdParticleCollision(TurningSpheres):
                                       mur(i)])
                 if ti.static(rolling):  # one copy: turning spheres take the general one
                     offset, shift, spin, count, worst = scan_general(
-                        cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll)
+                        cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
                 else:
                     if any_friction[None] != 0 or ks != 0.0:
                         offset, shift, spin, count, worst = scan_general(
-                            cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll)
+                            cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
                     else:
                         offset, shift, spin, count, worst = scan_fast(
-                            cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, roll)
+                            cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
                 if count > 0:
                     ti.atomic_add(contacts[None], count)
                     ti.atomic_max(max_overlap[None], worst[0])
                     ti.atomic_add(overlap_sum[None], ti.cast(worst[1] * 1e7, ti.i64))
                     if simulate(i):
                         share = count * relax(i)  # the seed's xi += offset / (count * relax)
+                        if ti.static(pairwise):  # each contact already divided by its count
+                            share = relax(i)
                         if ti.static(capped_speed) or ks != 0.0:  # a shift moves where it
                             xi += omega(i) * shift / share           # came from too
                             previ += omega(i) * shift / share
@@ -552,6 +590,28 @@ class PbdParticleCollision(TurningSpheres):
                         if ui:  # the seed: ConstraintCount > 0 && IsMobile
                             V[i] = ti.Vector([0.0, 0.0, 0.0])
             record(i, count, worst)
+
+        @ti.func
+        def count_contacts(k):
+            """Pair averaging: each particle's contacts in the snapshot (the solve's test),
+            before any particle divides by them."""
+            i = g.own(k)
+            if i >= 0:
+                xi, ri = sx[k], sr[k]
+                c = 0
+                cc = g.unlinear(g.cell[base + i])
+                x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
+                for row9 in range(9):  # the 9 rows of 3 cells (as the scan)
+                    z, y = cc[2] + row9 // 3 - 1, cc[1] + row9 % 3 - 1
+                    if 0 <= z and z < nz and 0 <= y and y < ny:
+                        row = (z * ny + y) * nx
+                        for x in range(x0, x1 + 1):
+                            s = g.start[row + x]
+                            for q in range(s, s + g.count[row + x]):
+                                d = (xi - sx[q]).norm()
+                                if d > 1e-5 and ri + sr[q] - d > 1e-5:
+                                    c += 1
+                scount[base + i] = c
 
         @ti.func
         def gather_velocity(k):
@@ -600,7 +660,8 @@ class PbdParticleCollision(TurningSpheres):
             mean_overlap[None] = ti.cast(overlap_sum[None], ti.f32) * 1e-7 / ti.max(
                 ti.cast(contacts[None], ti.f32), 1.0)
 
-        pre = [Block(reset, 1)] + ([Block(find_flags)] if flags else []) + [Block(gather, every)]
+        pre = [Block(reset, 1)] + ([Block(find_flags)] if flags else []) + [Block(gather, every)] \
+            + ([Block(count_contacts, every)] if pairwise else [])
         return Piece(body=solve, pre=pre,
                      post=([Block(gather_velocity, every), Block(rebound, every)] if rebounds
                            else []) + [Block(average, 1)],

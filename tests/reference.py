@@ -38,7 +38,7 @@ def pbd_weight(mi, mj, ui, uj, upct):
 
 def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, muk=0.0,
                   simulate=True, v=None, omega=1.0, kstack=0.0, cap=None, iterations=1,
-                  combine="average", per=None, rolling=None):
+                  combine="average", per=None, rolling=None, averaging="particle"):
     """One Jacobi iteration by brute force over all pairs (every pair closer than
     ri + rj must lie in adjacent cells: the tests size the grid so). Returns the new
     positions, velocities and Previous.Position, the contact count and deepest overlap.
@@ -52,8 +52,13 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
     particle's contact count ("count") and deepest overlap ("worst") of this iteration.
     `rolling` (a dict: spins "w", "inertia", "mu_r") makes friction act on the contact
     points' slip, shared with the spins, plus rolling resistance; its "w" is replaced
-    by the new spins."""
+    by the new spins. `averaging` "pair": each contact's correction is divided by the
+    larger contact count of its two particles instead of each particle's sum by its own."""
     n = len(x)
+    counts = np.array([sum(1 for j in range(n) if in_grid[i] and in_grid[j]
+                           and np.linalg.norm(x[i] - x[j]) > 1e-5
+                           and r[i] + r[j] - np.linalg.norm(x[i] - x[j]) > 1e-5)
+                       for i in range(n)])
     if per is not None:
         per["count"], per["worst"], per["total"] = np.zeros(n, int), np.zeros(n), 0.0
     new_x, new_v = x.copy(), (v.copy() if v is not None else np.zeros_like(x))
@@ -77,6 +82,7 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
             d = np.linalg.norm(delta)
             o = r[i] + r[j] - d
             if d > 1e-5 and o > 1e-5:
+                before_pair = off.copy(), shift.copy(), spin.copy()
                 w = pbd_weight(m[i], m[j], u[i], u[j], upct)
                 nrm = delta / d
                 oc = o
@@ -118,6 +124,9 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
                         off -= (1 - w) * dtan
                     else:
                         off -= (1 - w) * dtan * min(kmu * o / lt, 1.0)
+                if averaging == "pair":  # this contact's share of what it added
+                    f = 1.0 / max(counts[i], counts[j])
+                    off, shift, spin = (a + f * (b - a) for a, b in zip(before_pair, (off, shift, spin)))
                 cnt += 1
                 worst = max(worst, o)
                 if per is not None:
@@ -129,7 +138,7 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
                                    if in_grid[j] and j != i and np.linalg.norm(x[i] - x[j]) > 1e-5),
                                   default=0.0) if cnt else 0.0
         if cnt and simulate:
-            scale = omega / (cnt * relax)
+            scale = omega / ((1 if averaging == "pair" else cnt) * relax)
             new_x[i] = x[i] + scale * (off + shift)
             new_prev[i] = prev[i] + scale * shift
             new_v[i] = (new_x[i] - new_prev[i]) / dt

@@ -40,7 +40,7 @@ def random_state(n=70, seed=0, box=45.0):
 
 def reference_frame(st, iterations=4, relax=1.0, upct=1.0, mus=0.0, muk=0.0, simulate=True,
                     omega=1.0, kstack=0.0, cap=None, restitution=0.0, combine="average",
-                    sleep=None, rolling=None, stats=None):
+                    sleep=None, rolling=None, stats=None, averaging="particle"):
     f32 = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
     x0, v0 = f32(st["Position"]), f32(st["Velocity"])
     r, m, u = f32(st["CollisionRadius"]), f32(st["Mass"]), st["Unyielding"]
@@ -51,7 +51,7 @@ def reference_frame(st, iterations=4, relax=1.0, upct=1.0, mus=0.0, muk=0.0, sim
         per = {}
         x, v, prev, contacts, worst = ref.pbd_iteration(
             x, prev, r, m, u, DT, in_grid, relax, upct, mus, muk, simulate, v, omega, kstack, cap,
-            iterations, combine, per=per, rolling=rolling)
+            iterations, combine, per=per, rolling=rolling, averaging=averaging)
     if sleep is not None:  # after the last iteration: touching and slow -> back at rest
         still = (per["count"] > 0) & (np.linalg.norm(x - prev, axis=1) < sleep * DT)
         assert 5 < still.sum() < (per["count"] > 0).sum(), "the case must sleep some, not all"
@@ -105,6 +105,9 @@ CASES = [
     dict(restitution=0.8, static_friction=0.2, kinetic_friction=0.1),
     dict(restitution=0.5, max_depenetration_speed=60.0, stack_mass_scaling=0.05),
     dict(sleep_speed=120.0, static_friction=0.3, kinetic_friction=0.2),
+    dict(averaging="pair"),
+    dict(averaging="pair", static_friction=0.3, kinetic_friction=0.2, max_depenetration_speed=90.0,
+         stack_mass_scaling=0.05, unyielding_mass_percentage=0.5),
 ]
 
 
@@ -122,7 +125,8 @@ def test_one_frame_matches_brute_force(inputs):
         mus=inputs.get("static_friction", 0.0), muk=inputs.get("kinetic_friction", 0.0),
         simulate=inputs.get("simulate", True), omega=inputs.get("sor_omega", 1.0),
         kstack=inputs.get("stack_mass_scaling", 0.0), cap=inputs.get("max_depenetration_speed"),
-        restitution=inputs.get("restitution", 0.0), sleep=inputs.get("sleep_speed"), stats=want)
+        restitution=inputs.get("restitution", 0.0), sleep=inputs.get("sleep_speed"), stats=want,
+        averaging=inputs.get("averaging", "particle"))
     assert contacts > 20, "the state must have many contacts to test anything"
     assert np.abs(p["Position"] - x).max() <= 1e-4
     assert np.abs(p["Velocity"] - v).max() <= 1e-4 / DT
@@ -136,7 +140,9 @@ ROLLING = [dict(static_friction=0.4, kinetic_friction=0.3),
            dict(static_friction=0.9, kinetic_friction=0.6, rolling_resistance=0.2,
                 unyielding_mass_percentage=0.5),
            dict(kinetic_friction=0.2, rolling_resistance=0.05, friction_combine="min",
-                max_depenetration_speed=80.0)]
+                max_depenetration_speed=80.0),
+           dict(static_friction=0.4, kinetic_friction=0.3, rolling_resistance=0.1,
+                averaging="pair")]
 
 
 @pytest.mark.parametrize("inputs", ROLLING, ids=[str(c) for c in ROLLING])
@@ -161,7 +167,8 @@ def test_rolling_frame_matches_brute_force(inputs):
         st, upct=inputs.get("unyielding_mass_percentage", 1.0),
         mus=inputs.get("static_friction", 0.0), muk=inputs.get("kinetic_friction", 0.0),
         cap=inputs.get("max_depenetration_speed"),
-        combine=inputs.get("friction_combine", "average"), rolling=rolling)
+        combine=inputs.get("friction_combine", "average"), rolling=rolling,
+        averaging=inputs.get("averaging", "particle"))
     assert contacts > 20
     assert np.abs(p["Position"] - x).max() <= 1e-4
     assert np.abs(p["Velocity"] - v).max() <= 1e-4 / DT
