@@ -37,7 +37,8 @@ def union_of(sim, names=("A", "B")) -> dict:
 
 
 CASES = [dict(), dict(static_friction=0.4, kinetic_friction=0.3, unyielding_mass_percentage=0.6),
-         dict(restitution=0.5, max_depenetration_speed=80.0, stack_mass_scaling=0.05)]
+         dict(restitution=0.5, max_depenetration_speed=80.0, stack_mass_scaling=0.05),
+         dict(averaging="pair", static_friction=0.4, kinetic_friction=0.3)]
 
 
 @pytest.mark.parametrize("inputs", CASES, ids=[str(c) or "seed" for c in CASES])
@@ -62,7 +63,7 @@ def test_cross_emitter_pbd_is_the_one_emitter_pbd_of_the_union(inputs):
         st, upct=inputs.get("unyielding_mass_percentage", 1.0),
         mus=inputs.get("static_friction", 0.0), muk=inputs.get("kinetic_friction", 0.0),
         kstack=inputs.get("stack_mass_scaling", 0.0), cap=inputs.get("max_depenetration_speed"),
-        restitution=inputs.get("restitution", 0.0))
+        restitution=inputs.get("restitution", 0.0), averaging=inputs.get("averaging", "particle"))
     assert contacts > 20
     assert np.abs(got["Position"] - x).max() <= 1e-4
     assert np.abs(got["Velocity"] - v).max() <= 1e-4 / DT
