@@ -174,9 +174,15 @@ def test_cli_arch_version_and_a_missing_backend(tmp_path):
 
     from conftest import ASSETS
 
+    import os
+
+    # its own kernel cache: the shared one may be locked by another test's process at
+    # this one's exit, and Taichi then warns ("[W ...] Lock ... failed"), not takifx
+    env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=str(tmp_path / "kernels"))
+
     def cli(*args):
         return subprocess.run([sys.executable, "-m", "takifx.runtime.cli", *args],
-                              capture_output=True, text=True)
+                              capture_output=True, text=True, env=env)
 
     v = cli("--version")
     assert v.returncode == 0 and v.stdout.strip() == f"takifx {takifx.__version__}"

@@ -233,9 +233,12 @@ def test_a_killed_worker_fails_its_variant_and_ctrl_c_keeps_the_finished(tmp_pat
 
     out = tmp_path / "w"
     log = tmp_path / "log"
+    # its own kernel cache: a worker killed while it holds the cache's lock leaves the lock
+    # file behind, and every later process on that cache would fail to write it
+    env = dict(ENV, TI_OFFLINE_CACHE_FILE_PATH=str(tmp_path / "kernels"))
     with open(log, "w") as err:
         p = subprocess.Popen([TAKIFX, "wedge", str(BASIC), "--set", "frames=20,1000000,1000000",
-                              "--out", str(out), "--no-sheet"], env=ENV, stderr=err,
+                              "--out", str(out), "--no-sheet"], env=env, stderr=err,
                              stdout=subprocess.PIPE, text=True)
         try:
             _wait_for(lambda: "[1/3] variant 0 ok" in log.read_text(), what="the short variant")
