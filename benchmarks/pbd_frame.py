@@ -4,8 +4,8 @@
     python benchmarks/pbd_frame.py --quick    # N = 10k, few frames (CI keeps it alive)
 
 The sides: takifx; `baseline_pbd.py` (the frame hand-written in Taichi on takifx's own
-layout: a measure of takifx's overhead); and, where `../shared/peers/` (or
-$TAKIFX_PEERS) is there, its hand-fused Taichi peers A2 (particles reordered by cell
+layout: a measure of takifx's overhead); and the hand-fused Taichi peers in
+`benchmarks/peers/` (or $TAKIFX_PEERS): A2 (particles reordered by cell
 every frame, sorted cell lists) and A5 (A2 with a branch-free contact test), the
 fastest hand-written frames we have (numba, C and Warp are slower on these cores),
 handed takifx's state after 4 frames and reset to it before each of their frames.
@@ -42,7 +42,7 @@ def scaled_graph(n: int) -> dict:
     return g
 
 
-PEERS = Path(os.environ.get("TAKIFX_PEERS", ROOT.parent / "shared" / "peers"))
+PEERS = Path(os.environ.get("TAKIFX_PEERS", Path(__file__).parent / "peers"))
 PEER_SIDES = ("A2", "A5")
 
 
@@ -113,19 +113,21 @@ def worker(side: str, n: int, frames: int, warmup: int) -> dict:
     first = time.perf_counter() - t0
     import taichi as ti
 
+    def prepared(step):
+        """The frame to time, its untimed preparation (a peer's reset) run first."""
+        if isinstance(step, tuple):
+            step[1]()
+            return step[0]
+        return step
+
     for _ in range(warmup):
         for step in steps.values():
-            if isinstance(step, tuple):
-                step[1]()
-                step = step[0]
-            step()
+            prepared(step)()
     ti.sync()
     times: dict[str, list[float]] = {s: [] for s in steps}
     for _ in range(frames):
         for s, step in steps.items():
-            if isinstance(step, tuple):  # (frame, its untimed preparation)
-                step[1]()
-                step = step[0]
+            step = prepared(step)
             t = time.perf_counter()
             step()
             ti.sync()

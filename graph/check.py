@@ -409,11 +409,11 @@ def memory_problems(plan, where: Locator) -> list[Problem]:
     if total <= budget:
         return []
     n, e, values = max(need)
+    buffers = " and the buffers of its cell order" if plan.emitters[e].cell_order else ""
     return [where.problem(("emitters", e, "capacity"), (
         f"the graph needs at least {total / 1e9:.1f} GB (this emitter {n / 1e9:.1f} GB: "
         f"{plan.emitters[e].spec.capacity:,} particles × {values} "
-        f"values, plus its data interfaces"
-        f"{' and the buffers of its cell order' if plan.emitters[e].cell_order else ''}) but the budget is {budget / 1e9:.1f} GB "
+        f"values, plus its data interfaces{buffers}) but the budget is {budget / 1e9:.1f} GB "
         f"({source}; set TAKIFX_MAX_MEMORY or \"limits\": {{\"memory_mb\": …}} to change it)"))]
 
 

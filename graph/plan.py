@@ -164,8 +164,8 @@ def cell_order(graph: SystemGraph, emitter_calls: list[dict[str, Any]], e: int) 
     """The grid emitter e's particles are stored in the cell order of (docs/design.md,
     "Particle order"): the first neighbour_grid_3d it populates, where `particle_order`
     is "auto", the capacity is at least CELL_ORDER_MIN_CAPACITY, and nothing depends on
-    the store's order — no other emitter's attribute is
-    read by it or its attributes by another (those pair particles by place or find them
+    the store's order — no other emitter's attribute is read by it or its attributes by
+    another (those pair particles by place or find them
     by UniqueID), it sends no events (they are sent in store order), every data interface
     it uses is a neighbour grid (their particle places are renumbered with the store),
     and every capped grid is its own (a full cell keeps its first particles by UniqueID).
@@ -180,11 +180,10 @@ def cell_order(graph: SystemGraph, emitter_calls: list[dict[str, Any]], e: int) 
     def spec(name):
         return em.data_interfaces.get(name) or graph.data_interfaces.get(name)
     populated = [n for c in calls for n in sorted(c.module.populates())]
-    used = {n for c in calls for n in c.module.interfaces().values()}
-    if not populated or not all(isinstance(spec(n), NeighborGrid3D) for n in used | set(populated)):
+    named = {n for c in calls for n in c.module.interfaces().values()} | set(populated)
+    if not populated or not all(isinstance(spec(n), NeighborGrid3D) for n in named):
         return None
-    if any(spec(n).max_neighbors_per_cell and n not in em.data_interfaces
-           for n in used | set(populated)):
+    if any(spec(n).max_neighbors_per_cell and n not in em.data_interfaces for n in named):
         return None
 
     def foreign(c):

@@ -591,26 +591,42 @@ class PbdParticleCollision(TurningSpheres):
                             V[i] = ti.Vector([0.0, 0.0, 0.0])
             record(i, count, worst)
 
-        @ti.func
-        def count_contacts(k):
-            """Pair averaging: each particle's contacts in the snapshot (the solve's test),
-            before any particle divides by them."""
-            i = g.own(k)
-            if i >= 0:
-                xi, ri = sx[k], sr[k]
-                c = 0
-                cc = g.unlinear(g.cell[base + i])
+        def around(visit):
+            """A ti.func(k, cc, dv, c): `visit(k, q, dv, c)` for every place q in the 27
+            cells around cell coordinates cc (9 rows of 3 cells, as the scan), summing a
+            vector and a count — the passes outside the solve's scan."""
+
+            @ti.func
+            def walk(k, cc, dv, c):
                 x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
-                for row9 in range(9):  # the 9 rows of 3 cells (as the scan)
+                for row9 in range(9):
                     z, y = cc[2] + row9 // 3 - 1, cc[1] + row9 % 3 - 1
                     if 0 <= z and z < nz and 0 <= y and y < ny:
                         row = (z * ny + y) * nx
                         for x in range(x0, x1 + 1):
                             s = g.start[row + x]
                             for q in range(s, s + g.count[row + x]):
-                                d = (xi - sx[q]).norm()
-                                if d > 1e-5 and ri + sr[q] - d > 1e-5:
-                                    c += 1
+                                dv, c = visit(k, q, dv, c)
+                return dv, c
+            return walk
+
+        @ti.func
+        def touching(k, q, dv, c):
+            """The solve's contact test in the snapshot, counted."""
+            d = (sx[k] - sx[q]).norm()
+            if d > 1e-5 and sr[k] + sr[q] - d > 1e-5:
+                c += 1
+            return dv, c
+
+        count_around = around(touching)
+
+        @ti.func
+        def count_contacts(k):
+            """Pair averaging: each particle's contacts in the snapshot (the solve's test),
+            before any particle divides by them."""
+            i = g.own(k)
+            if i >= 0:
+                _, c = count_around(k, g.unlinear(g.cell[base + i]), ti.Vector([0.0, 0.0, 0.0]), 0)
                 scount[base + i] = c
 
         @ti.func
@@ -621,37 +637,33 @@ class PbdParticleCollision(TurningSpheres):
                     sx[k], sv[k] = P[j], V[j]  # where the iterations left them
 
         @ti.func
+        def rebounding(k, q, dv, c):
+            """Neighbour q's share of the restitution of the particle at place k, if the
+            iterations left them touching (within TOUCH of contact)."""
+            delta = sx[k] - sx[q]
+            d = delta.norm()
+            if d > 1e-5 and d < (sr[k] + sr[q]) * TOUCH:
+                n = delta / d
+                before = (svpre[k] - svpre[q]).dot(n)
+                if before < 0.0:  # they were approaching
+                    e = ecombine(se[k], se[q])
+                    vn = (sv[k] - sv[q]).dot(n)
+                    w = weight(sm[k], sm[q], su[k] != 0, q, upct(g.own(k)))
+                    dv += (-e * before - vn) * (1.0 - w) * n
+                c += 1
+            return dv, c
+
+        rebound_around = around(rebounding) if rebounds else None
+
+        @ti.func
         def rebound(k):
             """Restitution after the last iteration, over the pairs the iterations left
-            touching (within TOUCH of contact), from a snapshot in cell order (k is the
-            particle's place in it)."""
+            touching, from a snapshot in cell order (k is the particle's place in it)."""
             i = g.own(k)
             if iteration[None] == last and any_restitution[None] != 0 and i >= 0:
-                ui = su[k] != 0
-                if simulate(i) and not ui:
-                    xi, ri, mi, ei, pct = sx[k], sr[k], sm[k], se[k], upct(i)
-                    dv = ti.Vector([0.0, 0.0, 0.0])
-                    count = 0
-                    cc = g.unlinear(g.cell[base + i])
-                    x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
-                    for row9 in range(9):  # the 9 rows of 3 cells (as the scan)
-                        z, y = cc[2] + row9 // 3 - 1, cc[1] + row9 % 3 - 1
-                        if 0 <= z and z < nz and 0 <= y and y < ny:
-                            row = (z * ny + y) * nx
-                            for x in range(x0, x1 + 1):
-                                s = g.start[row + x]
-                                for q in range(s, s + g.count[row + x]):
-                                    delta = xi - sx[q]
-                                    d = delta.norm()
-                                    if d > 1e-5 and d < (ri + sr[q]) * TOUCH:
-                                        n = delta / d
-                                        before = (svpre[k] - svpre[q]).dot(n)
-                                        if before < 0.0:  # they were approaching
-                                            e = ecombine(ei, se[q])
-                                            vn = (sv[k] - sv[q]).dot(n)
-                                            w = weight(mi, sm[q], ui, q, pct)
-                                            dv += (-e * before - vn) * (1.0 - w) * n
-                                        count += 1
+                if simulate(i) and su[k] == 0:
+                    dv, count = rebound_around(k, g.unlinear(g.cell[base + i]),
+                                               ti.Vector([0.0, 0.0, 0.0]), 0)
                     if count > 0:
                         V[i] = sv[k] + dv / count
 

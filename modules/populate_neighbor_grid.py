@@ -16,7 +16,7 @@ the prefix sum and the sort are each done by every emitter to the same result, a
 each emitter counts only its own particles left out.
 """
 
-from .api import INT, SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece, nonfinite_vec, ti
+from .api import SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece, nonfinite_vec, ti
 
 
 class PopulateNeighborGrid(Module):
@@ -24,7 +24,6 @@ class PopulateNeighborGrid(Module):
     stages = frozenset({SIMULATION_STAGE})
     summary = "build the cell lists of a neighbor_grid_3d"
     reads = {"Particles.Position": VEC3}
-    optional_reads = {"Particles.UniqueID": INT}
 
     class Inputs(ModuleInputs):
         grid: str

@@ -654,14 +654,22 @@ def make_compaction(em: ParticleFields):
         for i in range(n):
             dead[i] = 0
         for g in ti.static(grids):
-            for a in range(g.start[g.n_cells]):
-                j = g.sorted[a] - g.base
-                if 0 <= j and j < g.capacity:
-                    g.sorted[a] = -1
-                    if moved[j] >= 0:
-                        g.sorted[a] = g.base + moved[j]
+            renumber_grid(g, moved, n)
 
     return count_dead, compact
+
+
+@ti.func
+def renumber_grid(g: ti.template(), moved: ti.template(), n):
+    """The entries of g's cell lists (and of the places after them) that are an
+    emitter's particles 0..n-1 (its view's base) follow them to their new places
+    `moved` (-1: removed; readers skip it)."""
+    for a in range(g.cursor_out[None]):
+        j = g.sorted[a] - g.base
+        if 0 <= j and j < n:
+            g.sorted[a] = -1
+            if moved[j] >= 0:
+                g.sorted[a] = g.base + moved[j]
 
 
 def make_reorder(em: ParticleFields):
@@ -708,12 +716,7 @@ def make_reorder(em: ParticleFields):
         for i in range(n):
             dead[i] = 0
         for gr in ti.static(grids):
-            for a in range(gr.cursor_out[None]):
-                j = gr.sorted[a] - gr.base
-                if 0 <= j and j < n:
-                    gr.sorted[a] = -1
-                    if moved[j] >= 0:
-                        gr.sorted[a] = gr.base + moved[j]
+            renumber_grid(gr, moved, n)
             for k in range(n):
                 cells[k] = -1
                 if k < out[None]:

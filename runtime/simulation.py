@@ -443,12 +443,11 @@ class Simulation:
         if e.n:
             end[1](0, e.n, 0, 0)  # the end-of-frame built-ins mark what goes
             died = int(b.count_dead(e.n))
+        moves = b.compact if died else None
         if b.reorder is not None and e.n and (died or self.frame % REORDER_EVERY == 0):
-            b.reorder(e.n)  # stored in cell order: removals and the reorder in one
-            e.n = int(b.f.alive_after[None])
-            b.f.alive[None] = e.n
-        elif died:
-            b.compact(e.n)
+            moves = b.reorder  # stored in cell order: removals and the reorder in one
+        if moves is not None:
+            moves(e.n)
             e.n = int(b.f.alive_after[None])
             b.f.alive[None] = e.n
         ms[end[0].label] = (time.perf_counter() - t0) * 1e3
