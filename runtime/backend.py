@@ -25,6 +25,52 @@ import taichi as ti  # noqa: E402
 
 log = logging.getLogger("takifx")
 
+
+def _lighter_frontend() -> None:
+    """Make Taichi 1.7's Python front end (which runs for every kernel, even one the
+    offline cache then loads) about 2.5x cheaper; the kernels are unchanged.
+
+    - Every AST node's error location was a multi-line string wrapped by `textwrap`
+      (`ASTTransformerContext.get_pos_info`, 30,000 calls for the PBD test scene: half of
+      the front end's time). It becomes file, line, function, the source line and a
+      caret, the same facts without the wrapping.
+    - `inspect.getsourcelines` tokenised a function's file again for every kernel that
+      inlines it. It is remembered per code object (a code object's source does not
+      change; a reloaded file makes new code objects).
+    Only where the Taichi internals are the ones this was measured on (1.7)."""
+    from taichi.lang import kernel_impl
+    from taichi.lang.ast import ast_transformer_utils as atu
+
+    context = getattr(atu, "ASTTransformerContext", None)
+    if ti.__version__[:2] != (1, 7) or context is None or getattr(context, "_takifx", False) \
+            or not callable(getattr(kernel_impl, "getsourcelines", None)):
+        return
+    getsourcelines, sources = kernel_impl.getsourcelines, {}
+
+    def remembered(func):
+        code = getattr(func, "__code__", None)
+        if code is None:
+            return getsourcelines(func)
+        if code not in sources:
+            sources[code] = getsourcelines(func)
+        lines, start = sources[code]
+        return list(lines), start
+
+    def get_pos_info(self, node):
+        line = self.src[node.lineno - 1]
+        start = self.indent + node.col_offset
+        end = self.indent + node.end_col_offset if node.end_lineno == node.lineno \
+            else len(line.rstrip())
+        return (f'File "{self.file}", line {node.lineno + self.lineno_offset}, in '
+                f'{self.func.func.__name__}:\n{line}\n{" " * start}{"^" * max(end - start, 1)}\n')
+
+    kernel_impl.getsourcelines = remembered
+    context.get_pos_info = get_pos_info
+    context._takifx = True
+
+
+_lighter_frontend()
+
 _BY_NAME = {"cuda": "cuda", "vulkan": "vulkan", "metal": "metal", "opengl": "opengl",
             "x64": "x64", "arm64": "arm64", "cpu": "cpu"}
 _state: dict = {"key": None, "arch": None, "generation": 0}
