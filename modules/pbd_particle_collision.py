@@ -145,6 +145,7 @@ class Outputs(BaseModel):
         return {name: kind for name, kind in ((self.collided, BOOL), (self.contacts, INT),
                                               (self.max_overlap, FLOAT)) if name}
 
+UNROLL_MIN_PARTICLES = 8192  # a grid's particles from which the fast scan is unrolled
 TOUCH = 1.001  # restitution acts on pairs closer than 1.001 (ri + rj) after the solve
 _COMBINE = {"average": 0, "min": 1, "multiply": 2, "max": 3}
 
@@ -302,8 +303,21 @@ class PbdParticleCollision(TurningSpheres):
             "Particles.CollisionRadius", "Particles.Mass", "Particles.Unyielding"}
         # the flags' pass, unless its inputs are literal zeros (on a shared grid always:
         # every emitter's blocks must line up)
-        flags = g.shared or not all(isinstance(v, Lit) and v.value == 0.0 for v in (
-            self.inputs.static_friction, self.inputs.kinetic_friction, self.inputs.restitution))
+        def zeros(*names):
+            return all(isinstance(v, Lit) and v.value == 0.0
+                       for v in (getattr(self.inputs, n) for n in names))
+        flags = g.shared or not zeros("static_friction", "kinetic_friction", "restitution")
+        # the general contact compiled in only where friction or stack mass scaling may be
+        # non-zero (on a shared grid always: another emitter's friction combines with ours);
+        # it costs the kernel ~0.9 s of cold compile
+        general = rolling or g.shared or not zeros("static_friction", "kinetic_friction",
+                                                    "stack_mass_scaling")
+        # the fast contact, unless friction or stack scaling is a literal above zero (then
+        # the flags pass always finds it: the fast scan would never run)
+        fast = not rolling and not any(
+            isinstance(v, Lit) and v.value > 0.0 for v in (
+                self.inputs.static_friction, self.inputs.kinetic_friction,
+                self.inputs.stack_mass_scaling))
 
         @ti.func
         def reset(_):
@@ -454,9 +468,9 @@ class PbdParticleCollision(TurningSpheres):
         def make_scan(contact, unrolled):
             """Sum `contact` over the 27 cells around cell coordinates cc, row by row (9
             rows of 3 cells in x). `unrolled`: the 9 rows as 9 copies of the code — for
-            the small fast contact, where a run-time loop cost ~5% of the 100k frame and
-            3 copies ~10% of the 10k one; the general one (friction, rolling) loops at
-            run time, one copy (docs/benchmarks.md)."""
+            the small fast contact on large grids, where a run-time loop cost ~4% of the
+            10k frame, ~5% of the 100k one and ~15% at 1M; the general one (friction,
+            rolling) loops at run time, one copy (docs/benchmarks.md)."""
 
             @ti.func
             def row_sum(n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll,
@@ -501,7 +515,10 @@ class PbdParticleCollision(TurningSpheres):
             return scan
 
         scan_general = make_scan(make_contact(True), False)
-        scan_fast = make_scan(make_contact(False), True)
+        # the fast scan's 9 rows unrolled only for grids of at least UNROLL_MIN_PARTICLES:
+        # unrolled the kernel compiles in 1.9 s instead of 0.4 (cached 0.36 / 0.12 s) and
+        # the frame is ~4% faster, which repays the compile only over long runs of large scenes
+        scan_fast = make_scan(make_contact(False), g.total >= UNROLL_MIN_PARTICLES)
 
         out = self.inputs.outputs
         o_hit = ctx.attr(out.collided) if out.collided else None
@@ -551,16 +568,18 @@ class PbdParticleCollision(TurningSpheres):
                     wi, ii = W[i], inertia(i)
                     roll = ti.Vector([wi[0], wi[1], wi[2], 1.0 / ii if ii > 0.0 else 0.0, dt(i),
                                       mur(i)])
+                args = (cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
                 if ti.static(rolling):  # one copy: turning spheres take the general one
-                    offset, shift, spin, count, worst = scan_general(
-                        cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
+                    offset, shift, spin, count, worst = scan_general(*args)
+                elif ti.static(not general):
+                    offset, shift, spin, count, worst = scan_fast(*args)
+                elif ti.static(not fast):
+                    offset, shift, spin, count, worst = scan_general(*args)
                 else:
                     if any_friction[None] != 0 or ks != 0.0:
-                        offset, shift, spin, count, worst = scan_general(
-                            cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
+                        offset, shift, spin, count, worst = scan_general(*args)
                     else:
-                        offset, shift, spin, count, worst = scan_fast(
-                            cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
+                        offset, shift, spin, count, worst = scan_fast(*args)
                 if count > 0:
                     ti.atomic_add(contacts[None], count)
                     ti.atomic_max(max_overlap[None], worst[0])

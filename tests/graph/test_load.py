@@ -70,8 +70,11 @@ def test_schema_validates_the_shipped_assets():
     from takifx.graph.schema import json_schema
 
     s = json_schema()
-    for path in ASSETS.glob("*.json"):
-        jsonschema.validate(json.loads(path.read_text()), s)
+    cls = jsonschema.validators.validator_for(s)
+    cls.check_schema(s)  # once (1.4 s): jsonschema.validate checks the schema at every call
+    validator = cls(s)
+    for path in sorted(ASSETS.glob("*.json")) + sorted(ASSETS.glob("validation/*.json")):
+        validator.validate(json.loads(path.read_text()))
 
 
 def test_the_shipped_schema_is_current_and_the_assets_point_at_it(tmp_path):

@@ -235,10 +235,13 @@ def test_shipped_assets_use_the_library(tmp_path):
                           str(ASSETS / "library")], capture_output=True, text=True)
     schema = json.loads(cli.stdout)
     grains = json.loads((ASSETS / "library" / "grains.json").read_text())
-    jsonschema.validate(grains, schema)
+    cls = jsonschema.validators.validator_for(schema)
+    cls.check_schema(schema)  # once: jsonschema.validate checks the schema at every call
+    validator = cls(schema)
+    validator.validate(grains)
     grains["emitters"][0]["particle_spawn"][1]["densty"] = 1.0
     with pytest.raises(jsonschema.ValidationError):
-        jsonschema.validate(grains, schema)
+        validator.validate(grains)
 
 
 def test_preview_reloads_when_a_parent_is_saved(tmp_path):

@@ -195,8 +195,10 @@ def test_structural_reloads_do_not_grow_memory(tmp_path):
         return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
     after = []
-    for k in range(50):
-        g["emitters"][0]["particle_update"][0]["drag"] = {"expr": f"0.5 + {k}.0 * 0.001"}
+    # 20 reloads: the leak this guards against (25 MB each) would pass 10% after two;
+    # two structures in turn, so that after the first two the kernels load from the cache
+    for k in range(20):
+        g["emitters"][0]["particle_update"][0]["drag"] = {"expr": f"0.5 + {k % 2}.0 * 0.001"}
         save(live, g)
         assert live.frame()
         assert live.reloads[-1]["kind"] == "structural"

@@ -136,6 +136,32 @@ def test_one_frame_matches_brute_force(inputs):
     assert s["mean_overlap"] == pytest.approx(want["mean_overlap"], abs=1e-4)
 
 
+@pytest.mark.parametrize("inputs", [dict(), dict(max_depenetration_speed=90.0, averaging="pair"),
+                                    dict(static_friction={"expr": "0.3 if Particles.UniqueID < 35 else 0.0"})],
+                         ids=["seed", "cap+pair", "friction on half"])
+def test_the_unrolled_fast_scan_is_the_looped_one_bitwise(inputs, monkeypatch):
+    """Grids of UNROLL_MIN_PARTICLES or more get the fast scan's 9 rows unrolled: the same
+    sums in the same order as the run-time loop small grids get, so bitwise; and with
+    friction on some particles the run-time choice between the two scans still holds."""
+    from takifx.modules import pbd_particle_collision as pbd
+
+    st = random_state(seed=5)
+    out = []
+    for least in (10**9, 0):  # looped, then unrolled
+        monkeypatch.setattr(pbd, "UNROLL_MIN_PARTICLES", least)
+        sim = takifx.Simulation.from_dict(pbd_graph(**inputs))
+        sim.set_particles("E", st)
+        sim.step(1)
+        out.append(sim.particles("E"))
+    for k in ("Position", "Velocity"):
+        assert np.array_equal(out[0][k], out[1][k]), k
+    mus = np.where(np.arange(len(st["Mass"])) < 35, 0.3, 0.0) if inputs.get("static_friction") else 0.0
+    x, v, contacts, _ = reference_frame(st, mus=mus, cap=inputs.get("max_depenetration_speed"),
+                                        averaging=inputs.get("averaging", "particle"))
+    assert contacts > 20
+    assert np.abs(out[1]["Position"] - x).max() <= 1e-4
+
+
 ROLLING = [dict(static_friction=0.4, kinetic_friction=0.3),
            dict(static_friction=0.9, kinetic_friction=0.6, rolling_resistance=0.2,
                 unyielding_mass_percentage=0.5),
