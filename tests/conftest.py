@@ -12,6 +12,20 @@ sys.path.insert(0, str(Path(__file__).parent))
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
 
+# The longest tests (20-60 s each here) run first: pytest-xdist hands tests out in order,
+# so a long one collected last kept one worker busy while the other had nothing to do.
+HEAVY_FIRST = ("tests/test_physics.py::test_validation_scene", "tests/runtime/test_wedge.py",
+               "tests/runtime/test_determinism.py", "tests/runtime/test_live.py",
+               "tests/test_assets.py")
+
+
+def pytest_collection_modifyitems(items):
+    def heavy(item) -> int:
+        rel = Path(str(item.fspath)).relative_to(ROOT).as_posix() + "::" + item.name
+        return next((k for k, p in enumerate(HEAVY_FIRST) if rel.startswith(p)), len(HEAVY_FIRST))
+    items.sort(key=heavy)  # stable: the rest keep their order
+
+
 @pytest.fixture(scope="session", autouse=True)
 def taichi_cpu():
     from takifx.runtime import backend

@@ -285,3 +285,27 @@ def test_a_loss_warning_names_the_frame_it_is_recorded_at():
         sim.step()
     assert sim.stats("E")["spawn_dropped"] == 3
     assert f"spawn_dropped at frame {sim.frame}:" in sim.messages[0]  # sim.frame: as recorded
+
+
+def test_a_taichi_error_keeps_its_file_line_and_caret():
+    """runtime/backend.py lightens Taichi's front end (its error locations are no longer
+    wrapped with textwrap): a compile error still names the file, line and function, and
+    points at the code."""
+    import inspect
+
+    import taichi as ti
+
+    x = ti.field(ti.f32, 4)
+
+    @ti.kernel
+    def broken():
+        for i in x:
+            x[i] = not_a_name + 1.0  # noqa: F821
+
+    line = inspect.getsourcelines(broken)[1] + 3  # the decorator's line + 3
+    with pytest.raises(Exception) as e:
+        broken()
+    msg = str(e.value)
+    assert f'File "{__file__}", line {line}, in broken:' in msg, msg
+    assert "x[i] = not_a_name + 1.0" in msg and "^^^^^^^^^^" in msg, msg
+    assert 'Name "not_a_name" is not defined' in msg, msg
