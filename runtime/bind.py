@@ -17,6 +17,7 @@ all emitters is complete before any emitter reads it.
 import inspect
 from typing import Any, Callable
 
+import numpy as np
 import taichi as ti
 
 from takifx.graph.check import shared_stage
@@ -335,6 +336,102 @@ class EventBuffer:
         self.count = ti.field(ti.i32, ())
 
 
+class Transfer:
+    """An emitter's attributes between its store and numpy: every attribute asked for in
+    one launch each way, a float32 and an int32 block of columns. Taichi's own
+    to_numpy/from_numpy are one kernel per field, each compiled (or loaded from the
+    offline cache, ~17 ms) for every new field: 45 of them for a two-emitter test that
+    sets and reads particles, a quarter of its time. Its two kernels are made on first
+    use."""
+
+    def __init__(self, em: "ParticleFields"):
+        self.em = em
+        self.attrs = list(em.fields)
+        self._kernels = None
+
+    def _make(self):
+        em = self.em
+        floats = [(c, em.fields[a], WIDTH[em.kinds[a]]) for c, a in enumerate(self.attrs)
+                  if em.kinds[a] not in (INT, BOOL)]
+        ints = [(c, em.fields[a]) for c, a in enumerate(self.attrs) if em.kinds[a] in (INT, BOOL)]
+        block = ti.types.ndarray(dtype=ti.f32, ndim=2)
+        iblock, cols = ti.types.ndarray(dtype=ti.i32, ndim=2), ti.types.ndarray(dtype=ti.i32, ndim=1)
+
+        @ti.kernel
+        def read(n: ti.i32, col: cols, fb: block, ib: iblock):
+            for i in range(n):
+                for c, f, w in ti.static(floats):
+                    if col[c] >= 0:
+                        if ti.static(w == 1):
+                            fb[i, col[c]] = f[i]
+                        else:
+                            for d in ti.static(range(w)):
+                                fb[i, col[c] + d] = f[i][d]
+                for c, f in ti.static(ints):
+                    if col[c] >= 0:
+                        ib[i, col[c]] = f[i]
+
+        @ti.kernel
+        def write(n: ti.i32, col: cols, fb: block, ib: iblock):
+            for i in range(n):
+                for c, f, w in ti.static(floats):
+                    if col[c] >= 0:
+                        if ti.static(w == 1):
+                            f[i] = fb[i, col[c]]
+                        else:
+                            for d in ti.static(range(w)):
+                                f[i][d] = fb[i, col[c] + d]
+                for c, f in ti.static(ints):
+                    if col[c] >= 0:
+                        f[i] = ib[i, col[c]]
+        return read, write
+
+    def _layout(self, names) -> tuple[np.ndarray, int, int]:
+        """Each attribute's first column in its block (-1: not moved), the blocks' widths."""
+        col, width = np.full(max(1, len(self.attrs)), -1, np.int32), [0, 0]
+        for c, a in enumerate(self.attrs):
+            if a in names:
+                k = int(self.em.kinds[a] in (INT, BOOL))
+                col[c], width[k] = width[k], width[k] + WIDTH[self.em.kinds[a]]
+        return col, width[0], width[1]
+
+    def _launch(self, which: int, n: int, col, fb, ib) -> None:
+        if self._kernels is None:
+            self._kernels = self._make()
+        self._kernels[which](n, col, fb, ib)
+
+    def read(self, n: int, names=None) -> dict[str, np.ndarray]:
+        """{attribute: its first n values} (float32 or int32, vectors (n, width)) for the
+        attributes in `names` (all where None)."""
+        names = set(self.attrs if names is None else names)
+        col, wf, wi = self._layout(names)
+        fb = np.empty((max(n, 1), max(wf, 1)), np.float32)
+        ib = np.empty((max(n, 1), max(wi, 1)), np.int32)
+        if n > 0 and wf + wi > 0:
+            self._launch(0, n, col, fb, ib)
+        out = {}
+        for c, a in enumerate(self.attrs):
+            if col[c] >= 0:
+                kind = self.em.kinds[a]
+                b = ib if kind in (INT, BOOL) else fb
+                w = WIDTH[kind]
+                out[a] = (b[:n, col[c]] if w == 1 else b[:n, col[c]:col[c] + w]).copy()
+        return out
+
+    def write(self, n: int, values: dict[str, np.ndarray]) -> None:
+        """Store places 0..n-1 of each attribute in `values` (n values each)."""
+        col, wf, wi = self._layout(set(values))
+        fb = np.empty((max(n, 1), max(wf, 1)), np.float32)
+        ib = np.empty((max(n, 1), max(wi, 1)), np.int32)
+        for c, a in enumerate(self.attrs):
+            if col[c] >= 0:
+                kind = self.em.kinds[a]
+                b, w = (ib, 1) if kind in (INT, BOOL) else (fb, WIDTH[kind])
+                b[:n, col[c]:col[c] + w] = np.asarray(values[a]).reshape(n, w)
+        if n > 0 and wf + wi > 0:
+            self._launch(1, n, col, fb, ib)
+
+
 class ParticleFields:
     """An emitter's particle storage: one field per attribute, plus bookkeeping."""
 
@@ -343,6 +440,7 @@ class ParticleFields:
         self.capacity = plan.spec.capacity
         self.kinds = dict(plan.attributes)
         self.fields = {n: new_field(k, self.capacity) for n, k in self.kinds.items()}
+        self.transfer = Transfer(self)
         self.dead = ti.field(ti.i32, self.capacity)
         self.id_base = ti.field(ti.i32, ())
         self.alive_after = ti.field(ti.i32, ())

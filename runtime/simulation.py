@@ -219,13 +219,12 @@ class Simulation:
             self._restore(self._emitters[name], state)
 
     def _snapshot(self, e: _EmitterRun) -> dict[str, Any]:
-        return {"fields": {a: f.to_numpy() for a, f in e.b.f.fields.items()}, "n": e.n,
+        return {"fields": e.b.f.transfer.read(e.b.f.capacity), "n": e.n,
                 "next_id": e.next_id, "carry": list(e.carry), "t0": e.t0,
                 "frame_stats": dict(e.frame_stats)}
 
     def _restore(self, e: _EmitterRun, state: dict[str, Any]) -> None:
-        for a, f in e.b.f.fields.items():
-            f.from_numpy(state["fields"][a])
+        e.b.f.transfer.write(e.b.f.capacity, state["fields"])
         e.n, e.next_id, e.t0 = state["n"], state["next_id"], state["t0"]
         e.b.f.alive[None] = e.n
         e.carry, e.frame_stats = list(state["carry"]), dict(state["frame_stats"])
@@ -515,10 +514,7 @@ class Simulation:
             a if a.startswith("Particles.") else "Particles." + a for a in attributes}
         order = self._id_order(e)
         out = {}
-        for attr, field in f.fields.items():
-            if wanted is not None and attr not in wanted:
-                continue
-            a = field.to_numpy()[: e.n]
+        for attr, a in f.transfer.read(e.n, wanted).items():
             if order is not None:
                 a = a[order]
             if f.kinds[attr] == BOOL:
@@ -532,7 +528,8 @@ class Simulation:
         if not e.b.plan.cell_order or e.n < 2:
             return None
         if e.id_order is None:
-            e.id_order = unique_id_order(e.b.f.fields["Particles.UniqueID"].to_numpy()[: e.n])
+            ids = e.b.f.transfer.read(e.n, ["Particles.UniqueID"])["Particles.UniqueID"]
+            e.id_order = unique_id_order(ids)
         return e.id_order
 
     def set_particles(self, name: str, values: dict[str, np.ndarray]) -> None:
@@ -551,16 +548,15 @@ class Simulation:
         full.setdefault("Particles.UniqueID", np.arange(n))
         if n > 1 and np.any(np.diff(full["Particles.UniqueID"].astype(np.int64)) <= 0):
             raise ValueError("UniqueID must increase along the arrays (the store's order)")
-        for attr, field in f.fields.items():
-            kind = f.kinds[attr]
+        arrays = {}
+        for attr, kind in f.kinds.items():
             arr = np.asarray(full[attr]) if attr in full else np.broadcast_to(
                 np.asarray(default_of(attr, kind), dtype=np.float64), (n, WIDTH[kind]) if
                 WIDTH[kind] > 1 else (n,))
             if arr.shape[0] != n:
                 raise ValueError(f"{attr}: {arr.shape[0]} values for {n} particles")
-            host = field.to_numpy()
-            host[:n] = arr.astype(host.dtype)
-            field.from_numpy(host)
+            arrays[attr] = arr
+        f.transfer.write(n, arrays)
         f.dead.fill(0)
         e.n = n
         e.id_order = None
