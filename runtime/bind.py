@@ -337,12 +337,13 @@ class EventBuffer:
 
 
 class Transfer:
-    """An emitter's attributes between its store and numpy: every attribute asked for in
-    one launch each way, a float32 and an int32 block of columns. Taichi's own
-    to_numpy/from_numpy are one kernel per field, each compiled (or loaded from the
-    offline cache, ~17 ms) for every new field: 45 of them for a two-emitter test that
-    sets and reads particles, a quarter of its time. Its two kernels are made on first
-    use."""
+    """An emitter's attributes between its store and numpy, every attribute asked for in
+    one launch each way: each attribute streams through its own parallel loop into its
+    own segment of a float32 or an int32 buffer, which numpy then views as that
+    attribute's (n,) or (n, width) array. Taichi's own to_numpy/from_numpy are one kernel
+    per field, each compiled (or loaded from the offline cache, ~17 ms) for every new
+    field: 45 of them for a two-emitter test that sets and reads particles, a quarter of
+    its time. The two kernels are made on first use."""
 
     def __init__(self, em: "ParticleFields"):
         self.em = em
@@ -354,82 +355,85 @@ class Transfer:
         floats = [(c, em.fields[a], WIDTH[em.kinds[a]]) for c, a in enumerate(self.attrs)
                   if em.kinds[a] not in (INT, BOOL)]
         ints = [(c, em.fields[a]) for c, a in enumerate(self.attrs) if em.kinds[a] in (INT, BOOL)]
-        block = ti.types.ndarray(dtype=ti.f32, ndim=2)
-        iblock, cols = ti.types.ndarray(dtype=ti.i32, ndim=2), ti.types.ndarray(dtype=ti.i32, ndim=1)
+        buf, ibuf = ti.types.ndarray(dtype=ti.f32, ndim=1), ti.types.ndarray(dtype=ti.i32, ndim=1)
+        cols = ti.types.ndarray(dtype=ti.i32, ndim=1)
 
         @ti.kernel
-        def read(n: ti.i32, col: cols, fb: block, ib: iblock):
-            for i in range(n):
-                for c, f, w in ti.static(floats):
-                    if col[c] >= 0:
-                        if ti.static(w == 1):
-                            fb[i, col[c]] = f[i]
-                        else:
-                            for d in ti.static(range(w)):
-                                fb[i, col[c] + d] = f[i][d]
-                for c, f in ti.static(ints):
-                    if col[c] >= 0:
-                        ib[i, col[c]] = f[i]
+        def read(start: cols, count: cols, fb: buf, ib: ibuf, order: cols, ordered: ti.i32):
+            for c, f, w in ti.static(floats):
+                for i in range(count[c]):
+                    j = order[i] if ordered else i
+                    if ti.static(w == 1):
+                        fb[start[c] + i] = f[j]
+                    else:
+                        for d in ti.static(range(w)):
+                            fb[start[c] + i * w + d] = f[j][d]
+            for c, f in ti.static(ints):
+                for i in range(count[c]):
+                    ib[start[c] + i] = f[order[i] if ordered else i]
 
         @ti.kernel
-        def write(n: ti.i32, col: cols, fb: block, ib: iblock):
-            for i in range(n):
-                for c, f, w in ti.static(floats):
-                    if col[c] >= 0:
-                        if ti.static(w == 1):
-                            f[i] = fb[i, col[c]]
-                        else:
-                            for d in ti.static(range(w)):
-                                f[i][d] = fb[i, col[c] + d]
-                for c, f in ti.static(ints):
-                    if col[c] >= 0:
-                        f[i] = ib[i, col[c]]
+        def write(start: cols, count: cols, fb: buf, ib: ibuf):
+            for c, f, w in ti.static(floats):
+                for i in range(count[c]):
+                    if ti.static(w == 1):
+                        f[i] = fb[start[c] + i]
+                    else:
+                        for d in ti.static(range(w)):
+                            f[i][d] = fb[start[c] + i * w + d]
+            for c, f in ti.static(ints):
+                for i in range(count[c]):
+                    f[i] = ib[start[c] + i]
         return read, write
 
-    def _layout(self, names) -> tuple[np.ndarray, int, int]:
-        """Each attribute's first column in its block (-1: not moved), the blocks' widths."""
-        col, width = np.full(max(1, len(self.attrs)), -1, np.int32), [0, 0]
+    def _layout(self, n: int, names):
+        """Each attribute's segment (start, count: n, or 0 where it is not moved) and the
+        two buffers, sized for them."""
+        start, count = (np.zeros(max(1, len(self.attrs)), np.int32) for _ in range(2))
+        size = [0, 0]
         for c, a in enumerate(self.attrs):
             if a in names:
                 k = int(self.em.kinds[a] in (INT, BOOL))
-                col[c], width[k] = width[k], width[k] + WIDTH[self.em.kinds[a]]
-        return col, width[0], width[1]
+                start[c], count[c] = size[k], n
+                size[k] += n * WIDTH[self.em.kinds[a]]
+        if max(size) >= 2**31:
+            raise ValueError(f"{n} particles' attributes exceed what one transfer moves")
+        return start, count, np.empty(max(size[0], 1), np.float32), np.empty(max(size[1], 1), np.int32)
 
-    def _launch(self, which: int, n: int, col, fb, ib) -> None:
+    def _launch(self, which: int, *args) -> None:
         if self._kernels is None:
             self._kernels = self._make()
-        self._kernels[which](n, col, fb, ib)
+        self._kernels[which](*args)
 
-    def read(self, n: int, names=None) -> dict[str, np.ndarray]:
-        """{attribute: its first n values} (float32 or int32, vectors (n, width)) for the
-        attributes in `names` (all where None)."""
-        names = set(self.attrs if names is None else names)
-        col, wf, wi = self._layout(names)
-        fb = np.empty((max(n, 1), max(wf, 1)), np.float32)
-        ib = np.empty((max(n, 1), max(wi, 1)), np.int32)
-        if n > 0 and wf + wi > 0:
-            self._launch(0, n, col, fb, ib)
+    def _views(self, n: int, names, start, fb, ib) -> dict[str, np.ndarray]:
+        """Each attribute in `names`: its segment of the buffers as an (n,) or (n, w) array."""
         out = {}
         for c, a in enumerate(self.attrs):
-            if col[c] >= 0:
+            if a in names:
                 kind = self.em.kinds[a]
-                b = ib if kind in (INT, BOOL) else fb
                 w = WIDTH[kind]
-                out[a] = (b[:n, col[c]] if w == 1 else b[:n, col[c]:col[c] + w]).copy()
+                seg = (ib if kind in (INT, BOOL) else fb)[start[c]:start[c] + n * w]
+                out[a] = seg if w == 1 else seg.reshape(n, w)
         return out
+
+    def read(self, n: int, names=None, order: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """{attribute: its first n values} (float32 or int32, vectors (n, width)) for the
+        attributes in `names` (all where None); with `order`, value k is store place
+        order[k]'s (the gather runs in the kernel, in parallel)."""
+        names = set(self.attrs if names is None else names)
+        start, count, fb, ib = self._layout(n, names)
+        if count.any():
+            at = np.zeros(1, np.int32) if order is None else np.ascontiguousarray(order, np.int32)
+            self._launch(0, start, count, fb, ib, at, int(order is not None))
+        return self._views(n, names, start, fb, ib)
 
     def write(self, n: int, values: dict[str, np.ndarray]) -> None:
         """Store places 0..n-1 of each attribute in `values` (n values each)."""
-        col, wf, wi = self._layout(set(values))
-        fb = np.empty((max(n, 1), max(wf, 1)), np.float32)
-        ib = np.empty((max(n, 1), max(wi, 1)), np.int32)
-        for c, a in enumerate(self.attrs):
-            if col[c] >= 0:
-                kind = self.em.kinds[a]
-                b, w = (ib, 1) if kind in (INT, BOOL) else (fb, WIDTH[kind])
-                b[:n, col[c]:col[c] + w] = np.asarray(values[a]).reshape(n, w)
-        if n > 0 and wf + wi > 0:
-            self._launch(1, n, col, fb, ib)
+        start, count, fb, ib = self._layout(n, set(values))
+        for a, view in self._views(n, set(values), start, fb, ib).items():
+            view[...] = np.asarray(values[a]).reshape(view.shape)
+        if count.any():
+            self._launch(1, start, count, fb, ib)
 
 
 class ParticleFields:

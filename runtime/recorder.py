@@ -36,14 +36,30 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+SRGB_STEPS = 65535  # linear values are quantised to 1/65535 before the sRGB table
+
+
+def srgb8(linear: np.ndarray) -> np.ndarray:
+    """Linear [0, 1] -> 8-bit sRGB, exactly (IEC 61966-2-1; the cast truncates: +0.5
+    rounds)."""
+    x = np.asarray(linear, np.float64)
+    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return (s * 255.0 + 0.5).astype(np.uint8)
+
+
+_SRGB8 = srgb8(np.arange(SRGB_STEPS + 1) / SRGB_STEPS)
+
+
 def pack_colors(rgba: np.ndarray) -> np.ndarray:
     """Linear float RGBA (n, 4) -> packed sRGB 0xRRGGBBAA uint32 (what the viewer shows;
-    attributes and USD stay linear, as Niagara's colours are); ~3x cheaper to log."""
+    attributes and USD stay linear, as Niagara's colours are); ~3x cheaper to log. The
+    sRGB curve is a table over 65,536 linear steps (a power per channel cost 72 ms a
+    frame at 1M particles): one 8-bit level off srgb8's at most, where a value lies
+    within 0.03 of a level's rounding edge."""
     c = np.clip(np.asarray(rgba, np.float32), 0.0, 1.0)
-    rgb = c[:, :3]
-    srgb = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * np.power(rgb, 1 / 2.4) - 0.055)
-    u8 = np.empty(c.shape, np.uint8)
-    u8[:, :3] = srgb * 255.0 + 0.5  # the cast truncates: +0.5 rounds
+    q = c * np.float32(SRGB_STEPS)
+    q += np.float32(0.5)
+    u8 = _SRGB8[q.astype(np.uint16)]  # all four through the table (contiguous: faster)
     u8[:, 3] = c[:, 3] * 255.0 + 0.5  # alpha is not a colour: linear
     return u8.view(">u4").reshape(-1).astype(np.uint32)  # bytes R,G,B,A -> 0xRRGGBBAA
 

@@ -512,11 +512,8 @@ class Simulation:
         f = e.b.f
         wanted = None if attributes is None else {
             a if a.startswith("Particles.") else "Particles." + a for a in attributes}
-        order = self._id_order(e)
         out = {}
-        for attr, a in f.transfer.read(e.n, wanted).items():
-            if order is not None:
-                a = a[order]
+        for attr, a in f.transfer.read(e.n, wanted, self._id_order(e)).items():
             if f.kinds[attr] == BOOL:
                 a = a != 0
             out[attr.removeprefix("Particles.")] = a
@@ -632,9 +629,9 @@ def unique_id_order(ids: np.ndarray) -> np.ndarray:
     lo = int(ids.min())
     span = int(ids.max()) - lo + 1
     if span > 4 * len(ids):
-        return np.argsort(ids, kind="stable")
-    at = np.full(span, -1, np.int64)
-    at[ids - lo] = np.arange(len(ids))
+        return np.argsort(ids, kind="stable").astype(np.int32)
+    at = np.full(span, -1, np.int32)  # int32: what Transfer.read's gather takes
+    at[ids - lo] = np.arange(len(ids), dtype=np.int32)
     return at[at >= 0]
 
 

@@ -107,6 +107,25 @@ def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
     assert np.allclose(np.array(logged[0]), p)
 
 
+def test_packed_colours_follow_the_srgb_curve_within_one_level():
+    """pack_colors' table against the exact IEC 61966-2-1 curve (srgb8) on random and
+    dark colours, out-of-range values clipped; alpha linear and exact."""
+    from takifx.runtime.recorder import pack_colors, srgb8
+
+    rng = np.random.default_rng(3)
+    c = rng.random((50_000, 4)).astype(np.float32)
+    c[:5000, :3] *= 0.005  # the linear segment and the knee
+    c[-10:] = [[-0.5, 1.5, 0.0031308, 2.0]] * 10
+    p = pack_colors(c)
+    got = np.stack([(p >> s) & 255 for s in (24, 16, 8, 0)], axis=1).astype(int)
+    cc = np.clip(c, 0.0, 1.0)
+    exact = srgb8(cc[:, :3]).astype(int)
+    assert np.abs(got[:, :3] - exact).max() <= 1
+    assert (got[:, :3] != exact).mean() < 0.01
+    assert np.array_equal(got[:, 3], (cc[:, 3] * 255.0 + 0.5).astype(np.uint8))
+    assert got[-1].tolist() == [0, 255, srgb8(np.float32(0.0031308)), 255]
+
+
 def test_viewer_colours_are_srgb_and_log_rows_carry_both_timelines(tmp_path):
     from takifx.runtime.recorder import pack_colors
 
