@@ -420,6 +420,8 @@ class Transfer:
         """{attribute: its first n values} (float32 or int32, vectors (n, width)) for the
         attributes in `names` (all where None); with `order`, value k is store place
         order[k]'s (the gather runs in the kernel, in parallel)."""
+        if order is not None and (len(order) != n or n and not 0 <= order.min() <= order.max() < n):
+            raise ValueError(f"an order of {len(order)} places for {n} particles")  # the kernel trusts it
         names = set(self.attrs if names is None else names)
         start, count, fb, ib = self._layout(n, names)
         if count.any():

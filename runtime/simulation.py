@@ -314,8 +314,6 @@ class Simulation:
 
     def _frame(self) -> None:
         self.system.set_engine(self.time, self.dt, self.frame, self.seed & 0x7FFFFFFF)
-        for e in self._emitters.values():
-            e.id_order = None
         for runs, shared in self._groups:
             for e in runs:
                 self._spawn(e, _HostCtx(self.graph, self.time - e.t0, self.dt))
@@ -449,6 +447,8 @@ class Simulation:
             moves(e.n)
             e.n = int(b.f.alive_after[None])
             b.f.alive[None] = e.n
+        if moves is not None or e.born:  # the store's order changed: its UniqueID order too
+            e.id_order = None
         ms[end[0].label] = (time.perf_counter() - t0) * 1e3
         s: dict[str, Any] = {"alive": e.n, "spawned": e.born, "died": died + e.killed,
                              "spawn_dropped": e.dropped}
@@ -521,7 +521,8 @@ class Simulation:
 
     def _id_order(self, e: _EmitterRun) -> np.ndarray | None:
         """The store places of emitter e's particles in UniqueID order, or None where
-        the store is in that order; kept until the next frame."""
+        the store is in that order; kept until the store moves (a spawn, a compaction,
+        a reorder; set_particles, a restore, a reset)."""
         if not e.b.plan.cell_order or e.n < 2:
             return None
         if e.id_order is None:

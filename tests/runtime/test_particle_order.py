@@ -115,6 +115,35 @@ def test_the_store_is_permuted_and_read_back_in_unique_id_order():
         assert np.abs(pa["Velocity"] - pb["Velocity"]).max() < 1e-3 * 60
 
 
+def test_read_back_order_follows_spawns_and_reorders_frame_by_frame():
+    """The UniqueID order is kept between frames until the store moves: a frame's spawns
+    and every reorder must replace it (read every frame, each against the raw store)."""
+    g = big(system({
+        "emitter_update": [{"module": "spawn_burst_instantaneous", "count": 300, "spawn_time": 0.0},
+                           {"module": "spawn_burst_instantaneous", "count": 200, "spawn_time": 0.1}],
+        "particle_spawn": [{"module": "initialize_particle", "lifetime": 100.0},
+                           {"module": "sphere_location", "radius": 60.0}],
+        "particle_update": [{"module": "add_velocity_from_point", "speed": 40.0},
+                            {"module": "solve_forces_and_velocity"}],
+        "simulation_stages": [{"name": "grid", "modules": [
+            {"module": "populate_neighbor_grid", "grid": "G"}]}],
+        "data_interfaces": {"G": GRID}}))
+    sim = takifx.Simulation.from_dict(g)
+    assert sim.plan.emitters[0].cell_order == "G"
+    permuted = 0
+    for frame in range(2 * REORDER_EVERY + 2):
+        sim.step()
+        if frame % 3 == 1:
+            sim.step()  # two frames between reads now and then
+        raw, p = store(sim), sim.particles("E")
+        assert len(p["UniqueID"]) == len(raw["UniqueID"]) > 0
+        order = unique_id_order(raw["UniqueID"])
+        for k in p:
+            assert np.array_equal(p[k], raw[k][order]), (frame, k)
+        permuted += not np.all(np.diff(raw["UniqueID"]) > 0)
+    assert permuted >= 3
+
+
 def test_after_a_reorder_the_cells_hold_consecutive_places():
     """Right after the reorder (its frame), the grid's cell lists, renumbered to the new
     places, are 0, 1, 2, ... in order (the removed were in no cell: removed in
