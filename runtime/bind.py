@@ -356,10 +356,10 @@ class Transfer:
                   if em.kinds[a] not in (INT, BOOL)]
         ints = [(c, em.fields[a]) for c, a in enumerate(self.attrs) if em.kinds[a] in (INT, BOOL)]
         buf, ibuf = ti.types.ndarray(dtype=ti.f32, ndim=1), ti.types.ndarray(dtype=ti.i32, ndim=1)
-        cols = ti.types.ndarray(dtype=ti.i32, ndim=1)
+        index = ti.types.ndarray(dtype=ti.i32, ndim=1)  # per attribute, or the order
 
         @ti.kernel
-        def read(start: cols, count: cols, fb: buf, ib: ibuf, order: cols, ordered: ti.i32):
+        def read(start: index, count: index, fb: buf, ib: ibuf, order: index, ordered: ti.i32):
             for c, f, w in ti.static(floats):
                 for i in range(count[c]):
                     j = order[i] if ordered else i
@@ -373,7 +373,7 @@ class Transfer:
                     ib[start[c] + i] = f[order[i] if ordered else i]
 
         @ti.kernel
-        def write(start: cols, count: cols, fb: buf, ib: ibuf):
+        def write(start: index, count: index, fb: buf, ib: ibuf):
             for c, f, w in ti.static(floats):
                 for i in range(count[c]):
                     if ti.static(w == 1):
@@ -433,7 +433,7 @@ class Transfer:
         """Store places 0..n-1 of each attribute in `values` (n values each)."""
         start, count, fb, ib = self._layout(n, set(values))
         for a, view in self._views(n, set(values), start, fb, ib).items():
-            view[...] = np.asarray(values[a]).reshape(view.shape)
+            view[...] = values[a]  # numpy broadcasting: a wrong shape raises
         if count.any():
             self._launch(1, start, count, fb, ib)
 
