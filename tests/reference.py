@@ -36,6 +36,18 @@ def pbd_weight(mi, mj, ui, uj, upct):
     return w
 
 
+def candidates(x, r, in_grid, reach=1.0):
+    """For each particle in the grid, in index order, the others in the grid that may lie
+    closer than reach (ri + rj): a superset, vectorised (a margin of 1e-6 cm over the
+    float64 distances); the loops below still test every candidate exactly as before, so
+    the result is the all-pairs loop's, only faster."""
+    d = np.linalg.norm(np.asarray(x, float)[:, None, :] - np.asarray(x, float)[None, :, :], axis=2)
+    close = d < reach * (np.asarray(r)[:, None] + np.asarray(r)[None, :]) + 1e-6
+    close &= np.asarray(in_grid)[:, None] & np.asarray(in_grid)[None, :]
+    np.fill_diagonal(close, False)
+    return [np.flatnonzero(row) for row in close]
+
+
 def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, muk=0.0,
                   simulate=True, v=None, omega=1.0, kstack=0.0, cap=None, iterations=1,
                   combine="average", per=None, rolling=None, averaging="particle"):
@@ -55,8 +67,8 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
     by the new spins. `averaging` "pair": each contact's correction is divided by the
     larger contact count of its two particles instead of each particle's sum by its own."""
     n = len(x)
-    counts = np.array([sum(1 for j in range(n) if in_grid[i] and in_grid[j]
-                           and np.linalg.norm(x[i] - x[j]) > 1e-5
+    near = candidates(x, r, in_grid)
+    counts = np.array([sum(1 for j in near[i] if np.linalg.norm(x[i] - x[j]) > 1e-5
                            and r[i] + r[j] - np.linalg.norm(x[i] - x[j]) > 1e-5)
                        for i in range(n)])
     if per is not None:
@@ -75,9 +87,7 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
         if not in_grid[i]:
             continue
         off, shift, cnt, spin = np.zeros(3), np.zeros(3), 0, np.zeros(3)
-        for j in range(n):
-            if not in_grid[j]:
-                continue
+        for j in near[i]:
             delta = x[i] - x[j]
             d = np.linalg.norm(delta)
             o = r[i] + r[j] - d
@@ -134,9 +144,9 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
         contacts += cnt
         if per is not None:
             per["count"][i] = cnt
-            per["worst"][i] = max((r[i] + r[j] - np.linalg.norm(x[i] - x[j]) for j in range(n)
-                                   if in_grid[j] and j != i and np.linalg.norm(x[i] - x[j]) > 1e-5),
-                                  default=0.0) if cnt else 0.0
+            per["worst"][i] = max((r[i] + r[j] - np.linalg.norm(x[i] - x[j]) for j in near[i]
+                                   if np.linalg.norm(x[i] - x[j]) > 1e-5),
+                                  default=0.0) if cnt else 0.0  # cnt > 0: a contact's, near
         if cnt and simulate:
             scale = omega / ((1 if averaging == "pair" else cnt) * relax)
             new_x[i] = x[i] + scale * (off + shift)
@@ -160,13 +170,12 @@ def pbd_restitution(x, v, v_before, r, m, u, e, in_grid, upct=1.0, simulate=True
     n = len(x)
     e_all, pair = np.broadcast_to(e, n), COMBINE[combine]
     out = v.copy()
+    near = candidates(x, r, in_grid, reach=1.001)
     for i in range(n):
         if not in_grid[i] or u[i] or not simulate:
             continue
         dv, cnt = np.zeros(3), 0
-        for j in range(n):
-            if not in_grid[j]:
-                continue
+        for j in near[i]:
             delta = x[i] - x[j]
             d = np.linalg.norm(delta)
             if d > 1e-5 and d < (r[i] + r[j]) * 1.001:
