@@ -234,8 +234,7 @@ class PbdParticleCollision(TurningSpheres):
     def restitution_pass(self) -> bool:
         """Is the velocity pass compiled in? Not for a literal 0 (today's behaviour, and
         no cost); an edit from 0 to a value is then structural (a recompile)."""
-        e = self.inputs.restitution
-        return not (isinstance(e, Lit) and e.value == 0.0)
+        return self.literal("restitution") != 0.0
 
     def structure(self) -> tuple:
         return (self.restitution_pass(), tuple(self.inputs.outputs.kinds()), self.inputs.rolling,
@@ -304,20 +303,17 @@ class PbdParticleCollision(TurningSpheres):
         # the flags' pass, unless its inputs are literal zeros (on a shared grid always:
         # every emitter's blocks must line up)
         def zeros(*names):
-            return all(isinstance(v, Lit) and v.value == 0.0
-                       for v in (getattr(self.inputs, n) for n in names))
+            return all(self.literal(n) == 0.0 for n in names)
         flags = g.shared or not zeros("static_friction", "kinetic_friction", "restitution")
         # the general contact compiled in only where friction or stack mass scaling may be
         # non-zero (on a shared grid always: another emitter's friction combines with ours);
         # it costs the kernel ~0.9 s of cold compile
-        general = rolling or g.shared or not zeros("static_friction", "kinetic_friction",
-                                                    "stack_mass_scaling")
-        # the fast contact, unless friction or stack scaling is a literal above zero (then
-        # the flags pass always finds it: the fast scan would never run)
-        fast = not rolling and not any(
-            isinstance(v, Lit) and v.value > 0.0 for v in (
-                self.inputs.static_friction, self.inputs.kinetic_friction,
-                self.inputs.stack_mass_scaling))
+        general_inputs = ("static_friction", "kinetic_friction", "stack_mass_scaling")
+        general = rolling or g.shared or not zeros(*general_inputs)
+        # the fast contact, unless one of those is a literal above zero: then every
+        # particle takes the general one (the flags pass finds friction; ks != 0 at run
+        # time), and the fast scan would never run
+        fast = not rolling and not any((self.literal(n) or 0.0) > 0.0 for n in general_inputs)
 
         @ti.func
         def reset(_):

@@ -348,13 +348,14 @@ class Transfer:
     def __init__(self, em: "ParticleFields"):
         self.em = em
         self.attrs = list(em.fields)
+        self.ints = {a for a in self.attrs if em.kinds[a] in (INT, BOOL)}  # the int32 buffer's
         self._kernels = None
 
     def _make(self):
         em = self.em
         floats = [(c, em.fields[a], WIDTH[em.kinds[a]]) for c, a in enumerate(self.attrs)
-                  if em.kinds[a] not in (INT, BOOL)]
-        ints = [(c, em.fields[a]) for c, a in enumerate(self.attrs) if em.kinds[a] in (INT, BOOL)]
+                  if a not in self.ints]
+        ints = [(c, em.fields[a]) for c, a in enumerate(self.attrs) if a in self.ints]
         buf, ibuf = ti.types.ndarray(dtype=ti.f32, ndim=1), ti.types.ndarray(dtype=ti.i32, ndim=1)
         index = ti.types.ndarray(dtype=ti.i32, ndim=1)  # per attribute, or the order
 
@@ -393,7 +394,7 @@ class Transfer:
         size = [0, 0]
         for c, a in enumerate(self.attrs):
             if a in names:
-                k = int(self.em.kinds[a] in (INT, BOOL))
+                k = int(a in self.ints)
                 start[c], count[c] = size[k], n
                 size[k] += n * WIDTH[self.em.kinds[a]]
         if max(size) >= 2**31:
@@ -410,9 +411,8 @@ class Transfer:
         out = {}
         for c, a in enumerate(self.attrs):
             if a in names:
-                kind = self.em.kinds[a]
-                w = WIDTH[kind]
-                seg = (ib if kind in (INT, BOOL) else fb)[start[c]:start[c] + n * w]
+                w = WIDTH[self.em.kinds[a]]
+                seg = (ib if a in self.ints else fb)[start[c]:start[c] + n * w]
                 out[a] = seg if w == 1 else seg.reshape(n, w)
         return out
 

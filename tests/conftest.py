@@ -21,7 +21,7 @@ HEAVY_FIRST = ("tests/test_physics.py::test_validation_scene", "tests/runtime/te
 
 def pytest_collection_modifyitems(items):
     def heavy(item) -> int:
-        rel = Path(str(item.fspath)).relative_to(ROOT).as_posix() + "::" + item.name
+        rel = item.path.relative_to(ROOT).as_posix() + "::" + item.name
         return next((k for k, p in enumerate(HEAVY_FIRST) if rel.startswith(p)), len(HEAVY_FIRST))
     items.sort(key=heavy)  # stable: the rest keep their order
 

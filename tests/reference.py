@@ -68,9 +68,10 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
     larger contact count of its two particles instead of each particle's sum by its own."""
     n = len(x)
     near = candidates(x, r, in_grid)
+    pairwise = averaging == "pair"
     counts = np.array([sum(1 for j in near[i] if np.linalg.norm(x[i] - x[j]) > 1e-5
                            and r[i] + r[j] - np.linalg.norm(x[i] - x[j]) > 1e-5)
-                       for i in range(n)])
+                       for i in range(n)]) if pairwise else None
     if per is not None:
         per["count"], per["worst"], per["total"] = np.zeros(n, int), np.zeros(n), 0.0
     new_x, new_v = x.copy(), (v.copy() if v is not None else np.zeros_like(x))
@@ -92,7 +93,7 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
             d = np.linalg.norm(delta)
             o = r[i] + r[j] - d
             if d > 1e-5 and o > 1e-5:
-                before_pair = off.copy(), shift.copy(), spin.copy()
+                before_pair = (off.copy(), shift.copy(), spin.copy()) if pairwise else None
                 w = pbd_weight(m[i], m[j], u[i], u[j], upct)
                 nrm = delta / d
                 oc = o
@@ -134,7 +135,7 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
                         off -= (1 - w) * dtan
                     else:
                         off -= (1 - w) * dtan * min(kmu * o / lt, 1.0)
-                if averaging == "pair":  # this contact's share of what it added
+                if pairwise:  # this contact's share of what it added
                     f = 1.0 / max(counts[i], counts[j])
                     off, shift, spin = (a + f * (b - a) for a, b in zip(before_pair, (off, shift, spin)))
                 cnt += 1
@@ -148,7 +149,7 @@ def pbd_iteration(x, prev, r, m, u, dt, in_grid, relax=1.0, upct=1.0, mus=0.0, m
                                    if np.linalg.norm(x[i] - x[j]) > 1e-5),
                                   default=0.0) if cnt else 0.0  # cnt > 0: a contact's, near
         if cnt and simulate:
-            scale = omega / ((1 if averaging == "pair" else cnt) * relax)
+            scale = omega / ((1 if pairwise else cnt) * relax)
             new_x[i] = x[i] + scale * (off + shift)
             new_prev[i] = prev[i] + scale * shift
             new_v[i] = (new_x[i] - new_prev[i]) / dt
