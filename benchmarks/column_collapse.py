@@ -30,7 +30,7 @@ def lube(a: float) -> float:
 
 
 def graph(a: float, L0: float, W: float, mu, floor_mu, rr: float, substeps: int,
-          iterations: int, seed: int = 5) -> dict:
+          iterations: int, seed: int = 5, **solver) -> dict:
     """The column behind its gate (the gate is the collision box at x = L0)."""
     fill_h = a * L0 * 0.6 / 0.29 + 4 * R  # a random fill of phi 0.29 settles to ~0.6
     n = int(0.6 * L0 * W * a * L0 / (4 / 3 * math.pi * R ** 3))
@@ -53,7 +53,7 @@ def graph(a: float, L0: float, W: float, mu, floor_mu, rr: float, substeps: int,
             {"name": "Populate Grid", "modules": [{"module": "populate_neighbor_grid", "grid": "Grid"}]},
             {"name": "Collide", "iterations": iterations, "modules": [
                 {"module": "pbd_particle_collision", "grid": "Grid", "static_friction": mu[0],
-                 "kinetic_friction": mu[1], "sleep_speed": 1.0, **turning},
+                 "kinetic_friction": mu[1], "sleep_speed": 1.0, **turning, **solver},
                 {"module": "collision",  # the floor, the back wall and the gate
                  "planes": [{"point": [0, 0, 0], "normal": [0, 0, 1]},
                             {"point": [0, 0, 0], "normal": [1, 0, 0]}],
@@ -83,12 +83,12 @@ def front(x: np.ndarray, slice_w: float = 2 * R, need: int = 3, step: float = 0.
 
 def collapse(a: float, L0: float = 20.0, W: float = 12.0, mu=(0.5, 0.4), floor_mu=(0.5, 0.4),
              rr: float = 0.3, substeps: int = 16, iterations: int = 4, settle_s: float = 2.0,
-             run_s: float = 2.0) -> dict:
+             run_s: float = 2.0, **solver) -> dict:
     import takifx
     from takifx.graph import compile_data
     from takifx.graph.load import Locator
 
-    g = graph(a, L0, W, mu, floor_mu, rr, substeps, iterations)
+    g = graph(a, L0, W, mu, floor_mu, rr, substeps, iterations, **solver)
     sim = takifx.Simulation(compile_data(g, Locator(None, {})))
     sim.step(round(settle_s * 60))
     p = sim.particles("Grains")
@@ -116,14 +116,17 @@ def main() -> None:
     ap.add_argument("--rolling-resistance", type=float, default=0.3)
     ap.add_argument("--substeps", type=int, default=16)
     ap.add_argument("--iterations", type=int, default=4)
+    ap.add_argument("--sor", type=float, default=1.0, help="pbd sor_omega")
+    ap.add_argument("--stack-scaling", type=float, default=0.0, help="pbd stack_mass_scaling")
     o = ap.parse_args()
+    solver = {"sor_omega": o.sor, "stack_mass_scaling": o.stack_scaling}
     print(f"L0 {o.l0:g} cm ({o.l0 / (2 * R):g} d), grains mu {o.mu}, floor mu {o.floor_mu}, "
-          f"rolling_resistance {o.rolling_resistance}, {o.substeps} x {o.iterations}")
+          f"rolling_resistance {o.rolling_resistance}, {o.substeps} x {o.iterations}, {solver}")
     print("| a (settled) | grains | (L_inf - L0) / L0 | Lube | ratio | lost |")
     print("|---:|---:|---:|---:|---:|---:|")
     for a in o.a:
         r = collapse(a, o.l0, mu=o.mu, floor_mu=o.floor_mu, rr=o.rolling_resistance,
-                     substeps=o.substeps, iterations=o.iterations)
+                     substeps=o.substeps, iterations=o.iterations, **solver)
         print(f"| {r['a']:.2f} | {r['grains']} | {r['runout']:.2f} | {r['lube']:.2f} | "
               f"{r['ratio']:.2f} | {r['lost']} |", flush=True)
 

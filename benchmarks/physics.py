@@ -352,9 +352,9 @@ def beverloo() -> list[Row]:
 def poured_bed() -> list[Row]:
     """1600 grains (d = 2 cm) poured from a random non-overlapping cloud (φ 0.3,
     random_packing_location) into a 21 x 13 cm box: the settled bed's packing fraction in
-    its interior after 3 s, and its motion then — the mean displacement over the next
-    0.5 s, and the Velocity attribute's mean (grains wedged at a wall report a rolling
-    velocity they do not move by; docs/physics.md)."""
+    its interior after 3 s, and its motion then: the mean displacement over the next
+    0.5 s, and the mean of the Velocity attribute (what a renderer's motion blur or a
+    speed-based kill reads), each at rest."""
     sim = sim_of(scene("poured_bed"))
     sim.step(180)
     phi = sim.stats("Grains")["packing_fraction"]
@@ -367,8 +367,8 @@ def poured_bed() -> list[Row]:
                 0.55 <= phi <= 0.64),
             Row(f"{how}: after 3 s", "mean displacement / time, cm/s", moved, 0.0,
                 "at rest: < 0.05", moved < 0.05),
-            Row(f"{how}: after 3 s", "mean |Velocity|, cm/s", reported, None,
-                "reported (wall-wedged grains, above)", True)]
+            Row(f"{how}: after 3 s", "mean |Velocity|, cm/s", reported, 0.0,
+                "at rest: < 0.05", reported < 0.05)]
 
 
 ROSE_TANAKA = -0.35  # W ~ (tan theta)^-0.35 below the stagnant zone's angle (Rose & Tanaka 1956)

@@ -9,14 +9,21 @@ an obstacle depth = R + r - d with n = (x - c)/d, inside it depth = d - (R - r) 
 n = -(x - c)/d (d = |x - c| > 1e-6). A box (half extents h about `center`, turned by the
 quaternion `orientation`) likewise, by its signed distance s (negative inside) and its
 gradient g in the box's frame (q = |p| - h; outside: g = sign(p) max(q, 0)/|max(q, 0)|,
-inside: the axis of the largest q): an obstacle has depth = r - s along g, a container
-(`inside`, an open-topped bin is a box container with a plane) depth = s + r along -g.
+inside: the axis of the largest q): an obstacle has depth = r - s along g. A container
+(`inside`; an open-topped bin is a box container with a plane) is the six planes of its
+faces: each face the particle reaches (depth = |p_a| - h_a + r along -sign(p_a) on axis
+a) is a plane contact of its own, x, then y, then z, so a grain in a corner or on an
+edge meets every wall it presses on in one pass. (With only the nearest face, as
+before, the other wall never took the grain's velocity into it: grains wedged on a
+bed's edges reported up to 11 cm/s, standing still.)
 A capsule (the segment a–b swept by `radius`) is the sphere about the segment's point
 closest to the particle. A cylinder (`radius`, `height` along its axis z turned by
 `orientation`, about `center`; closed caps) has, in its frame, q = (|p.xy| - R,
 |p.z| - H/2): outside s = |max(q, 0)| with the gradient of the rim, side or cap; inside
-s = max(q) with the nearer of the side and the cap. Obstacles and containers as boxes
-(a silo is a cylinder container taller than its fill).
+s = max(q) with the nearer of the side and the cap. An obstacle as a box's; a container
+is its side (depth = rho - R + r, radially in) and then its cap (|z| - H/2 + r), each a
+plane contact as a box container's faces (a silo is a cylinder container taller than
+its fill).
 Thin sheets, collided from both sides, each in its local xy plane turned by
 `orientation`: a rectangle (`size` w x h about `center`), a disc (`radius`, with an
 orifice of `hole_radius`) and a funnel (the open lateral surface of a cone frustum:
@@ -532,12 +539,19 @@ class Collision(TurningSpheres):
                     if depth > 0.0:
                         respond(i, depth, -side * delta / d, r, h)
             for k in ti.static(range(len(boxes))):
-                c, half, q, side = boxes[k][0](), boxes[k][1](), boxes[k][2](), boxes[k][3]
-                local = rotate(conjugate(q), P[i] - c)
-                s, g = box_distance(local, half)
-                depth = side * s + r  # obstacle (-1): r - s; inside (+1): s + r
-                if depth > 0.0:
-                    respond(i, depth, -side * rotate(q, g), r, h)
+                c, half, q = boxes[k][0](), boxes[k][1](), boxes[k][2]()
+                if ti.static(boxes[k][3] > 0.0):  # a container: each face it reaches, x, y, z
+                    for a in ti.static(range(3)):
+                        local = rotate(conjugate(q), P[i] - c)
+                        depth = ti.abs(local[a]) - half[a] + r
+                        if depth > 0.0:
+                            g = ti.Vector([0.0, 0.0, 0.0])
+                            g[a] = 1.0 if local[a] >= 0.0 else -1.0
+                            respond(i, depth, -rotate(q, g), r, h)
+                else:  # an obstacle: depth r - s along the gradient
+                    s, g = box_distance(rotate(conjugate(q), P[i] - c), half)
+                    if r - s > 0.0:
+                        respond(i, r - s, rotate(q, g), r, h)
             for k in ti.static(range(len(capsules))):
                 a, b = capsules[k][0](), capsules[k][1]()
                 big, side = capsules[k][2](), capsules[k][3]
@@ -551,11 +565,23 @@ class Collision(TurningSpheres):
                         respond(i, depth, -side * delta / d, r, h)
             for k in ti.static(range(len(cylinders))):
                 c, rh = cylinders[k][0](), cylinders[k][1]()
-                q, side = cylinders[k][2](), cylinders[k][3]
-                s, g = cylinder_distance(rotate(conjugate(q), P[i] - c), rh)
-                depth = side * s + r
-                if depth > 0.0:
-                    respond(i, depth, -side * rotate(q, g), r, h)
+                q = cylinders[k][2]()
+                if ti.static(cylinders[k][3] > 0.0):  # a container: its side, then its cap
+                    local = rotate(conjugate(q), P[i] - c)
+                    rho = ti.sqrt(local[0] * local[0] + local[1] * local[1])
+                    depth = rho - rh[0] + r
+                    if depth > 0.0 and rho > 1e-9:
+                        respond(i, depth, -rotate(q, ti.Vector([local[0] / rho, local[1] / rho, 0.0])),
+                                r, h)
+                    local = rotate(conjugate(q), P[i] - c)
+                    depth = ti.abs(local[2]) - rh[1] + r
+                    if depth > 0.0:
+                        respond(i, depth, -rotate(q, ti.Vector([0.0, 0.0, 1.0 if local[2] >= 0.0 else -1.0])),
+                                r, h)
+                else:
+                    s, g = cylinder_distance(rotate(conjugate(q), P[i] - c), rh)
+                    if r - s > 0.0:
+                        respond(i, r - s, rotate(q, g), r, h)
             for k in ti.static(range(len(sheets))):
                 c, shape, q = sheets[k][1](), sheets[k][2](), sheets[k][3]()
                 local = rotate(conjugate(q), P[i] - c)

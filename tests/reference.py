@@ -273,6 +273,22 @@ def collision_reference(x, v, r, normal, point, e, mus, muk, threshold=20.0, dt=
     return x, v
 
 
+def collision_in_faces(x0, v0, r, faces, e, mus, muk):
+    """collision held in a container of planes: faces is a list of f(x, r) -> (depth,
+    unit inward normal), taken in order, each a plane contact at the position the ones before
+    it left (a box container's x, y, z faces; a cylinder's side, then its cap)."""
+    xs, vs = x0.copy(), v0.copy()
+    for i in range(len(x0)):
+        for face in faces:
+            depth, normal = face(xs[i], r[i])
+            if depth > 0:
+                point = xs[i] - normal * (r[i] - depth)
+                xi, vi = collision_reference(xs[i:i + 1], vs[i:i + 1], r[i:i + 1], normal,
+                                             point, e, mus, muk)
+                xs[i], vs[i] = xi[0], vi[0]
+    return xs, vs
+
+
 def collision_at_sdf(x0, v0, r, sdf, inside, e, mus, muk):
     """collision against a shape given by sdf(x) -> (signed distance, unit world
     gradient): per particle, the plane reference on the tangent plane through its

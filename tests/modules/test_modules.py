@@ -606,9 +606,10 @@ def _box_sdf(p, half):
     return q[a], g
 
 
-def _collider_matches_its_sdf(collider, st, sdf, inside):
+def _collider_matches_its_sdf(collider, st, sdf, inside, faces=None):
     """`collision` with `collider` moves each particle as the tangent plane of the shape
-    at it would: sdf(x) -> (signed distance, unit world gradient) in numpy."""
+    at it would: sdf(x) -> (signed distance, unit world gradient) in numpy; a container
+    given by its faces (reference.collision_in_faces) as those planes, one by one."""
     g = system({"particle_spawn": [{"module": "set_parameters", "values": {
         "Particles.Position": [0, 0, 0], "Particles.Velocity": [0, 0, 0],
         "Particles.CollisionRadius": 1.0}}],
@@ -618,7 +619,10 @@ def _collider_matches_its_sdf(collider, st, sdf, inside):
     _, p = run(g, state=st)
     x0, v0, r = f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"])
     n = len(x0)
-    xs, vs = ref.collision_at_sdf(x0, v0, r, sdf, inside, 0.4, 0.3, 0.2)
+    if faces is None:
+        xs, vs = ref.collision_at_sdf(x0, v0, r, sdf, inside, 0.4, 0.3, 0.2)
+    else:
+        xs, vs = ref.collision_in_faces(x0, v0, r, faces, 0.4, 0.3, 0.2)
     touched = np.abs(xs - x0).max(axis=1) > 1e-6
     assert 5 < touched.sum() < n
     assert np.abs(p["Position"] - xs).max() < 1e-3
@@ -639,9 +643,19 @@ def test_collision_against_oriented_boxes(inside):
         s, grad = _box_sdf(_rotate(inv, x - c), size / 2)
         return s, _rotate(quat, grad)
 
+    def face(a):
+        def at(x, r):
+            local = _rotate(inv, x - c)
+            g = np.zeros(3)
+            g[a] = 1.0 if local[a] >= 0 else -1.0
+            return abs(local[a]) - size[a] / 2 + r, -_rotate(quat, g)
+        return at
+
+    # a container: each face a plane, x, y, z (several per particle in the corners)
+    faces = [face(a) for a in range(3)] if inside else None
     _collider_matches_its_sdf({"boxes": [{"center": list(c), "size": list(size),
                                           "orientation": list(quat), "inside": inside}]},
-                              st, sdf, inside)
+                              st, sdf, inside, faces)
 
 
 def _cylinder_sdf(p, radius, half):
@@ -690,7 +704,18 @@ def test_collision_against_capsules_and_cylinders(shape, inside):
         s, grad = _cylinder_sdf(_rotate(inv, x - c), big, height / 2)
         return s, _rotate(quat, grad)
 
-    _collider_matches_its_sdf(collider, st, sdf, inside)
+    def side(x, r):
+        local = _rotate(inv, x - c)
+        rho = np.hypot(local[0], local[1])
+        return rho - big + r, -_rotate(quat, np.array([local[0] / rho, local[1] / rho, 0.0]))
+
+    def cap(x, r):
+        local = _rotate(inv, x - c)
+        return abs(local[2]) - height / 2 + r, -_rotate(quat, np.array([0, 0, np.sign(local[2]) or 1.0]))
+
+    # a cylinder container: its side, then its cap, each a plane
+    faces = [side, cap] if inside and shape == "cylinder" else None
+    _collider_matches_its_sdf(collider, st, sdf, inside, faces)
 
 
 def _sheet_point(kind, p, shape):
