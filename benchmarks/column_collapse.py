@@ -116,6 +116,8 @@ def main() -> None:
     ap.add_argument("--rolling-resistance", type=float, default=0.3)
     ap.add_argument("--substeps", type=int, default=16)
     ap.add_argument("--iterations", type=int, default=4)
+    ap.add_argument("--settle", type=float, default=2.0, help="s before the gate opens")
+    ap.add_argument("--run", type=float, default=2.0, help="s after")
     ap.add_argument("--sor", type=float, default=1.0, help="pbd sor_omega")
     ap.add_argument("--stack-scaling", type=float, default=0.0, help="pbd stack_mass_scaling")
     o = ap.parse_args()
@@ -126,7 +128,8 @@ def main() -> None:
     print("|---:|---:|---:|---:|---:|---:|")
     for a in o.a:
         r = collapse(a, o.l0, mu=o.mu, floor_mu=o.floor_mu, rr=o.rolling_resistance,
-                     substeps=o.substeps, iterations=o.iterations, **solver)
+                     substeps=o.substeps, iterations=o.iterations, settle_s=o.settle,
+                     run_s=o.run, **solver)
         print(f"| {r['a']:.2f} | {r['grains']} | {r['runout']:.2f} | {r['lube']:.2f} | "
               f"{r['ratio']:.2f} | {r['lost']} |", flush=True)
 
