@@ -41,7 +41,9 @@ the graph's file and confined to its folder) is placed at offset + orientation *
 within two voxels of the surface, `resolution` voxels along the longest side, the sign
 by ray parity) and s is trilinear in it with the gradient of that interpolation
 (beyond the field's box, 3 voxels past the mesh: the edge value plus the distance out);
-then as a box, an obstacle or (`inside`) a container. Features finer than a voxel are
+then as a box obstacle (depth = r - s along g), or (`inside`) a container by its nearest
+surface only (depth = s + r along -g: a field has no faces, so in a mesh's sharp inner
+corners a grain meets one wall per pass). Features finer than a voxel are
 rounded; a mesh with holes is a load problem (it has no inside).
 If it moves into the plane (v.n < 0) the normal velocity becomes -restitution * v.n
 (0 when it approaches slower than `bounce_threshold`, 20 cm/s by default as PhysX's
