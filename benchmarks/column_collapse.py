@@ -3,9 +3,10 @@
     python benchmarks/column_collapse.py                       # a = 0.5, 1, 2, 4, L0 = 10 d
     python benchmarks/column_collapse.py --a 1 --l0 40 --substeps 32 --mu 0.4 0.3
 
-Not yet a row of benchmarks/physics.py (#8): it prints the measured normalised runout
-(L_inf - L0) / L0 beside Lube's 1.2 a (a < 2.3) or 1.9 a^(2/3) and the ratio, for the
-settings given. The scene (built here from real modules): grains of d = 2 cm filled by
+It prints the measured normalised runout (L_inf - L0) / L0 beside Lube's 1.2 a
+(a < 2.3) or 1.9 a^(2/3) and the ratio, for the settings given. benchmarks/physics.py's
+column row (asserted by the tests) is its a ~ 1 at L0 = 20 d, 64 x 4, settled 1 s and
+run 1 s: the other aspect ratios cost minutes each at converged settings. The scene (built here from real modules): grains of d = 2 cm filled by
 random_packing_location (phi 0.29) behind a gate at x = L0 in a channel W wide
 (frictionless side walls: a 2D collapse), settled for 2 s under gravity, then the gate
 is moved away (a value edit, no recompile) and the deposit left 2 s. H0 is the settled
@@ -83,12 +84,12 @@ def front(x: np.ndarray, slice_w: float = 2 * R, need: int = 3, step: float = 0.
 
 def collapse(a: float, L0: float = 20.0, W: float = 12.0, mu=(0.5, 0.4), floor_mu=(0.5, 0.4),
              rr: float = 0.3, substeps: int = 16, iterations: int = 4, settle_s: float = 2.0,
-             run_s: float = 2.0, **solver) -> dict:
+             run_s: float = 2.0, seed: int = 5, **solver) -> dict:
     import takifx
     from takifx.graph import compile_data
     from takifx.graph.load import Locator
 
-    g = graph(a, L0, W, mu, floor_mu, rr, substeps, iterations, **solver)
+    g = graph(a, L0, W, mu, floor_mu, rr, substeps, iterations, seed, **solver)
     sim = takifx.Simulation(compile_data(g, Locator(None, {})))
     sim.step(round(settle_s * 60))
     p = sim.particles("Grains")
@@ -118,6 +119,7 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--settle", type=float, default=2.0, help="s before the gate opens")
     ap.add_argument("--run", type=float, default=2.0, help="s after")
+    ap.add_argument("--seed", type=int, default=5, help="the fill's")
     ap.add_argument("--sor", type=float, default=1.0, help="pbd sor_omega")
     ap.add_argument("--stack-scaling", type=float, default=0.0, help="pbd stack_mass_scaling")
     o = ap.parse_args()
@@ -129,7 +131,7 @@ def main() -> None:
     for a in o.a:
         r = collapse(a, o.l0, mu=o.mu, floor_mu=o.floor_mu, rr=o.rolling_resistance,
                      substeps=o.substeps, iterations=o.iterations, settle_s=o.settle,
-                     run_s=o.run, **solver)
+                     run_s=o.run, seed=o.seed, **solver)
         print(f"| {r['a']:.2f} | {r['grains']} | {r['runout']:.2f} | {r['lube']:.2f} | "
               f"{r['ratio']:.2f} | {r['lost']} |", flush=True)
 

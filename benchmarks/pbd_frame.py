@@ -29,16 +29,21 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).parent))
 
 
-def scaled_graph(n: int) -> dict:
+CELL = 20.0  # cm: pbd_10k's grid (50 cells over 1000 cm); the peers take 2 r_max, 17.9
+
+
+def scaled_graph(n: int, cell: float = CELL) -> dict:
+    """pbd_10k at n particles (the spawn sphere and the grid's box scaled by the cube
+    root), its grid in cells of `cell` cm (at least 2 r_max = 17.89 for every contact)."""
     g = json.loads((ROOT / "assets" / "pbd_10k.json").read_text())
     k = (n / 10_000) ** (1 / 3)
     em = g["emitters"][0]
     em["capacity"] = n
     em["emitter_update"][0]["count"] = n
     em["particle_spawn"][2]["radius"] = 300.0 * k
-    cells = max(4, round(50 * k))
+    cells = max(4, round(50 * k * CELL / cell))
     em["data_interfaces"]["Grid"]["num_cells"] = [cells] * 3
-    em["data_interfaces"]["Grid"]["world_bbox_size"] = [20.0 * cells] * 3
+    em["data_interfaces"]["Grid"]["world_bbox_size"] = [cell * cells] * 3
     return g
 
 
@@ -77,14 +82,14 @@ def build_peers(sim) -> dict:
     return out
 
 
-def build(side: str, n: int):
+def build(side: str, n: int, cell: float = CELL):
     """A step function for one side; the first frame (compile) already run."""
     import taichi as ti
 
     if side == "takifx":
         import takifx
 
-        sim = takifx.Simulation.from_dict(scaled_graph(n))
+        sim = takifx.Simulation.from_dict(scaled_graph(n, cell))
         sim.step(1)
         build.sim = sim
         return sim.step
@@ -101,13 +106,13 @@ def build(side: str, n: int):
     return hand.step
 
 
-def worker(side: str, n: int, frames: int, warmup: int) -> dict:
+def worker(side: str, n: int, frames: int, warmup: int, cell: float = CELL) -> dict:
     """side: takifx or baseline (compile time and peak RSS of that side alone), or both:
     the two interleaved frame by frame in one process, so that machine noise hits both."""
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     t0 = time.perf_counter()
     sides = ["takifx", "baseline"] if side == "both" else [side]
-    steps = {s: build(s, n) for s in sides}
+    steps = {s: build(s, n, cell) for s in sides}
     if side == "both" and peers_available():
         steps.update(build_peers(build.sim))
     first = time.perf_counter() - t0
@@ -137,10 +142,10 @@ def worker(side: str, n: int, frames: int, warmup: int) -> dict:
             "rss_mb": rss}
 
 
-def run_worker(side, n, frames, warmup, cache_dir):
+def run_worker(side, n, frames, warmup, cache_dir, cell=CELL):
     env = {**os.environ, "TI_OFFLINE_CACHE_FILE_PATH": cache_dir}
     out = subprocess.run([sys.executable, __file__, "--worker", side, str(n), str(frames),
-                          str(warmup)], capture_output=True, text=True, env=env)
+                          str(warmup), str(cell)], capture_output=True, text=True, env=env)
     if out.returncode != 0:
         raise SystemExit(f"worker {side} N={n} failed:\n{out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -150,11 +155,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="10k particles, few frames")
     ap.add_argument("--sizes", type=int, nargs="*", default=None)
-    ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
+    ap.add_argument("--cell", type=float, default=CELL,
+                    help="takifx's grid cell, cm (the asset's 20; the peers' 2 r_max: 17.9)")
+    ap.add_argument("--worker", nargs=5, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker:
-        side, n, frames, warmup = a.worker
-        print(json.dumps(worker(side, int(n), int(frames), int(warmup))))
+        side, n, frames, warmup, cell = a.worker
+        print(json.dumps(worker(side, int(n), int(frames), int(warmup), float(cell))))
         return
     sizes = a.sizes or ([10_000] if a.quick else [10_000, 100_000, 1_000_000])
     rows = []
@@ -162,10 +169,10 @@ def main() -> None:
         frames = 5 if a.quick else (40 if n <= 100_000 else 12)
         warmup = 2 if a.quick else 10
         with tempfile.TemporaryDirectory() as cache:
-            cold = run_worker("takifx", n, 1, 0, cache)
-            ours = run_worker("takifx", n, 1, 0, cache)
-            base = run_worker("baseline", n, 1, 0, cache)
-            both = run_worker("both", n, frames, warmup, cache)["ms"]
+            cold = run_worker("takifx", n, 1, 0, cache, a.cell)
+            ours = run_worker("takifx", n, 1, 0, cache, a.cell)
+            base = run_worker("baseline", n, 1, 0, cache, a.cell)
+            both = run_worker("both", n, frames, warmup, cache, a.cell)["ms"]
         peers = [k for k in PEER_SIDES if k in both]
         rows.append((n, both["takifx"], both["baseline"], both["takifx"] / both["baseline"],
                      cold["first_s"], ours["first_s"], ours["rss_mb"], base["rss_mb"],
@@ -181,7 +188,7 @@ def main() -> None:
     if not peers:
         print(f"\n(no peers: {PEERS} has no impl_taichi.py; set TAKIFX_PEERS to compare "
               "against the hand-fused peers)")
-    print(f"\n(CPU threads: {os.cpu_count()}; compile = graph build + first frame, "
+    print(f"\n(takifx's grid: cells of {a.cell:g} cm; CPU threads: {os.cpu_count()}; compile = graph build + first frame, "
           "which includes Taichi's JIT; ms/frame = median over interleaved frames after "
           "warm-up)")
 

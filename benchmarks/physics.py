@@ -371,6 +371,25 @@ def poured_bed() -> list[Row]:
                 "at rest: < 0.05", reported < 0.05)]
 
 
+def column() -> list[Row]:
+    """Granular column collapse in a channel (benchmarks/column_collapse.py: a random
+    fill behind a gate, frictionless side walls, the gate moved away by a value edit)
+    against Lube et al. 2005's (L_inf - L0) / L0 = 1.2 a, at a ~ 1 with a column 20
+    grains across, solved to convergence (64 x 4: 64 x 8 gives the same; 16 x 4 runs
+    1.45x Lube's: docs/physics.md)."""
+    from column_collapse import collapse
+
+    r = collapse(1.0, 40.0, mu=(0.4, 0.3), floor_mu=(0.8, 0.7), rr=0.3, substeps=64,
+                 iterations=4, settle_s=1.0, run_s=1.0)
+    how = (f"column collapse, L0 20 d, a {r['a']:.2f}, {r['grains']} grains, 64 substeps x 4, "
+           "grains mu 0.4/0.3, floor 0.8/0.7, rolling_resistance 0.3")
+    return [Row(how, "runout (L_inf - L0) / L0", r["runout"], r["lube"],
+                "Lube et al. 2005: 1.2 a; within 0.8-1.25 of it (#8)",
+                0.8 <= r["ratio"] <= 1.25),
+            Row("column collapse: grains", "outside the grid", r["lost"], 0.0, "none lost",
+                r["lost"] == 0)]
+
+
 ROSE_TANAKA = -0.35  # W ~ (tan theta)^-0.35 below the stagnant zone's angle (Rose & Tanaka 1956)
 
 
@@ -569,7 +588,7 @@ def iterations_vs_substeps() -> list[tuple[int, int, tuple[float, float]]]:
 
 
 SCENES_ALL = (sliding, slopes, rolling, bed, stack, piles, rolling_piles, beverloo, hopper,
-              poured_bed, restitution, momentum, depenetration, box)
+              poured_bed, column, restitution, momentum, depenetration, box)
 
 
 def main() -> None:
