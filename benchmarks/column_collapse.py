@@ -1,12 +1,14 @@
 """Granular column collapse in a channel against Lube et al. 2005 (PRE 72, 041301).
 
     python benchmarks/column_collapse.py                       # a = 0.5, 1, 2, 4, L0 = 10 d
-    python benchmarks/column_collapse.py --a 1 --l0 40 --substeps 32 --mu 0.4 0.3
+    python benchmarks/column_collapse.py --a 1 2 --l0 40 --mu 0.4 0.3 --floor-mu 0.8 0.7 \
+        --substeps 64 --iterations 4              # converged (docs/physics.md), minutes
 
 It prints the measured normalised runout (L_inf - L0) / L0 beside Lube's 1.2 a
 (a < 2.3) or 1.9 a^(2/3) and the ratio, for the settings given. benchmarks/physics.py's
 column row (asserted by the tests) is its a ~ 1 at L0 = 20 d, 64 x 4, settled 1 s and
-run 1 s: the other aspect ratios cost minutes each at converged settings. The scene (built here from real modules): grains of d = 2 cm filled by
+run 1 s: the other aspect ratios cost minutes each at converged settings. The scene
+(built here from real modules): grains of d = 2 cm filled by
 random_packing_location (phi 0.29) behind a gate at x = L0 in a channel W wide
 (frictionless side walls: a 2D collapse), settled for 2 s under gravity, then the gate
 is moved away (a value edit, no recompile) and the deposit left 2 s. H0 is the settled

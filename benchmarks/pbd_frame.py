@@ -44,6 +44,8 @@ def scaled_graph(n: int, cell: float = CELL) -> dict:
     cells = max(4, round(50 * k * CELL / cell))
     em["data_interfaces"]["Grid"]["num_cells"] = [cells] * 3
     em["data_interfaces"]["Grid"]["world_bbox_size"] = [cell * cells] * 3
+    if cells ** 3 > 2 ** 24:  # the default limit (graph/check.py), as a user raises it
+        g["limits"] = {**g.get("limits", {}), "grid_cells": cells ** 3}
     return g
 
 
@@ -188,7 +190,8 @@ def main() -> None:
     if not peers:
         print(f"\n(no peers: {PEERS} has no impl_taichi.py; set TAKIFX_PEERS to compare "
               "against the hand-fused peers)")
-    print(f"\n(takifx's grid: cells of {a.cell:g} cm; CPU threads: {os.cpu_count()}; compile = graph build + first frame, "
+    print(f"\n(takifx's grid: cells of {a.cell:g} cm; CPU threads: {os.cpu_count()}; "
+          "compile = graph build + first frame, "
           "which includes Taichi's JIT; ms/frame = median over interleaved frames after "
           "warm-up)")
 

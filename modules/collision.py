@@ -573,13 +573,13 @@ class Collision(TurningSpheres):
                     rho = ti.sqrt(local[0] * local[0] + local[1] * local[1])
                     depth = rho - rh[0] + r
                     if depth > 0.0 and rho > 1e-9:
-                        respond(i, depth, -rotate(q, ti.Vector([local[0] / rho, local[1] / rho, 0.0])),
-                                r, h)
+                        out = ti.Vector([local[0] / rho, local[1] / rho, 0.0])
+                        respond(i, depth, -rotate(q, out), r, h)
                     local = rotate(conjugate(q), P[i] - c)
                     depth = ti.abs(local[2]) - rh[1] + r
                     if depth > 0.0:
-                        respond(i, depth, -rotate(q, ti.Vector([0.0, 0.0, 1.0 if local[2] >= 0.0 else -1.0])),
-                                r, h)
+                        out = ti.Vector([0.0, 0.0, 1.0 if local[2] >= 0.0 else -1.0])
+                        respond(i, depth, -rotate(q, out), r, h)
                 else:
                     s, g = cylinder_distance(rotate(conjugate(q), P[i] - c), rh)
                     if r - s > 0.0:
