@@ -35,6 +35,8 @@ CELL = 20.0  # cm: pbd_10k's grid (50 cells over 1000 cm); the peers take 2 r_ma
 def scaled_graph(n: int, cell: float = CELL) -> dict:
     """pbd_10k at n particles (the spawn sphere and the grid's box scaled by the cube
     root), its grid in cells of `cell` cm (at least 2 r_max = 17.89 for every contact)."""
+    from takifx.graph.model import Limits
+
     g = json.loads((ROOT / "assets" / "pbd_10k.json").read_text())
     k = (n / 10_000) ** (1 / 3)
     em = g["emitters"][0]
@@ -44,7 +46,7 @@ def scaled_graph(n: int, cell: float = CELL) -> dict:
     cells = max(4, round(50 * k * CELL / cell))
     em["data_interfaces"]["Grid"]["num_cells"] = [cells] * 3
     em["data_interfaces"]["Grid"]["world_bbox_size"] = [cell * cells] * 3
-    if cells ** 3 > 2 ** 24:  # the default limit (graph/check.py), as a user raises it
+    if cells ** 3 > Limits().grid_cells:  # over the default limit: raised, as a user would
         g["limits"] = {**g.get("limits", {}), "grid_cells": cells ** 3}
     return g
 
@@ -101,8 +103,8 @@ def build(side: str, n: int, cell: float = CELL):
 
     backend.init("cpu")
     k = (n / 10_000) ** (1 / 3)
-    cells = max(4, round(50 * k))
-    hand = HandPBD(n, cells, 20.0 * cells, spawn_radius=300.0 * k)
+    cells = max(4, round(50 * k))  # the own-layout baseline keeps the asset's grid (CELL)
+    hand = HandPBD(n, cells, CELL * cells, spawn_radius=300.0 * k)
     hand.step()
     ti.sync()
     return hand.step

@@ -293,14 +293,7 @@ def collision_at_sdf(x0, v0, r, sdf, inside, e, mus, muk):
     """collision against a shape given by sdf(x) -> (signed distance, unit world
     gradient): per particle, the plane reference on the tangent plane through its
     contact (depth = r - (x - q).n), pushed out of an obstacle or held in a container."""
-    xs, vs = x0.copy(), v0.copy()
-    for i in range(len(x0)):
-        s, grad = sdf(x0[i])
-        depth = s + r[i] if inside else r[i] - s
-        if depth > 0:
-            normal = -grad if inside else grad
-            point = x0[i] - normal * (r[i] - depth)
-            xi, vi = collision_reference(x0[i:i + 1], v0[i:i + 1], r[i:i + 1], normal, point,
-                                         e, mus, muk)
-            xs[i], vs[i] = xi[0], vi[0]
-    return xs, vs
+    def face(x, ri):
+        s, grad = sdf(x)
+        return (s + ri, -grad) if inside else (ri - s, grad)
+    return collision_in_faces(x0, v0, r, [face], e, mus, muk)
