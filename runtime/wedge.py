@@ -262,10 +262,12 @@ def _key(v: Variant, arch: str, usd: bool, sheet_frames: Sequence[int]) -> str:
 
 # ---- the task (runs in a Ray worker) ------------------------------------------------
 _WORKER: dict = {}  # this worker process's Simulation, kept across tasks
-COMPILED_S = 0.5
+COMPILED_S = 1.0
 """seconds of Taichi compilation (wall, and CPU of the compiling frames) above which
-kernels were compiled rather than loaded from the offline cache (measured: ~7 s cold,
-~0.04 s cached for pbd_basic on an idle machine)"""
+kernels were compiled rather than loaded from the offline cache (measured for pbd_basic:
+~1.5-2 s cold on an idle machine, 6 s on a busy one; a load from the cache ~0.04 s idle,
+but 0.55 s wall and 1.7 s CPU seen in CI with a Ray cluster beside it, since Taichi JITs
+every task of a cached kernel again on load: docs/NOTES.md)"""
 
 
 def _simulation(plan, arch: str, threads: int):
