@@ -2,6 +2,7 @@
 
     python benchmarks/physics.py            # the table (docs/physics.md holds a copy)
     python benchmarks/physics.py --quick    # skip the 10k iterations-vs-substeps table
+    python benchmarks/physics.py --slow     # only the tall column collapses (~20 min)
 
 tests/test_physics.py asserts the same rows within their tolerances (values, not times).
 Units: cm, s, kg; g = 980 cm/s^2 along -z.
@@ -390,6 +391,30 @@ def column() -> list[Row]:
                 r["lost"] == 0)]
 
 
+# The aspect ratios the suite has no room for, each solved to convergence: a column at
+# least 20 grains across and tall, 64 substeps (docs/physics.md: the error grows with the
+# depth squared, so a ~ 4 needs 8 iterations). 3-13 minutes each on 2 cores:
+# `python benchmarks/physics.py --slow`, or the tests with TAKIFX_SLOW=1.
+TALL_COLUMNS = ((0.5, 80.0, 4), (2.0, 40.0, 4), (4.0, 40.0, 8))  # a, L0 cm, iterations
+
+
+def columns_tall() -> list[Row]:
+    """The column collapse of column() at a ~ 0.5, 2 and 4 (settled 2 s, run 2 s)."""
+    from column_collapse import collapse
+
+    rows = []
+    for a, L0, iterations in TALL_COLUMNS:
+        r = collapse(a, L0, mu=(0.4, 0.3), floor_mu=(0.8, 0.7), rr=0.3, substeps=64,
+                     iterations=iterations)
+        how = (f"column collapse, L0 {L0 / (2 * 1.0):g} d, a {r['a']:.2f}, {r['grains']} "
+               f"grains, 64 substeps x {iterations}")
+        rows += [Row(how, "runout (L_inf - L0) / L0", r["runout"], r["lube"],
+                     "Lube et al. 2005; within 0.8-1.25 of it (#8)", 0.8 <= r["ratio"] <= 1.25),
+                 Row(f"{how}: grains", "outside the grid", r["lost"], 0.0, "none lost",
+                     r["lost"] == 0)]
+    return rows
+
+
 ROSE_TANAKA = -0.35  # W ~ (tan theta)^-0.35 below the stagnant zone's angle (Rose & Tanaka 1956)
 
 
@@ -589,13 +614,16 @@ def iterations_vs_substeps() -> list[tuple[int, int, tuple[float, float]]]:
 
 SCENES_ALL = (sliding, slopes, rolling, bed, stack, piles, rolling_piles, beverloo, hopper,
               poured_bed, column, restitution, momentum, depenetration, box)
+SCENES_SLOW = (columns_tall,)  # not in the default table nor in CI's tests: minutes each
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip the 10k table")
+    ap.add_argument("--slow", action="store_true",
+                    help="only the rows CI has no room for (the tall columns, ~20 min)")
     a = ap.parse_args()
-    rows = [r for f in SCENES_ALL for r in f()]
+    rows = [r for f in (SCENES_SLOW if a.slow else SCENES_ALL) for r in f()]
     head = ("scene", "quantity", "measured", "analytic", "error", "tolerance", "ok")
     print(" | ".join(head))
     print(" | ".join("-" * len(h) for h in head))
@@ -603,7 +631,7 @@ def main() -> None:
         an = "-" if r.analytic is None else f"{r.analytic:.4g}"
         print(f"{r.scene} | {r.quantity} | {r.measured:.4g} | {an} | {r.error} | {r.tolerance} | "
               f"{'yes' if r.ok else 'NO'}")
-    if not a.quick:
+    if not (a.quick or a.slow):
         print("\nresidual max overlap after one frame, pbd_10k after 90 frames, equal cost "
               "(iterations x substeps = 8):")
         print("iterations | substeps | max overlap cm | mean overlap cm")

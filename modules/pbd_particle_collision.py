@@ -20,6 +20,21 @@ relaxation_amount) and Velocity = (xi - Previous.Position) / dt; an unyielding
 particle with a contact this iteration gets Velocity 0 (the seed's ConstraintCount > 0
 && IsMobile: an isolated one keeps moving under its forces).
 
+Neighbour lists (they change no result): where the stage runs more than one iteration,
+no call of it writes the radii, masses or unyielding flags, the grid is the emitter's own
+and the fast contact runs (friction and stack mass scaling 0, not rolling), a step's
+first iteration lists for each particle the places of its 27-cell scan within
+ri + rj + skin, in scan order (16 at most; more: it scans), and the later iterations read
+that list instead of the 27 cells. A particle that has moved half the skin since it was
+listed, and every particle in the 27 cells around it, scan again in that iteration (more
+than 1/16 of them: all are listed again). A pair left out is then still apart (each moved
+less than half the skin), and the sums are the scan's in its order: bitwise the scan's
+frame. The skin starts at a quarter of the grid's smallest cell side and adapts per step
+(x1.5 after a step in which more than 1/256 moved far, x0.7 after one in which none moved
+a quarter of it), within 4-50% of the cell. Cost: 80 bytes a particle and 4 a cell;
+emitters over 4M particles do not list (docs/benchmarks.md: the 4 iterations of the 1M
+frame 30% faster).
+
 A contact has one coefficient for both of its spheres, so it conserves momentum: mu_s,
 mu_k (and e below) combine the two particles' inputs by `friction_combine`
 (`restitution_combine`) — "average" (default), "min", "multiply" or "max", as
@@ -147,6 +162,12 @@ class Outputs(BaseModel):
 
 UNROLL_MIN_PARTICLES = 8192  # a grid's particles from which the fast scan is unrolled
 TOUCH = 1.001  # restitution acts on pairs closer than 1.001 (ri + rj) after the solve
+LIST_SLOTS = 16  # a particle's neighbour list holds this many places (more: it scans)
+LIST_MAX_ENTRIES = 1 << 26  # lists for emitters of up to 2M particles (256 MB of them)
+LIST_MARGIN = 0.999  # lists kept while twice the farthest move is under 0.999 x the skin
+LIST_SKIN_MOST = 0.5  # the skin at most half the grid's smallest cell side
+LIST_FAR_REBUILD = 16  # listed again when more than 1/16 of the particles moved far
+LIST_FAR_GROW = 256  # the next step's skin grows where more than 1/256 did
 _COMBINE = {"average": 0, "min": 1, "multiply": 2, "max": 3}
 
 
@@ -322,6 +343,21 @@ class PbdParticleCollision(TurningSpheres):
         # particle takes the general one (the flags pass finds friction; ks != 0 at run
         # time), and the fast scan would never run
         fast = not rolling and not any((self.literal(n) or 0.0) > 0.0 for n in general_inputs)
+        # The fast contact's neighbour (Verlet) lists, where the stage's iterations keep the
+        # radii (the grid they keep: an earlier stage populates it, the graph check's rule);
+        # module docstring. nlist: each particle's places in slots i * LIST_SLOTS ..,
+        # n_listed how many (-1: more than fit, or not listed: it scans)
+        listed = (fast and ctx.iterations > 1 and steady
+                  and ctx.capacity * LIST_SLOTS <= LIST_MAX_ENTRIES)
+        nlist = n_listed = xb = dirty = None
+        lbuild = lseen = lstamp = lfar = lquarter = lgrow = lskin = None
+        skin_most = LIST_SKIN_MOST * min(g.cell_size)  # cm: the skin's range
+        if listed:
+            nlist = ti.field(ti.i32, ctx.capacity * LIST_SLOTS)
+            n_listed, xb = ctx.scratch(INT), ctx.scratch(VEC3)  # xb: where it was listed
+            dirty = ti.field(ti.i32, g.n_cells)  # cells around a far mover: lstamp there
+            lbuild, lseen, lstamp, lfar, lquarter, lgrow = (ctx.scalar(ti.i32) for _ in range(6))
+            lskin = ctx.scalar(ti.f32)
 
         @ti.func
         def reset(_):
@@ -332,6 +368,9 @@ class PbdParticleCollision(TurningSpheres):
                 any_unyielding[None] = 0
             any_friction[None] = 0
             any_restitution[None] = 0
+            if ti.static(listed):
+                lfar[None] = 0
+                lstamp[None] += 1  # this iteration's mark (dirty needs no clearing)
 
         @ti.func
         def find_flags(i):  # every writer writes 1: the values are race-free
@@ -360,6 +399,46 @@ class PbdParticleCollision(TurningSpheres):
                     sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
                     if su[k] != 0:
                         any_unyielding[None] = 1  # every writer writes 1: race-free
+                if ti.static(listed):  # has a listable particle moved far since listed?
+                    if iteration[None] == 0:
+                        xb[j] = P[j]
+                    elif g.cell[base + j] >= 0:
+                        moved = (P[j] - xb[j]).norm()
+                        if moved >= 0.5 * LIST_MARGIN * lskin[None]:
+                            # a far mover: it and the particles of the 27 cells around it
+                            # (those that can touch it) scan this iteration
+                            ti.atomic_add(lfar[None], 1)
+                            cc = g.unlinear(g.cell[base + j])
+                            for n in range(27):
+                                c = cc + ti.Vector([n % 3 - 1, (n // 3) % 3 - 1, n // 9 - 1])
+                                if g.inside(c):
+                                    dirty[g.linear(c)] = lstamp[None]
+                        if moved >= 0.25 * lskin[None]:
+                            lquarter[None] = 1  # every writer writes 1: race-free
+
+        @ti.func
+        def decide(_):
+            """List at a step's first iteration, and again where a particle has moved half
+            the skin since: a pair not listed is then still apart (each of the two moved
+            less than half). The skin grows 1.5x after a step that listed again, shrinks
+            0.7x after one in which nothing moved a quarter of it, within 4-50% of a cell."""
+            if iteration[None] == 0:
+                skin = 0.5 * skin_most
+                if lseen[None] != 0:
+                    skin = lskin[None]
+                    if lgrow[None] != 0:
+                        skin = ti.min(1.5 * skin, skin_most)
+                    elif lquarter[None] == 0:
+                        skin = ti.max(0.7 * skin, 0.08 * skin_most)
+                lskin[None], lseen[None], lbuild[None] = skin, 1, 1
+                lgrow[None], lquarter[None] = 0, 0
+            else:
+                placed = g.start[g.n_cells]  # the particles in cells
+                lbuild[None] = 0
+                if lfar[None] * LIST_FAR_REBUILD > placed:  # many scan: list them again
+                    lbuild[None] = 1
+                if lfar[None] * LIST_FAR_GROW > placed:
+                    lgrow[None] = 1
 
         @ti.func
         def weight(mi, mj, ui, k, pct):
@@ -466,19 +545,33 @@ class PbdParticleCollision(TurningSpheres):
                                         offset -= part(f, (1.0 - w) * dt_ * ti.min(kmu * o / lt, 1.0))
                     count += 1
                     worst = ti.Vector([ti.max(worst[0], o), worst[1] + o])  # deepest, sum
-                return offset, shift, spin, count, worst
+                return offset, shift, spin, count, worst, o
             return contact
 
-        def make_scan(contact, unrolled):
+        def make_scan(contact, unrolled, builds=False):
             """Sum `contact` over the 27 cells around cell coordinates cc, row by row (9
             rows of 3 cells in x). `unrolled`: the 9 rows as 9 copies of the code — for
             the small fast contact on large grids, where a run-time loop cost ~4% of the
             10k frame, ~5% of the 100k one and ~15% at 1M; the general one (friction,
-            rolling) loops at run time, one copy (docs/benchmarks.md)."""
+            rolling) loops at run time, one copy (docs/benchmarks.md). `builds`: where
+            `building` is set at run time, the places within ri + rj + skin are listed
+            at nlist[at ..] in scan order, as many as there are (the count returned)."""
+
+            @ti.func
+            def visit(k, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll, offset, shift,
+                      spin, count, worst, at, building, skin, listed_n):
+                offset, shift, spin, count, worst, o = contact(
+                    xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap, ci, roll, offset, shift,
+                    spin, count, worst)
+                if ti.static(builds):
+                    if building != 0:  # written always, kept where within ri + rj + skin
+                        nlist[at + ti.min(listed_n, LIST_SLOTS - 1)] = k
+                        listed_n += ti.select(o > -skin, 1, 0)
+                return offset, shift, spin, count, worst, listed_n
 
             @ti.func
             def row_sum(n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll,
-                        offset, shift, spin, count, worst):
+                        offset, shift, spin, count, worst, at, building, skin, listed_n):
                 """Row n (0..8) of the 9 rows of 3 cells around cc, added to the sums."""
                 z, y = cc[2] + n // 3 - 1, cc[1] + n % 3 - 1
                 if 0 <= z and z < nz and 0 <= y and y < ny:
@@ -487,42 +580,59 @@ class PbdParticleCollision(TurningSpheres):
                         for x in range(x0, x1 + 1):
                             s = g.start[row + x]
                             for k in range(s, s + g.count[row + x]):
-                                offset, shift, spin, count, worst = contact(
-                                    xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap, ci,
-                                    roll, offset, shift, spin, count, worst)
+                                offset, shift, spin, count, worst, listed_n = visit(
+                                    k, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll,
+                                    offset, shift, spin, count, worst, at, building, skin,
+                                    listed_n)
                     else:
                         for k in range(g.start[row + x0], g.start[row + x1 + 1]):
-                            offset, shift, spin, count, worst = contact(
-                                xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap, ci,
-                                roll, offset, shift, spin, count, worst)
-                return offset, shift, spin, count, worst
+                            offset, shift, spin, count, worst, listed_n = visit(
+                                k, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll,
+                                offset, shift, spin, count, worst, at, building, skin, listed_n)
+                return offset, shift, spin, count, worst, listed_n
 
             @ti.func
-            def scan(cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll):
+            def scan(cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll, at, building,
+                     skin):
                 offset = ti.Vector([0.0, 0.0, 0.0])
                 shift = ti.Vector([0.0, 0.0, 0.0])
                 spin = ti.Vector([0.0, 0.0, 0.0])
-                count = 0
+                count, listed_n = 0, 0
                 worst = ti.Vector([0.0, 0.0])
                 x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
                 if ti.static(unrolled):
                     for n in ti.static(range(9)):
-                        offset, shift, spin, count, worst = row_sum(
+                        offset, shift, spin, count, worst, listed_n = row_sum(
                             n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll,
-                            offset, shift, spin, count, worst)
+                            offset, shift, spin, count, worst, at, building, skin, listed_n)
                 else:
                     for n in range(9):
-                        offset, shift, spin, count, worst = row_sum(
+                        offset, shift, spin, count, worst, listed_n = row_sum(
                             n, cc, x0, x1, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll,
-                            offset, shift, spin, count, worst)
-                return offset, shift, spin, count, worst
+                            offset, shift, spin, count, worst, at, building, skin, listed_n)
+                return offset, shift, spin, count, worst, listed_n
             return scan
+
+        @ti.func
+        def list_sum(at, n_listed, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll):
+            """The fast contact over the places listed at nlist[at ..] (the scan's order)."""
+            offset = ti.Vector([0.0, 0.0, 0.0])
+            shift = ti.Vector([0.0, 0.0, 0.0])
+            spin = ti.Vector([0.0, 0.0, 0.0])
+            count = 0
+            worst = ti.Vector([0.0, 0.0])
+            for q in range(at, at + n_listed):
+                offset, shift, spin, count, worst, _ = contact_fast(
+                    xi, di, ri, mi, ui, nlist[q], pct, s_mu, k_mu, ks, cap, ci, roll, offset,
+                    shift, spin, count, worst)
+            return offset, shift, spin, count, worst
 
         scan_general = make_scan(make_contact(True), False)
         # the fast scan's 9 rows unrolled only for grids of at least UNROLL_MIN_PARTICLES:
         # unrolled the kernel compiles in 1.9 s instead of 0.4 (cached 0.36 / 0.12 s) and
         # the frame is ~4% faster, which repays the compile only over long runs of large scenes
-        scan_fast = make_scan(make_contact(False), g.total >= UNROLL_MIN_PARTICLES)
+        contact_fast = make_contact(False)
+        scan_fast = make_scan(contact_fast, g.total >= UNROLL_MIN_PARTICLES, builds=listed)
 
         out = self.inputs.outputs
         o_hit = ctx.attr(out.collided) if out.collided else None
@@ -546,6 +656,31 @@ class PbdParticleCollision(TurningSpheres):
                 if first:
                     o_worst[i] = 0.0
                 o_worst[i] = ti.max(o_worst[i], worst[0])
+
+        @ti.func
+        def fast_sum(i, cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll):
+            """The fast contact's sums for particle i: over its list where it has one, by
+            the 27-cell scan where not (and listing it where this iteration lists)."""
+            offset, shift, spin, count, worst = (ti.Vector([0.0, 0.0, 0.0]),
+                                                 ti.Vector([0.0, 0.0, 0.0]),
+                                                 ti.Vector([0.0, 0.0, 0.0]), 0,
+                                                 ti.Vector([0.0, 0.0]))
+            args = (cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
+            if ti.static(listed):  # one call of each: every call is a copy of the code
+                at, building = i * LIST_SLOTS, lbuild[None]
+                if building == 0 and n_listed[i] >= 0 and dirty[g.cell[base + i]] != lstamp[None]:
+                    offset, shift, spin, count, worst = list_sum(
+                        at, n_listed[i], xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
+                else:
+                    n = 0
+                    offset, shift, spin, count, worst, n = scan_fast(*args, at, building,
+                                                                     lskin[None])
+                    if building != 0:
+                        xb[i] = xi
+                        n_listed[i] = n if n < LIST_SLOTS else -1
+            else:
+                offset, shift, spin, count, worst, _ = scan_fast(*args, 0, 0, 0.0)
+            return offset, shift, spin, count, worst
 
         @ti.func
         def solve(i):
@@ -574,16 +709,19 @@ class PbdParticleCollision(TurningSpheres):
                                       mur(i)])
                 args = (cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
                 if ti.static(rolling):  # one copy: turning spheres take the general one
-                    offset, shift, spin, count, worst = scan_general(*args)
+                    offset, shift, spin, count, worst, _ = scan_general(*args, 0, 0, 0.0)
                 elif ti.static(not general):
-                    offset, shift, spin, count, worst = scan_fast(*args)
+                    offset, shift, spin, count, worst = fast_sum(i, *args)
                 elif ti.static(not fast):
-                    offset, shift, spin, count, worst = scan_general(*args)
+                    offset, shift, spin, count, worst, _ = scan_general(*args, 0, 0, 0.0)
                 else:
                     if any_friction[None] != 0 or ks != 0.0:
-                        offset, shift, spin, count, worst = scan_general(*args)
+                        if ti.static(listed):
+                            if lbuild[None] != 0:  # its list: none (it scans)
+                                xb[i], n_listed[i] = xi, -1
+                        offset, shift, spin, count, worst, _ = scan_general(*args, 0, 0, 0.0)
                     else:
-                        offset, shift, spin, count, worst = scan_fast(*args)
+                        offset, shift, spin, count, worst = fast_sum(i, *args)
                 if count > 0:
                     ti.atomic_add(contacts[None], count)
                     ti.atomic_max(max_overlap[None], worst[0])
@@ -696,6 +834,7 @@ class PbdParticleCollision(TurningSpheres):
                 ti.cast(contacts[None], ti.f32), 1.0)
 
         pre = [Block(reset, 1)] + ([Block(find_flags)] if flags else []) + [Block(gather, every)] \
+            + ([Block(decide, 1)] if listed else []) \
             + ([Block(count_contacts, every)] if pairwise else [])
         return Piece(body=solve, pre=pre,
                      post=([Block(gather_velocity, every), Block(rebound, every)] if rebounds

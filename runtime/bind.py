@@ -734,6 +734,7 @@ def make_group_kernel(name: str, members: list[tuple[list[Piece], ParticleFields
     return make_kernel(name, members)
 
 
+
 def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
                 spawn: bool = False, bounded: bool = False):
     """pre blocks, each member's fused particle loop, post blocks; with several members
@@ -768,6 +769,10 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
                             f(i)
             elif ti.static(r.extent == "particles"):
                 for i in range(r.first(lo), r.end(hi)):
+                    r.func(i)
+            elif ti.static(r.extent == 1):  # on the launching thread: a parallel task of
+                ti.loop_config(serialize=True)  # one costs ~15 us of thread-pool dispatch
+                for i in range(1):
                     r.func(i)
             else:
                 for i in range(r.extent):

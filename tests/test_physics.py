@@ -1,6 +1,7 @@
 """Physics validation (issue: PBD beyond Niagara): each row of benchmarks/physics.py
 within its tolerance. These assert physical values, never times."""
 
+import os
 import sys
 from pathlib import Path
 
@@ -16,6 +17,13 @@ def test_validation_scene(scene):
     assert rows
     for r in rows:
         assert r.ok, f"{r.scene}: {r.quantity} = {r.measured:.4g} (analytic {r.analytic}, {r.tolerance})"
+
+
+@pytest.mark.skipif(os.environ.get("TAKIFX_SLOW") != "1",
+                    reason="minutes each (the tall column collapses): run with TAKIFX_SLOW=1")
+@pytest.mark.parametrize("scene", physics.SCENES_SLOW, ids=lambda f: f.__name__)
+def test_slow_validation_scene(scene):
+    test_validation_scene(scene)
 
 
 def test_stack_needs_the_stability_inputs():

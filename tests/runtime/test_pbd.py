@@ -505,3 +505,57 @@ def test_a_capped_stack_on_a_floor_does_not_sink_into_itself():
     z = sim.particles("E")["Position"][:, 2]
     assert z[0] == pytest.approx(3.0)
     assert np.diff(z).min() > 0.9 * 6.0  # was 0.5 cm: the middle sphere inside the bottom one
+
+
+LISTED = [dict(), dict(relaxation_amount=1.5, sor_omega=1.3, unyielding_mass_percentage=0.5),
+          dict(static_friction={"expr": "0.3 if Particles.UniqueID < 35 else 0.0"},
+               kinetic_friction=0.2),
+          dict(max_depenetration_speed=90.0), dict(sleep_speed=60.0)]
+
+
+def frames_of(graph, st, frames, **module_constants):
+    """Particles after `frames` frames from state st, pbd_particle_collision's module
+    constants set as given (the test restores them)."""
+    from takifx.modules import pbd_particle_collision as pbd
+
+    saved = {k: getattr(pbd, k) for k in module_constants}
+    try:
+        for k, v in module_constants.items():
+            setattr(pbd, k, v)
+        sim = takifx.Simulation.from_dict(graph)
+        sim.set_particles("E", st)
+        sim.step(frames)
+        return sim.particles("E"), sim.stats("E")
+    finally:
+        for k, v in saved.items():
+            setattr(pbd, k, v)
+
+
+@pytest.mark.parametrize("inputs", LISTED, ids=[str(c) or "seed" for c in LISTED])
+@pytest.mark.parametrize("unrolled", [False, True], ids=["looped", "unrolled"])
+def test_the_neighbour_list_is_the_scan_bitwise(inputs, unrolled):
+    """The fast contact's neighbour lists give the 27-cell scan's sums in its order, so
+    the frames are bitwise the scan's (LIST_MAX_ENTRIES 0: no lists), over frames of
+    fast, overlapping particles (far movers, lists built again) and a capped grid."""
+    st = random_state(seed=11)
+    g = pbd_graph(**inputs)
+    if inputs.get("sor_omega"):  # a grid whose full cells keep their first few
+        g["emitters"][0]["data_interfaces"]["G"]["max_neighbors_per_cell"] = 3
+    least = 0 if unrolled else 10**9
+    want, s0 = frames_of(g, st, 3, LIST_MAX_ENTRIES=0, UNROLL_MIN_PARTICLES=least)
+    got, s1 = frames_of(g, st, 3, UNROLL_MIN_PARTICLES=least)  # 96, 44, 34 contacts
+    for k in ("Position", "Velocity", "Previous.Position"):
+        assert np.array_equal(want[k], got[k]), k
+    assert s0["contacts"] == s1["contacts"] > 10
+    assert s0["max_overlap"] == s1["max_overlap"]
+
+
+def test_stale_neighbour_lists_would_miss_contacts():
+    """The lists are what the iterations read: kept regardless of how far particles move
+    (LIST_MARGIN huge: none is ever a far mover, no list is built again) the frame differs
+    from the scan's; with the rule it is the scan's (test above)."""
+    st = random_state(seed=11)
+    want, _ = frames_of(pbd_graph(), st, 3, LIST_MAX_ENTRIES=0)
+    stale, _ = frames_of(pbd_graph(), st, 3, LIST_MARGIN=1e9)
+    assert not np.array_equal(want["Position"], stale["Position"])
+
