@@ -24,7 +24,7 @@ Neighbour lists (they change no result): where the stage runs more than one iter
 no call of it writes the radii, masses or unyielding flags, the grid is the emitter's own
 and the fast contact runs (friction and stack mass scaling 0, not rolling), a step's
 first iteration lists for each particle the places of its 27-cell scan within
-ri + rj + skin, in scan order (16 at most; more: it scans), and the later iterations read
+ri + rj + skin, in scan order (15 at most; more: it scans), and the later iterations read
 that list instead of the 27 cells. A particle that has moved half the skin since it was
 listed, and every particle in the 27 cells around it, scan again in that iteration (more
 than 1/16 of them: all are listed again). A pair left out is then still apart (each moved
@@ -162,8 +162,8 @@ class Outputs(BaseModel):
 
 UNROLL_MIN_PARTICLES = 8192  # a grid's particles from which the fast scan is unrolled
 TOUCH = 1.001  # restitution acts on pairs closer than 1.001 (ri + rj) after the solve
-LIST_SLOTS = 16  # a particle's neighbour list holds this many places (more: it scans)
-LIST_MAX_ENTRIES = 1 << 26  # lists for emitters of up to 2M particles (256 MB of them)
+LIST_SLOTS = 16  # a particle's list: 15 places and a slot to overflow into (more: it scans)
+LIST_MAX_ENTRIES = 1 << 26  # lists for emitters of up to 4M particles (256 MB of them)
 LIST_MARGIN = 0.999  # lists kept while twice the farthest move is under 0.999 x the skin
 LIST_SKIN_MOST = 0.5  # the skin at most half the grid's smallest cell side
 LIST_FAR_REBUILD = 16  # listed again when more than 1/16 of the particles moved far
@@ -420,8 +420,9 @@ class PbdParticleCollision(TurningSpheres):
         def decide(_):
             """List at a step's first iteration, and again where a particle has moved half
             the skin since: a pair not listed is then still apart (each of the two moved
-            less than half). The skin grows 1.5x after a step that listed again, shrinks
-            0.7x after one in which nothing moved a quarter of it, within 4-50% of a cell."""
+            less than half). The skin grows 1.5x after a step in which more than 1/256 of
+            the particles moved far, shrinks 0.7x after one in which none moved a quarter
+            of it, within 4-50% of a cell."""
             if iteration[None] == 0:
                 skin = 0.5 * skin_most
                 if lseen[None] != 0:
@@ -668,7 +669,8 @@ class PbdParticleCollision(TurningSpheres):
             args = (cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
             if ti.static(listed):  # one call of each: every call is a copy of the code
                 at, building = i * LIST_SLOTS, lbuild[None]
-                if building == 0 and n_listed[i] >= 0 and dirty[g.cell[base + i]] != lstamp[None]:
+                if building == 0 and n_listed[i] >= 0 and \
+                        dirty[g.cell[base + i]] != lstamp[None]:  # not beside a far mover
                     offset, shift, spin, count, worst = list_sum(
                         at, n_listed[i], xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
                 else:
