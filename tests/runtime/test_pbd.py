@@ -559,3 +559,15 @@ def test_stale_neighbour_lists_would_miss_contacts():
     stale, _ = frames_of(pbd_graph(), st, 3, LIST_MARGIN=1e9)
     assert not np.array_equal(want["Position"], stale["Position"])
 
+
+
+def test_neighbour_lists_over_substeps_are_the_scan_bitwise():
+    """Each substep bins the grid again and lists again at its first iteration."""
+    g = pbd_graph()
+    g["emitters"][0]["substeps"] = 3
+    st = random_state(seed=11)
+    want, s0 = frames_of(g, st, 2, LIST_MAX_ENTRIES=0)
+    got, s1 = frames_of(g, st, 2)
+    for k in ("Position", "Velocity"):
+        assert np.array_equal(want[k], got[k]), k
+    assert s0["contacts"] == s1["contacts"] > 10
