@@ -372,23 +372,33 @@ def poured_bed() -> list[Row]:
                 "at rest: < 0.05", reported < 0.05)]
 
 
+COLUMN_FRICTION = dict(mu=(0.4, 0.3), floor_mu=(0.8, 0.7), rr=0.3)  # grains, floor, mu_r
+
+
+def collapse_rows(a: float, L0: float, iterations: int, law: str, detail: str = "",
+                  lost: str | None = None, **timing) -> list[Row]:
+    """One converged column collapse (64 substeps, COLUMN_FRICTION; column_collapse.py):
+    its runout within 0.8-1.25 of Lube's (`law` names it) and its grains lost (none)."""
+    from column_collapse import R, collapse
+
+    r = collapse(a, L0, substeps=64, iterations=iterations, **COLUMN_FRICTION, **timing)
+    how = (f"column collapse, L0 {L0 / (2 * R):g} d, a {r['a']:.2f}, {r['grains']} grains, "
+           f"64 substeps x {iterations}{detail}")
+    return [Row(how, "runout (L_inf - L0) / L0", r["runout"], r["lube"],
+                f"Lube et al. 2005{law}; within 0.8-1.25 of it (#8)", 0.8 <= r["ratio"] <= 1.25),
+            Row(lost or f"{how}: grains", "outside the grid", r["lost"], 0.0, "none lost",
+                r["lost"] == 0)]
+
+
 def column() -> list[Row]:
     """Granular column collapse in a channel (benchmarks/column_collapse.py: a random
     fill behind a gate, frictionless side walls, the gate moved away by a value edit)
     against Lube et al. 2005's (L_inf - L0) / L0 = 1.2 a, at a ~ 1 with a column 20
     grains across, solved to convergence (64 x 4: 64 x 8 gives the same; 16 x 4 runs
     1.45x Lube's: docs/physics.md)."""
-    from column_collapse import collapse
-
-    r = collapse(1.0, 40.0, mu=(0.4, 0.3), floor_mu=(0.8, 0.7), rr=0.3, substeps=64,
-                 iterations=4, settle_s=1.0, run_s=1.0)
-    how = (f"column collapse, L0 20 d, a {r['a']:.2f}, {r['grains']} grains, 64 substeps x 4, "
-           "grains mu 0.4/0.3, floor 0.8/0.7, rolling_resistance 0.3")
-    return [Row(how, "runout (L_inf - L0) / L0", r["runout"], r["lube"],
-                "Lube et al. 2005: 1.2 a; within 0.8-1.25 of it (#8)",
-                0.8 <= r["ratio"] <= 1.25),
-            Row("column collapse: grains", "outside the grid", r["lost"], 0.0, "none lost",
-                r["lost"] == 0)]
+    return collapse_rows(1.0, 40.0, 4, ": 1.2 a",
+                         ", grains mu 0.4/0.3, floor 0.8/0.7, rolling_resistance 0.3",
+                         "column collapse: grains", settle_s=1.0, run_s=1.0)
 
 
 # The aspect ratios the suite has no room for, each solved to convergence: a column at
@@ -400,19 +410,8 @@ TALL_COLUMNS = ((0.5, 80.0, 4), (2.0, 40.0, 4), (4.0, 40.0, 8))  # a, L0 cm, ite
 
 def columns_tall() -> list[Row]:
     """The column collapse of column() at a ~ 0.5, 2 and 4 (settled 2 s, run 2 s)."""
-    from column_collapse import collapse
-
-    rows = []
-    for a, L0, iterations in TALL_COLUMNS:
-        r = collapse(a, L0, mu=(0.4, 0.3), floor_mu=(0.8, 0.7), rr=0.3, substeps=64,
-                     iterations=iterations)
-        how = (f"column collapse, L0 {L0 / (2 * 1.0):g} d, a {r['a']:.2f}, {r['grains']} "
-               f"grains, 64 substeps x {iterations}")
-        rows += [Row(how, "runout (L_inf - L0) / L0", r["runout"], r["lube"],
-                     "Lube et al. 2005; within 0.8-1.25 of it (#8)", 0.8 <= r["ratio"] <= 1.25),
-                 Row(f"{how}: grains", "outside the grid", r["lost"], 0.0, "none lost",
-                     r["lost"] == 0)]
-    return rows
+    return [row for a, L0, iterations in TALL_COLUMNS
+            for row in collapse_rows(a, L0, iterations, "")]
 
 
 ROSE_TANAKA = -0.35  # W ~ (tan theta)^-0.35 below the stagnant zone's angle (Rose & Tanaka 1956)

@@ -734,7 +734,6 @@ def make_group_kernel(name: str, members: list[tuple[list[Piece], ParticleFields
     return make_kernel(name, members)
 
 
-
 def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
                 spawn: bool = False, bounded: bool = False):
     """pre blocks, each member's fused particle loop, post blocks; with several members

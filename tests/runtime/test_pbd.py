@@ -531,6 +531,17 @@ def frames_of(graph, st, frames, **module_constants):
             setattr(pbd, k, v)
 
 
+def assert_lists_are_the_scan(graph, st, frames, **module_constants):
+    """The frames with neighbour lists are bitwise those without (LIST_MAX_ENTRIES 0),
+    over a state with many contacts."""
+    want, s0 = frames_of(graph, st, frames, LIST_MAX_ENTRIES=0, **module_constants)
+    got, s1 = frames_of(graph, st, frames, **module_constants)
+    for k in ("Position", "Velocity", "Previous.Position"):
+        assert np.array_equal(want[k], got[k]), k
+    assert s0["contacts"] == s1["contacts"] > 10
+    assert s0["max_overlap"] == s1["max_overlap"]
+
+
 @pytest.mark.parametrize("inputs", LISTED, ids=[str(c) or "seed" for c in LISTED])
 @pytest.mark.parametrize("unrolled", [False, True], ids=["looped", "unrolled"])
 def test_the_neighbour_list_is_the_scan_bitwise(inputs, unrolled):
@@ -541,13 +552,8 @@ def test_the_neighbour_list_is_the_scan_bitwise(inputs, unrolled):
     g = pbd_graph(**inputs)
     if inputs.get("sor_omega"):  # a grid whose full cells keep their first few
         g["emitters"][0]["data_interfaces"]["G"]["max_neighbors_per_cell"] = 3
-    least = 0 if unrolled else 10**9
-    want, s0 = frames_of(g, st, 3, LIST_MAX_ENTRIES=0, UNROLL_MIN_PARTICLES=least)
-    got, s1 = frames_of(g, st, 3, UNROLL_MIN_PARTICLES=least)  # 96, 44, 34 contacts
-    for k in ("Position", "Velocity", "Previous.Position"):
-        assert np.array_equal(want[k], got[k]), k
-    assert s0["contacts"] == s1["contacts"] > 10
-    assert s0["max_overlap"] == s1["max_overlap"]
+    # 96, 44, 34 contacts over the 3 frames
+    assert_lists_are_the_scan(g, st, 3, UNROLL_MIN_PARTICLES=0 if unrolled else 10**9)
 
 
 def test_stale_neighbour_lists_would_miss_contacts():
@@ -560,14 +566,8 @@ def test_stale_neighbour_lists_would_miss_contacts():
     assert not np.array_equal(want["Position"], stale["Position"])
 
 
-
 def test_neighbour_lists_over_substeps_are_the_scan_bitwise():
     """Each substep bins the grid again and lists again at its first iteration."""
     g = pbd_graph()
     g["emitters"][0]["substeps"] = 3
-    st = random_state(seed=11)
-    want, s0 = frames_of(g, st, 2, LIST_MAX_ENTRIES=0)
-    got, s1 = frames_of(g, st, 2)
-    for k in ("Position", "Velocity"):
-        assert np.array_equal(want[k], got[k]), k
-    assert s0["contacts"] == s1["contacts"] > 10
+    assert_lists_are_the_scan(g, random_state(seed=11), 2)
