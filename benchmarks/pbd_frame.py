@@ -8,7 +8,8 @@ layout: a measure of takifx's overhead); and the hand-fused Taichi peers in
 `benchmarks/peers/` (or $TAKIFX_PEERS): A2 (particles reordered by cell
 every frame, sorted cell lists) and A5 (A2 with a branch-free contact test), the
 fastest hand-written frames we have (numba, C and Warp are slower on these cores),
-handed takifx's state after 4 frames and reset to it before each of their frames.
+handed takifx's state (untimed) before each of their frames, so that every side computes
+the same frame.
 ms/frame: every side in one process, interleaved frame by frame (medians), so that the
 machine's drift hits all alike. Compile times and peak RSS: each side in its own
 process; cold compile on an empty Taichi offline cache, cached on the warm one.
@@ -53,6 +54,7 @@ def scaled_graph(n: int, cell: float = CELL) -> dict:
 
 PEERS = Path(os.environ.get("TAKIFX_PEERS", Path(__file__).parent / "peers"))
 PEER_SIDES = ("A2", "A5")
+HEADROOM = 1.25  # build_peers: how much wider than the state a peer's grid is
 
 
 def peers_available() -> bool:
@@ -60,29 +62,53 @@ def peers_available() -> bool:
 
 
 def build_peers(sim) -> dict:
-    """The peers' frames, on the state of takifx's Simulation `sim` (as vs_peers.py)."""
+    """The peers' frames, each on the state takifx's Simulation `sim` is in at the time:
+    before each peer frame (untimed) takifx's particles are handed over, so that every
+    side computes the same frame. (vs_peers.py hands them over once, after 4 frames, and
+    resets to that: over 40 frames takifx's frames then gather many times the contacts
+    of the peers' — at 10k 55k contacts against 3k.)"""
     import numpy as np
     import taichi as ti
 
     sys.path.insert(0, str(PEERS))
     import impl_taichi
 
+    def state() -> dict:
+        p = sim.particles("Spheres")
+        r = p["CollisionRadius"].astype(np.float32)
+        return dict(x=p["Position"].astype(np.float32), v=p["Velocity"].astype(np.float32),
+                    m=p["Mass"].astype(np.float32), r=r, h=np.float32(2 * r.max()),
+                    R=np.float64(0), seed=np.int64(0))
+
+    def load(peer, sc: dict) -> None:
+        for f, key in ((peer.x_init, "x"), (peer.v_init, "v"), (peer.r_init, "r"),
+                       (peer.m_init, "m")):
+            f.from_numpy(sc[key])
+        peer.reset()
+
     sim.step(3)
-    p = sim.particles("Spheres")
-    r = p["CollisionRadius"].astype(np.float32)
-    sc = dict(x=p["Position"].astype(np.float32), v=p["Velocity"].astype(np.float32),
-              m=p["Mass"].astype(np.float32), r=r, h=np.float32(2 * r.max()),
-              R=np.float64(0), seed=np.int64(0))
     out = {}
     for name in PEER_SIDES:
-        peer = impl_taichi.TaichiPBD(sc, name)
+        held = {"peer": None, "reach": -1.0}
 
-        def reset(peer=peer):  # untimed: back to takifx's state before each frame
-            peer.reset()
+        def reset(name=name, held=held):
+            sc = state()
+            reach = float(np.abs(sc["x"]).max())
+            if reach > held["reach"]:
+                # a peer's grid fits the state it is built on: built on a state 1.25x as
+                # wide, it runs the next ones (the rare rebuild and its compile untimed)
+                held["peer"] = impl_taichi.TaichiPBD({**sc, "x": sc["x"] * HEADROOM}, name)
+                held["reach"] = reach * HEADROOM
+                load(held["peer"], sc)
+                held["peer"].frame()
+            load(held["peer"], sc)
             ti.sync()
+
+        def frame(held=held):
+            held["peer"].frame()
         reset()
-        peer.frame()
-        out[name] = (peer.frame, reset)
+        frame()
+        out[name] = (frame, reset)
     return out
 
 
