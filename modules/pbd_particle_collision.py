@@ -21,9 +21,8 @@ particle with a contact this iteration gets Velocity 0 (the seed's ConstraintCou
 && IsMobile: an isolated one keeps moving under its forces).
 
 Neighbour lists (they change no result): where the stage runs more than one iteration,
-no call of it writes the radii, masses or unyielding flags, the grid is the emitter's own
-and the fast contact runs (friction and stack mass scaling 0, not rolling), a step's
-first iteration lists for each particle the places of its 27-cell scan within
+no call of it writes the radii, masses or unyielding flags and the grid is the emitter's
+own, a step's first iteration lists for each particle the places of its 27-cell scan within
 ri + rj + skin, in scan order (15 at most; more: it scans), and the later iterations read
 that list instead of the 27 cells. A particle that has moved half the skin since it was
 listed, and every particle in the 27 cells around it, scan again in that iteration (more
@@ -31,9 +30,12 @@ than 1/16 of them: all are listed again). A pair left out is then still apart (e
 less than half the skin), and the sums are the scan's in its order: bitwise the scan's
 frame. The skin starts at a quarter of the grid's smallest cell side and adapts per step
 (x1.5 after a step in which more than 1/256 moved far, x0.7 after one in which none moved
-a quarter of it), within 4-50% of the cell. Cost: 80 bytes a particle and 4 a cell;
-emitters over 4M particles do not list (docs/benchmarks.md: the 4 iterations of the 1M
-frame 30% faster).
+a quarter of it), within 4-50% of the cell. The fast contact (friction and stack mass
+scaling 0, not rolling) and the general one list alike; the general one reads its list
+and its scan through one copy of its code (fast-math would round two copies apart:
+docs/NOTES.md). Cost: 80 bytes a particle and 4 a cell; emitters over 4M particles do
+not list (docs/benchmarks.md: the 4 iterations of the 1M frame 30% faster; granular
+scenes with friction 3-8%).
 
 A contact has one coefficient for both of its spheres, so it conserves momentum: mu_s,
 mu_k (and e below) combine the two particles' inputs by `friction_combine`
@@ -347,7 +349,7 @@ class PbdParticleCollision(TurningSpheres):
         # radii (the grid they keep: an earlier stage populates it, the graph check's rule);
         # module docstring. nlist: each particle's places in slots i * LIST_SLOTS ..,
         # n_listed how many (-1: more than fit, or not listed: it scans)
-        listed = (fast and ctx.iterations > 1 and steady
+        listed = (ctx.iterations > 1 and steady
                   and ctx.capacity * LIST_SLOTS <= LIST_MAX_ENTRIES)
         nlist = n_listed = xb = dirty = None
         lbuild = lseen = lstamp = lfar = lquarter = lgrow = lskin = None
@@ -628,7 +630,65 @@ class PbdParticleCollision(TurningSpheres):
                     shift, spin, count, worst)
             return offset, shift, spin, count, worst
 
-        scan_general = make_scan(make_contact(True), False)
+        contact_general = make_contact(True)
+
+        @ti.func
+        def general_sum(i, cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll):
+            """The general contact's sums for particle i, over its list or the 27-cell scan
+            (listing it where this iteration lists), with one copy of the contact code:
+            the list's places and the scan's runs are segments of one loop (a segment a
+            listed place, a row of 3 cells, or a cell of a capped grid), so both read the
+            neighbours through the same instructions and their sums agree bitwise."""
+            offset = ti.Vector([0.0, 0.0, 0.0])
+            shift = ti.Vector([0.0, 0.0, 0.0])
+            spin = ti.Vector([0.0, 0.0, 0.0])
+            count, listed_n = 0, 0
+            worst = ti.Vector([0.0, 0.0])
+            at, building, from_list, skin = i * LIST_SLOTS, 0, 0, 0.0
+            segments = 9
+            if ti.static(capped):
+                segments = 27
+            if ti.static(listed):
+                building, skin = lbuild[None], lskin[None]
+                if building == 0 and n_listed[i] >= 0 and \
+                        dirty[g.cell[base + i]] != lstamp[None]:  # not beside a far mover
+                    from_list, segments = 1, n_listed[i]
+            x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
+            for seg in range(segments):
+                lo, hi = at + seg, at + seg + 1  # listed: nlist[lo] is the place
+                if from_list == 0:
+                    lo, hi = 0, 0
+                    n = seg
+                    if ti.static(capped):
+                        n = seg // 3
+                    z, y = cc[2] + n // 3 - 1, cc[1] + n % 3 - 1
+                    if 0 <= z and z < nz and 0 <= y and y < ny:
+                        row = (z * ny + y) * nx
+                        if ti.static(capped):
+                            x = cc[0] + seg % 3 - 1
+                            if 0 <= x and x < nx:
+                                lo = g.start[row + x]
+                                hi = lo + g.count[row + x]
+                        else:
+                            lo, hi = g.start[row + x0], g.start[row + x1 + 1]
+                for q in range(lo, hi):
+                    k = q
+                    if ti.static(listed):
+                        if from_list != 0:
+                            k = nlist[q]
+                    o = 0.0
+                    offset, shift, spin, count, worst, o = contact_general(
+                        xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap, ci, roll, offset,
+                        shift, spin, count, worst)
+                    if ti.static(listed):
+                        if building != 0:  # written always, kept where within ri + rj + skin
+                            nlist[at + ti.min(listed_n, LIST_SLOTS - 1)] = k
+                            listed_n += ti.select(o > -skin, 1, 0)
+            if ti.static(listed):
+                if building != 0:
+                    xb[i] = xi
+                    n_listed[i] = listed_n if listed_n < LIST_SLOTS else -1
+            return offset, shift, spin, count, worst
         # the fast scan's 9 rows unrolled only for grids of at least UNROLL_MIN_PARTICLES:
         # unrolled the kernel compiles in 1.9 s instead of 0.4 (cached 0.36 / 0.12 s) and
         # the frame is ~4% faster, which repays the compile only over long runs of large scenes
@@ -709,21 +769,18 @@ class PbdParticleCollision(TurningSpheres):
                     wi, ii = W[i], inertia(i)
                     roll = ti.Vector([wi[0], wi[1], wi[2], 1.0 / ii if ii > 0.0 else 0.0, dt(i),
                                       mur(i)])
-                args = (cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
+                args = (i, cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
                 if ti.static(rolling):  # one copy: turning spheres take the general one
-                    offset, shift, spin, count, worst, _ = scan_general(*args, 0, 0, 0.0)
+                    offset, shift, spin, count, worst = general_sum(*args)
                 elif ti.static(not general):
-                    offset, shift, spin, count, worst = fast_sum(i, *args)
+                    offset, shift, spin, count, worst = fast_sum(*args)
                 elif ti.static(not fast):
-                    offset, shift, spin, count, worst, _ = scan_general(*args, 0, 0, 0.0)
-                else:
+                    offset, shift, spin, count, worst = general_sum(*args)
+                else:  # the two contacts list alike: either reads the other's list
                     if any_friction[None] != 0 or ks != 0.0:
-                        if ti.static(listed):
-                            if lbuild[None] != 0:  # its list: none (it scans)
-                                xb[i], n_listed[i] = xi, -1
-                        offset, shift, spin, count, worst, _ = scan_general(*args, 0, 0, 0.0)
+                        offset, shift, spin, count, worst = general_sum(*args)
                     else:
-                        offset, shift, spin, count, worst = fast_sum(i, *args)
+                        offset, shift, spin, count, worst = fast_sum(*args)
                 if count > 0:
                     ti.atomic_add(contacts[None], count)
                     ti.atomic_max(max_overlap[None], worst[0])

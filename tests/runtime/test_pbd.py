@@ -510,22 +510,29 @@ def test_a_capped_stack_on_a_floor_does_not_sink_into_itself():
 LISTED = [dict(), dict(relaxation_amount=1.5, sor_omega=1.3, unyielding_mass_percentage=0.5),
           dict(static_friction={"expr": "0.3 if Particles.UniqueID < 35 else 0.0"},
                kinetic_friction=0.2),
-          dict(max_depenetration_speed=90.0), dict(sleep_speed=60.0)]
+          dict(max_depenetration_speed=90.0), dict(sleep_speed=60.0),
+          # the general contact only: friction everywhere; stack scaling, pair averaging
+          dict(static_friction=0.4, kinetic_friction=0.3),
+          dict(stack_mass_scaling=0.2, static_friction=0.3, kinetic_friction=0.2,
+               averaging="pair", max_depenetration_speed=90.0)]
 
 
 def frames_of(graph, st, frames, **module_constants):
-    """Particles after `frames` frames from state st, pbd_particle_collision's module
-    constants set as given (the test restores them)."""
+    """The first emitter's particles after `frames` frames from state st (None: as the
+    graph spawns), pbd_particle_collision's module constants set as given (the test
+    restores them)."""
     from takifx.modules import pbd_particle_collision as pbd
 
     saved = {k: getattr(pbd, k) for k in module_constants}
+    name = graph["emitters"][0]["name"]
     try:
         for k, v in module_constants.items():
             setattr(pbd, k, v)
         sim = takifx.Simulation.from_dict(graph)
-        sim.set_particles("E", st)
+        if st is not None:
+            sim.set_particles(name, st)
         sim.step(frames)
-        return sim.particles("E"), sim.stats("E")
+        return sim.particles(name), sim.stats(name)
     finally:
         for k, v in saved.items():
             setattr(pbd, k, v)
@@ -545,9 +552,10 @@ def assert_lists_are_the_scan(graph, st, frames, **module_constants):
 @pytest.mark.parametrize("inputs", LISTED, ids=[str(c) or "seed" for c in LISTED])
 @pytest.mark.parametrize("unrolled", [False, True], ids=["looped", "unrolled"])
 def test_the_neighbour_list_is_the_scan_bitwise(inputs, unrolled):
-    """The fast contact's neighbour lists give the 27-cell scan's sums in its order, so
-    the frames are bitwise the scan's (LIST_MAX_ENTRIES 0: no lists), over frames of
-    fast, overlapping particles (far movers, lists built again) and a capped grid."""
+    """The neighbour lists give the 27-cell scan's sums in its order, so the frames are
+    bitwise the scan's (LIST_MAX_ENTRIES 0: no lists), over frames of fast, overlapping
+    particles (far movers, lists built again) and a capped grid; for the fast contact,
+    the general one (friction, stack scaling) and the two mixed."""
     st = random_state(seed=11)
     g = pbd_graph(**inputs)
     if inputs.get("sor_omega"):  # a grid whose full cells keep their first few
@@ -556,13 +564,41 @@ def test_the_neighbour_list_is_the_scan_bitwise(inputs, unrolled):
     assert_lists_are_the_scan(g, st, 3, UNROLL_MIN_PARTICLES=0 if unrolled else 10**9)
 
 
-def test_stale_neighbour_lists_would_miss_contacts():
+@pytest.mark.parametrize("inputs", ROLLING[1:3], ids=[str(c) for c in ROLLING[1:3]])
+def test_the_neighbour_list_of_turning_spheres_is_the_scan_bitwise(inputs):
+    """rolling: the general contact with spins, over lists and over the scan, bitwise."""
+    st = random_state(seed=11)
+    rng = np.random.default_rng(5)
+    st["AngularVelocity"] = rng.uniform(-20, 20, (len(st["Mass"]), 3))
+    st["RotationalInertia"] = 0.4 * st["Mass"] * st["CollisionRadius"] ** 2
+    g = pbd_graph(rolling=True, sleep_speed=60.0, **inputs)
+    g["emitters"][0]["particle_spawn"][0]["values"]["Particles.RotationalInertia"] = 1.0
+    assert_lists_are_the_scan(g, st, 3)
+    want, _ = frames_of(g, st, 3, LIST_MAX_ENTRIES=0)
+    got, _ = frames_of(g, st, 3)
+    assert np.array_equal(want["AngularVelocity"], got["AngularVelocity"])
+
+
+def test_a_poured_bed_over_neighbour_lists_is_the_scan_bitwise():
+    """A chaotic scene, where a rounding difference grows to centimetres in frames
+    (docs/NOTES.md): 1600 turning grains with friction and sleep poured onto a floor, 16
+    substeps of 4 iterations, 24 frames with and without lists."""
+    g = load_asset("validation/poured_bed.json")
+    runs = [frames_of(g, None, 24, LIST_MAX_ENTRIES=0)[0], frames_of(g, None, 24)[0]]
+    for k in ("Position", "Velocity", "AngularVelocity"):
+        assert np.array_equal(runs[0][k], runs[1][k]), k
+    assert np.ptp(runs[1]["Position"][:, 2]) > 5.0  # it fell and piled, not one layer
+
+
+@pytest.mark.parametrize("inputs", [{}, dict(static_friction=0.4, kinetic_friction=0.3)],
+                         ids=["fast", "general"])
+def test_stale_neighbour_lists_would_miss_contacts(inputs):
     """The lists are what the iterations read: kept regardless of how far particles move
     (LIST_MARGIN huge: none is ever a far mover, no list is built again) the frame differs
-    from the scan's; with the rule it is the scan's (test above)."""
+    from the scan's; with the rule it is the scan's (tests above)."""
     st = random_state(seed=11)
-    want, _ = frames_of(pbd_graph(), st, 3, LIST_MAX_ENTRIES=0)
-    stale, _ = frames_of(pbd_graph(), st, 3, LIST_MARGIN=1e9)
+    want, _ = frames_of(pbd_graph(**inputs), st, 3, LIST_MAX_ENTRIES=0)
+    stale, _ = frames_of(pbd_graph(**inputs), st, 3, LIST_MARGIN=1e9)
     assert not np.array_equal(want["Position"], stale["Position"])
 
 
