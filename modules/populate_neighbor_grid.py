@@ -1,6 +1,8 @@
 """Populate Neighbor Grid: cell lists of a neighbor_grid_3d by counting sort.
 
-Counts per cell (atomic), an exclusive prefix sum, a scatter, then each cell's list
+Counts per cell (an atomic add, which also gives each particle its slot among its cell's),
+an exclusive prefix sum (on grids of 2^17 cells or more in two levels: runs of 4096
+cells summed in parallel, then offset), a scatter to start + slot, then each cell's list
 sorted by particle index so that the order never depends on thread timing (the store
 may be in cell order, EmitterPlan.cell_order: then that is the previous frame's cell
 order). With the grid's `max_neighbors_per_cell`, only the first that many in UniqueID
@@ -13,10 +15,15 @@ On a grid shared by emitters each emitter bins its own particles (at global inde
 base + i); the blocks of all of them run interleaved in one lockstep kernel (every
 emitter's bins before any prefix sum, every scatter before any sort), so clearing,
 the prefix sum and the sort are each done by every emitter to the same result, and
-each emitter counts only its own particles left out.
+each emitter counts only its own particles left out. The passes over all cells are
+the clearing and the prefix sum; the sort visits the places, not the cells (most cells
+of a large grid are empty: at 1M particles the grid stage 34 -> 23 ms, docs/benchmarks.md).
 """
 
 from .api import SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece, nonfinite_vec, ti
+
+PREFIX_TWO_LEVEL_MIN = 1 << 17  # cells from which the prefix sum runs in two levels
+PREFIX_RUN = 1 << 12  # cells a run of the two-level prefix sum
 
 
 class PopulateNeighborGrid(Module):
@@ -62,7 +69,7 @@ class PopulateNeighborGrid(Module):
             elif g.inside(c):
                 k = g.linear(c)
                 g.cell[base + i] = k
-                ti.atomic_add(g.count[k], 1)
+                g.slot[base + i] = ti.atomic_add(g.count[k], 1)
             else:
                 ti.atomic_add(g.out_of_grid[None], 1)
 
@@ -71,13 +78,40 @@ class PopulateNeighborGrid(Module):
             g.start[0] = 0
             for c in range(n_cells):  # serial: inner loop of a one-thread block
                 g.start[c + 1] = g.start[c] + g.count[c]
-                g.cursor[c] = 0
+
+        # On large grids the prefix sum runs in two levels: each run of PREFIX_RUN cells
+        # summed in parallel, the runs' offsets in one serial pass, then each run's
+        # starts in parallel (integers: the same starts)
+        runs = (n_cells + PREFIX_RUN - 1) // PREFIX_RUN
+        in_two = n_cells >= PREFIX_TWO_LEVEL_MIN
+        run_sum = ti.field(ti.i32, runs + 1) if in_two else None
+
+        @ti.func
+        def sum_run(r):
+            total = 0
+            for c in range(r * PREFIX_RUN, ti.min((r + 1) * PREFIX_RUN, n_cells)):
+                total += g.count[c]
+            run_sum[r + 1] = total
+
+        @ti.func
+        def offset_runs(_):
+            run_sum[0] = 0
+            for r in range(runs):  # serial: inner loop of a one-thread block
+                run_sum[r + 1] += run_sum[r]
+            g.start[n_cells] = run_sum[runs]
+
+        @ti.func
+        def start_run(r):
+            at = run_sum[r]
+            for c in range(r * PREFIX_RUN, ti.min((r + 1) * PREFIX_RUN, n_cells)):
+                g.start[c] = at
+                at += g.count[c]
 
         @ti.func
         def scatter(i):
             k = g.cell[base + i]
             if k >= 0:
-                g.sorted[g.start[k] + ti.atomic_add(g.cursor[k], 1)] = base + i
+                g.sorted[g.start[k] + g.slot[base + i]] = base + i
 
         by_id = cap > 0 and not g.shared  # a full cell keeps its first by UniqueID
         uid = ctx.attr("Particles.UniqueID") if by_id else None
@@ -88,6 +122,16 @@ class PopulateNeighborGrid(Module):
             if ti.static(by_id):
                 k = uid[v]
             return k
+
+        @ti.func
+        def sort_cell_at(k):
+            """Sort the cell whose first place is k (a pass over the places, not over
+            the cells: most cells of a large grid are empty). Places another thread is
+            sorting hold particles of that same cell, which is not theirs to start."""
+            if k < g.start[n_cells]:
+                c = g.cell[g.sorted[k]]
+                if g.start[c] == k:
+                    sort_cell(c)
 
         @ti.func
         def sort_cell(c):
@@ -127,6 +171,8 @@ class PopulateNeighborGrid(Module):
         return Piece(
             body=bin_particle,
             pre=[Block(clear_cells, n_cells), Block(clear_particle), Block(clear_counters, 1)],
-            post=[Block(prefix_sum, 1), Block(scatter), Block(sort_cell, n_cells),
-                  Block(start_outside, 1), Block(append_outside)],
+            post=([Block(sum_run, runs), Block(offset_runs, 1), Block(start_run, runs)]
+                  if in_two else [Block(prefix_sum, 1)])
+            + [Block(scatter), Block(sort_cell_at, g.total), Block(start_outside, 1),
+               Block(append_outside)],
         )

@@ -53,8 +53,8 @@ class NeighborGrid3D(DataInterface):
         return nx * ny * nz
 
     def memory_bytes(self, capacity: int) -> int:
-        """Its fields: count, start, cursor per cell; sorted and cell per particle."""
-        return (3 * self.cell_count() + 2 * capacity) * 4
+        """Its fields: count and start per cell; sorted, cell and slot per particle."""
+        return (2 * self.cell_count() + 3 * capacity) * 4
 
     shareable: ClassVar[bool] = True
 
@@ -78,9 +78,9 @@ class GridFields:
         self.origin = tuple(c - s / 2 for c, s in zip(spec.center, size))
         self.count = ti.field(ti.i32, self.n_cells)      # particles kept per cell
         self.start = ti.field(ti.i32, self.n_cells + 1)  # exclusive prefix sum of the counts
-        self.cursor = ti.field(ti.i32, self.n_cells)
         self.sorted = ti.field(ti.i32, capacity)         # particle indices in cell order
         self.cell = ti.field(ti.i32, capacity)           # a particle's cell, -1 if none
+        self.slot = ti.field(ti.i32, capacity)           # its place among its cell's, unsorted
         self.cursor_out = ti.field(ti.i32, ())           # next slot after the cells
         self.out_of_grid = ti.field(ti.i32, ())
         self.overflow = ti.field(ti.i32, ())

@@ -296,7 +296,7 @@ def test_limits_can_be_raised_and_memory_is_checked_against_a_budget(monkeypatch
     monkeypatch.setenv("TAKIFX_MAX_MEMORY", "100")
     ((path, message),) = _problems(g)
     assert path == "emitters[0].capacity"
-    assert message.startswith("the graph needs at least 3.3 GB (this emitter 3.3 GB: "
+    assert message.startswith("the graph needs at least 3.4 GB (this emitter 3.4 GB: "
                               "20,000,000 particles × 27 values, plus its data interfaces "
                               "and the buffers of its cell order) "
                               "but the budget is 0.1 GB (TAKIFX_MAX_MEMORY"), message

@@ -1,6 +1,7 @@
 """populate_neighbor_grid: cell lists against brute-force binning; out-of-grid and caps."""
 
 import numpy as np
+import pytest
 import reference as ref
 from conftest import system
 
@@ -38,11 +39,24 @@ def populate(seed, cap=None):
     return sim, sim.grid_cells("E", "G"), lin, int(np.prod(spec["num_cells"]))
 
 
-def test_cell_lists_match_brute_force():
+@pytest.fixture(params=["serial", "two-level"])
+def prefix_sum(request, monkeypatch):
+    """The grid's prefix sum as small grids run it (one serial pass) and as large ones do
+    (runs summed in parallel, then offset): here runs of 7 cells, the last one short."""
+    if request.param == "two-level":
+        from takifx.modules import populate_neighbor_grid as png
+
+        monkeypatch.setattr(png, "PREFIX_TWO_LEVEL_MIN", 0)
+        monkeypatch.setattr(png, "PREFIX_RUN", 7)
+    return request.param
+
+
+def test_cell_lists_match_brute_force(prefix_sum):
     sim, cells, lin, n_cells = populate(1)
     assert np.array_equal(cells["cell"], lin)
     counts = np.bincount(lin[lin >= 0], minlength=n_cells)
     assert np.array_equal(cells["count"], counts)
+    assert np.array_equal(cells["start"], np.concatenate([[0], np.cumsum(counts)[:-1]]))
     for c in range(n_cells):
         seg = cells["sorted"][cells["start"][c]: cells["start"][c] + counts[c]]
         assert np.array_equal(seg, np.flatnonzero(lin == c))  # sorted by particle index
@@ -51,7 +65,7 @@ def test_cell_lists_match_brute_force():
     assert s["grid_overflow"] == 0
 
 
-def test_cap_keeps_lowest_ids_and_counts_the_rest():
+def test_cap_keeps_lowest_ids_and_counts_the_rest(prefix_sum):
     sim, cells, lin, n_cells = populate(2, cap=3)
     counts = np.bincount(lin[lin >= 0], minlength=n_cells)
     assert np.array_equal(cells["count"], np.minimum(counts, 3))
