@@ -549,8 +549,15 @@ def assert_lists_are_the_scan(graph, st, frames, **module_constants):
     assert s0["max_overlap"] == s1["max_overlap"]
 
 
-@pytest.mark.parametrize("inputs", LISTED, ids=[str(c) or "seed" for c in LISTED])
-@pytest.mark.parametrize("unrolled", [False, True], ids=["looped", "unrolled"])
+def general_only(inputs) -> bool:
+    """Friction (a literal above 0) everywhere or stack scaling: no fast scan compiled."""
+    return any(isinstance(inputs.get(k), float) and inputs[k] > 0
+               for k in ("static_friction", "stack_mass_scaling"))
+
+
+@pytest.mark.parametrize("inputs,unrolled", [
+    (c, u) for c in LISTED for u in (False, True) if not (u and general_only(c))],
+    ids=lambda v: ("unrolled" if v else "looped") if isinstance(v, bool) else str(v) or "seed")
 def test_the_neighbour_list_is_the_scan_bitwise(inputs, unrolled):
     """The neighbour lists give the 27-cell scan's sums in its order, so the frames are
     bitwise the scan's (LIST_MAX_ENTRIES 0: no lists), over frames of fast, overlapping
