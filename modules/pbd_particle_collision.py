@@ -552,11 +552,11 @@ class PbdParticleCollision(TurningSpheres):
             return contact
 
         def make_scan(contact, unrolled, builds=False):
-            """Sum `contact` over the 27 cells around cell coordinates cc, row by row (9
-            rows of 3 cells in x). `unrolled`: the 9 rows as 9 copies of the code — for
-            the small fast contact on large grids, where a run-time loop cost ~4% of the
-            10k frame, ~5% of the 100k one and ~15% at 1M; the general one (friction,
-            rolling) loops at run time, one copy (docs/benchmarks.md). `builds`: where
+            """Sum `contact` (the fast one) over the 27 cells around cell coordinates cc,
+            row by row (9 rows of 3 cells in x). `unrolled`: the 9 rows as 9 copies of the
+            code — on large grids, where a run-time loop cost ~4% of the 10k frame, ~5% of
+            the 100k one and ~15% at 1M; the general contact (friction, rolling) loops at
+            run time, one copy, in general_sum (docs/benchmarks.md). `builds`: where
             `building` is set at run time, the places within ri + rj + skin are listed
             at nlist[at ..] in scan order, as many as there are (the count returned)."""
 
