@@ -514,7 +514,7 @@ LISTED = [dict(), dict(relaxation_amount=1.5, sor_omega=1.3, unyielding_mass_per
           # the general contact only: friction everywhere; stack scaling, pair averaging
           dict(static_friction=0.4, kinetic_friction=0.3),
           dict(stack_mass_scaling=0.2, static_friction=0.3, kinetic_friction=0.2,
-               averaging="pair", max_depenetration_speed=90.0)]
+               averaging="pair", max_depenetration_speed=90.0, sor_omega=1.2)]
 
 
 def frames_of(graph, st, frames, **module_constants):
@@ -569,6 +569,21 @@ def test_the_neighbour_list_is_the_scan_bitwise(inputs, unrolled):
         g["emitters"][0]["data_interfaces"]["G"]["max_neighbors_per_cell"] = 3
     # 96, 44, 34 contacts over the 3 frames
     assert_lists_are_the_scan(g, st, 3, UNROLL_MIN_PARTICLES=0 if unrolled else 10**9)
+
+
+def test_the_general_scan_of_a_capped_grid_visits_the_cells_the_uncapped_one_does():
+    """A capped grid's scan walks its 27 cells one by one (a row's three are not one run):
+    with a cap no cell reaches, the general contact's frames are the uncapped grid's."""
+    st = random_state(seed=11)
+    g = pbd_graph(static_friction=0.4, kinetic_friction=0.3)
+    capped = pbd_graph(static_friction=0.4, kinetic_friction=0.3)
+    capped["emitters"][0]["data_interfaces"]["G"]["max_neighbors_per_cell"] = 1000
+    want, s0 = frames_of(g, st, 3, LIST_MAX_ENTRIES=0)
+    for constants in ({"LIST_MAX_ENTRIES": 0}, {}):
+        got, s1 = frames_of(capped, st, 3, **constants)
+        for k in ("Position", "Velocity"):
+            assert np.array_equal(want[k], got[k]), (k, constants)
+        assert s0["contacts"] == s1["contacts"] > 10
 
 
 @pytest.mark.parametrize("inputs", ROLLING[1:3], ids=[str(c) for c in ROLLING[1:3]])
