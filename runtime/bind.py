@@ -65,8 +65,7 @@ class SystemFields:
                                                if isinstance(v, float) else VEC3 if len(v) == 3
                                                else VEC4)
         self.user.field = ti.field(ti.f32, max(1, len(self.user.values)))
-        if self.user.values:
-            self.user.field.from_numpy(_f32(self.user.values))
+        self.user.upload()
         self.seed = seed
         self.particles: dict[str, "ParticleFields"] = {}  # every emitter's, by name
         self.events: dict[tuple[str, str], "EventBuffer"] = {}  # (emitter, event) -> buffer
@@ -96,12 +95,6 @@ def param_block(plan: EmitterPlan) -> ParamBlock:
 def user_floats(v) -> list[float]:
     """A user parameter's value as the floats its slot holds (a bool is 0 or 1)."""
     return [float(x) for x in v] if isinstance(v, tuple) else [float(v)]
-
-
-def _f32(values):
-    import numpy as np
-
-    return np.asarray(values, dtype=np.float32)
 
 
 class ModuleError(RuntimeError):
@@ -938,8 +931,7 @@ class CompiledEmitter:
         self._made = {made_key(self.plan, s): (kern, self._stats_of[s])
                       for s, (_, kern) in enumerate(self.kernels)}
         p.field = ti.field(ti.f32, max(1, len(p.values)))
-        if p.values:
-            p.field.from_numpy(_f32(p.values))
+        p.upload()
         self.count_dead, self.compact = make_compaction(self.f)
         self.reorder = make_reorder(self.f) if self.plan.cell_order else None
         handlers = self.plan.spec.event_handlers

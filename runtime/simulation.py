@@ -262,14 +262,15 @@ class Simulation:
         user = self.system.user
         values = [x for v in plan.graph.user.values() for x in user_floats(v)]
         if values:
-            user.values = values
-            user.field.from_numpy(np.asarray(values, np.float32))
+            before, user.values = user.values, values
+            user.upload(before)
         for ep in plan.emitters:
             e = self._emitters[ep.name]
             values = param_block(ep).values
             if values:
-                e.b.f.params.values = values
-                e.b.f.params.field.from_numpy(np.asarray(values, np.float32))
+                params = e.b.f.params
+                before, params.values = params.values, values
+                params.upload(before)
             e.b.plan = ep
         self.plan, self.graph = plan, plan.graph
 
@@ -335,9 +336,11 @@ class Simulation:
         if not all(abs(x) <= FLOAT32_MAX for x in vals):  # false for NaN and infinities too
             raise ValueError(f"User.{name} must be finite (and fit float32); got {value!r}")
         user[name] = new
-        base, width = self.system.user.slots["User." + name]
-        self.system.user.values[base:base + width] = vals
-        self.system.user.field.from_numpy(np.asarray(self.system.user.values, np.float32))
+        block = self.system.user
+        base, width = block.slots["User." + name]
+        before = list(block.values)
+        block.values[base:base + width] = vals
+        block.upload(before)
 
     def reset(self) -> None:
         """Back to frame 0 with no particles, as a fresh Simulation of the same graph

@@ -378,6 +378,26 @@ class ParamBlock:
         """Zeros up to n floats: the next slot starts at n."""
         self.values += [0.0] * (n - len(self.values))
 
+    def upload(self, before: list[float] | None = None) -> None:
+        """Write `values` into `field`, which holds `before` (None: a new field, zeros).
+        While few differ (in float32 bits) they are written one by one, ~0.1 ms each:
+        Taichi's from_numpy loads a kernel for each new field (15-40 ms), which a graph's
+        build and its first value edits would otherwise pay."""
+        import numpy as np
+
+        new = np.asarray(self.values, np.float32)
+        old = np.zeros_like(new) if before is None else np.asarray(before, np.float32)
+        changed = np.flatnonzero(new.view(np.int32) != old.view(np.int32)) \
+            if old.shape == new.shape else np.arange(len(new))
+        if len(changed) <= FEW_WRITES:
+            for k in changed.tolist():
+                self.field[k] = float(new[k])
+        else:
+            self.field.from_numpy(new)
+
+
+FEW_WRITES = 32  # ParamBlock.upload: above this many changed values, one from_numpy
+
 
 def vec_from(block: ParamBlock, base: int, n: int):
     """A ti.func giving the n floats at block.field[base:base+n] (a scalar when n == 1)."""
