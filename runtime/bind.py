@@ -510,6 +510,7 @@ class ParticleFields:
         self.dead = ti.field(ti.i32, self.capacity)
         self.id_base = ti.field(ti.i32, ())
         self.alive_after = ti.field(ti.i32, ())
+        self.died = ti.field(ti.i32, ())  # removed this frame: the end-of-frame kernel counts
         self.iteration = ti.field(ti.i32, ())
         self.alive = ti.field(ti.i32, ())  # particles alive, for lockstep kernels
         self.params = param_block(plan)
@@ -715,9 +716,13 @@ class _Run:
         self.first, self.end = (arg, arg) if bounded else (zero, count)
 
 
-def make_stage_kernel(name: str, pieces: list[Piece], em: ParticleFields, spawn: bool):
-    """One emitter's stage kernel, (lo, hi, id0, it)."""
-    return make_kernel(name, [(pieces, em)], spawn=spawn, bounded=True)
+def make_stage_kernel(name: str, pieces: list[Piece], em: ParticleFields, spawn: bool,
+                      counts_dead: bool = False):
+    """One emitter's stage kernel, (lo, hi, id0, it); `counts_dead`: it also counts the
+    particles removed by the frame into em.died (the end of the frame's: no kernel of its
+    own to launch for the count)."""
+    return make_kernel(name, [(pieces, em)], spawn=spawn, bounded=True,
+                       counts_dead=counts_dead)
 
 
 def make_group_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]]):
@@ -728,7 +733,7 @@ def make_group_kernel(name: str, members: list[tuple[list[Piece], ParticleFields
 
 
 def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
-                spawn: bool = False, bounded: bool = False):
+                spawn: bool = False, bounded: bool = False, counts_dead: bool = False):
     """pre blocks, each member's fused particle loop, post blocks; with several members
     block j of module m runs for every member before block j + 1 or module m + 1."""
     def blocks(which: str) -> list[_Run]:
@@ -738,7 +743,9 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
                 out += [_Run(em, bounded, b.func, b.extent) for ps, em in members
                         for b in getattr(ps[m], which)[j:j + 1]]
         return out
-    loops = [r for r in (_Run(em, bounded, pieces=ps) for ps, em in members) if r.bodies]
+    loops = [r for r in (_Run(em, bounded, pieces=ps) for ps, em in members)
+             if r.bodies or counts_dead]
+    died = members[0][1].died if counts_dead else None
     runs = blocks("pre") + loops + blocks("post")
     iterations = [em.iteration for _, em in members]
     id_base = members[0][1].id_base
@@ -746,10 +753,12 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
     def stage(lo: ti.i32, hi: ti.i32, id0: ti.i32, it: ti.i32):
         for f in ti.static(iterations):
             f[None] = it
+        if ti.static(counts_dead):
+            died[None] = 0
         if ti.static(spawn):
             id_base[None] = id0 - lo  # the newborn in slot i gets UniqueID id_base + i
         for r in ti.static(runs):
-            if ti.static(len(r.bodies) > 0):
+            if ti.static(len(r.bodies) > 0 or counts_dead):
                 for k in range(r.first(lo), r.end(hi)):
                     i = k
                     if ti.static(r.ordered):
@@ -759,6 +768,9 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
                     if r.dead[i] == 0:
                         for f in ti.static(r.bodies):
                             f(i)
+                    if ti.static(counts_dead):  # removed before or by this kernel
+                        if r.dead[i] != 0:
+                            ti.atomic_add(died[None], 1)
             elif ti.static(r.extent == "particles"):
                 for i in range(r.first(lo), r.end(hi)):
                     r.func(i)
@@ -785,8 +797,8 @@ class Shared:
 
 
 def make_compaction(em: ParticleFields):
-    """(count_dead, compact): how many the stages removed; a stable in-place compaction
-    of the survivors (UniqueID order is kept). The shared grids it populates that other
+    """compact(n): a stable in-place compaction of the survivors of a frame that removed
+    some (em.died, which the end-of-frame kernel counts; UniqueID order is kept). The shared grids it populates that other
     emitters read (after this one's frame) are renumbered: a survivor's place follows it,
     a removed one's becomes -1 (readers skip it)."""
     dead, out = em.dead, em.alive_after
@@ -794,13 +806,6 @@ def make_compaction(em: ParticleFields):
     grids = [em.interfaces[name] for name, _ in em.plan.read_by]
     renumber = bool(grids)
     moved = ti.field(ti.i32, em.capacity if renumber else 1)
-
-    @ti.kernel
-    def count_dead(n: ti.i32) -> ti.i32:
-        died = 0
-        for i in range(n):
-            died += dead[i]
-        return died
 
     @ti.kernel
     def compact(n: ti.i32):
@@ -822,7 +827,7 @@ def make_compaction(em: ParticleFields):
         for g in ti.static(grids):
             renumber_grid(g, moved, n)
 
-    return count_dead, compact
+    return compact
 
 
 @ti.func
@@ -920,7 +925,7 @@ class CompiledEmitter:
             kern = None
         else:
             kern = make_stage_kernel(k.name, _pieces_for(k, self.f), self.f,
-                                     k.stage == "particle_spawn")
+                                     k.stage == "particle_spawn", k.stage == "end_of_frame")
         self._stats_of[s] = {key: v for key, v in self.f.stat_fields.items() if key not in before}
         return kern
 
@@ -932,7 +937,7 @@ class CompiledEmitter:
                       for s, (_, kern) in enumerate(self.kernels)}
         p.field = ti.field(ti.f32, max(1, len(p.values)))
         p.upload()
-        self.count_dead, self.compact = make_compaction(self.f)
+        self.compact = make_compaction(self.f)
         self.reorder = make_reorder(self.f) if self.plan.cell_order else None
         handlers = self.plan.spec.event_handlers
         self.assign_events = make_event_assignment(self.f) if handlers else None

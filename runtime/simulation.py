@@ -508,7 +508,7 @@ class Simulation:
         died = 0
         if e.n:
             end[1](0, e.n, 0, 0)  # the end-of-frame built-ins mark what goes
-            died = int(b.count_dead(e.n))
+            died = int(b.f.died[None])  # counted by the end-of-frame kernel
         moves = b.compact if died else None
         if b.reorder is not None and e.n and (died or self.frame % REORDER_EVERY == 0):
             moves = b.reorder  # stored in cell order: removals and the reorder in one
