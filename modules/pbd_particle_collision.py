@@ -551,6 +551,26 @@ class PbdParticleCollision(TurningSpheres):
                 return offset, shift, spin, count, worst, o
             return contact
 
+        @ti.func
+        def reads_list(i, building):
+            """Does particle i read its list this iteration (one listed, not a listing
+            iteration, not beside a far mover)?"""
+            return building == 0 and n_listed[i] >= 0 and \
+                dirty[g.cell[base + i]] != lstamp[None]
+
+        @ti.func
+        def list_place(at, listed_n, k, o, skin):
+            """A listing scan's candidate k (overlap o): written always, kept (the count
+            advanced) where within ri + rj + skin; branch-free (docs/benchmarks.md)."""
+            nlist[at + ti.min(listed_n, LIST_SLOTS - 1)] = k
+            return listed_n + ti.select(o > -skin, 1, 0)
+
+        @ti.func
+        def close_list(i, xi, listed_n):
+            """Particle i was listed at xi with listed_n places (more than fit: it scans)."""
+            xb[i] = xi
+            n_listed[i] = listed_n if listed_n < LIST_SLOTS else -1
+
         def make_scan(contact, unrolled, builds=False):
             """Sum `contact` (the fast one) over the 27 cells around cell coordinates cc,
             row by row (9 rows of 3 cells in x). `unrolled`: the 9 rows as 9 copies of the
@@ -567,9 +587,8 @@ class PbdParticleCollision(TurningSpheres):
                     xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap, ci, roll, offset, shift,
                     spin, count, worst)
                 if ti.static(builds):
-                    if building != 0:  # written always, kept where within ri + rj + skin
-                        nlist[at + ti.min(listed_n, LIST_SLOTS - 1)] = k
-                        listed_n += ti.select(o > -skin, 1, 0)
+                    if building != 0:
+                        listed_n = list_place(at, listed_n, k, o, skin)
                 return offset, shift, spin, count, worst, listed_n
 
             @ti.func
@@ -650,8 +669,7 @@ class PbdParticleCollision(TurningSpheres):
                 segments = 27
             if ti.static(listed):
                 building, skin = lbuild[None], lskin[None]
-                if building == 0 and n_listed[i] >= 0 and \
-                        dirty[g.cell[base + i]] != lstamp[None]:  # not beside a far mover
+                if reads_list(i, building):
                     from_list, segments = 1, n_listed[i]
             x0, x1 = ti.max(cc[0] - 1, 0), ti.min(cc[0] + 1, nx - 1)
             for seg in range(segments):
@@ -681,13 +699,11 @@ class PbdParticleCollision(TurningSpheres):
                         xi, di, ri, mi, ui, k, pct, s_mu, k_mu, ks, cap, ci, roll, offset,
                         shift, spin, count, worst)
                     if ti.static(listed):
-                        if building != 0:  # written always, kept where within ri + rj + skin
-                            nlist[at + ti.min(listed_n, LIST_SLOTS - 1)] = k
-                            listed_n += ti.select(o > -skin, 1, 0)
+                        if building != 0:
+                            listed_n = list_place(at, listed_n, k, o, skin)
             if ti.static(listed):
                 if building != 0:
-                    xb[i] = xi
-                    n_listed[i] = listed_n if listed_n < LIST_SLOTS else -1
+                    close_list(i, xi, listed_n)
             return offset, shift, spin, count, worst
         # the fast scan's 9 rows unrolled only for grids of at least UNROLL_MIN_PARTICLES:
         # unrolled the kernel compiles in 1.9 s instead of 0.4 (cached 0.36 / 0.12 s) and
@@ -729,8 +745,7 @@ class PbdParticleCollision(TurningSpheres):
             args = (cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
             if ti.static(listed):  # one call of each: every call is a copy of the code
                 at, building = i * LIST_SLOTS, lbuild[None]
-                if building == 0 and n_listed[i] >= 0 and \
-                        dirty[g.cell[base + i]] != lstamp[None]:  # not beside a far mover
+                if reads_list(i, building):
                     offset, shift, spin, count, worst = list_sum(
                         at, n_listed[i], xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
                 else:
@@ -738,8 +753,7 @@ class PbdParticleCollision(TurningSpheres):
                     offset, shift, spin, count, worst, n = scan_fast(*args, at, building,
                                                                      lskin[None])
                     if building != 0:
-                        xb[i] = xi
-                        n_listed[i] = n if n < LIST_SLOTS else -1
+                        close_list(i, xi, n)
             else:
                 offset, shift, spin, count, worst, _ = scan_fast(*args, 0, 0, 0.0)
             return offset, shift, spin, count, worst

@@ -798,9 +798,10 @@ class Shared:
 
 def make_compaction(em: ParticleFields):
     """compact(n): a stable in-place compaction of the survivors of a frame that removed
-    some (em.died, which the end-of-frame kernel counts; UniqueID order is kept). The shared grids it populates that other
-    emitters read (after this one's frame) are renumbered: a survivor's place follows it,
-    a removed one's becomes -1 (readers skip it)."""
+    some (em.died, which the end-of-frame kernel counts; UniqueID order is kept). The
+    shared grids it populates that other emitters read (after this one's frame) are
+    renumbered: a survivor's place follows it, a removed one's becomes -1 (readers skip
+    it)."""
     dead, out = em.dead, em.alive_after
     fields = list(em.fields.values())
     grids = [em.interfaces[name] for name, _ in em.plan.read_by]

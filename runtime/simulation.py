@@ -262,15 +262,12 @@ class Simulation:
         user = self.system.user
         values = [x for v in plan.graph.user.values() for x in user_floats(v)]
         if values:
-            before, user.values = user.values, values
-            user.upload(before)
+            user.replace(values)
         for ep in plan.emitters:
             e = self._emitters[ep.name]
             values = param_block(ep).values
             if values:
-                params = e.b.f.params
-                before, params.values = params.values, values
-                params.upload(before)
+                e.b.f.params.replace(values)
             e.b.plan = ep
         self.plan, self.graph = plan, plan.graph
 
@@ -338,9 +335,7 @@ class Simulation:
         user[name] = new
         block = self.system.user
         base, width = block.slots["User." + name]
-        before = list(block.values)
-        block.values[base:base + width] = vals
-        block.upload(before)
+        block.replace(block.values[:base] + vals + block.values[base + width:])
 
     def reset(self) -> None:
         """Back to frame 0 with no particles, as a fresh Simulation of the same graph

@@ -378,6 +378,11 @@ class ParamBlock:
         """Zeros up to n floats: the next slot starts at n."""
         self.values += [0.0] * (n - len(self.values))
 
+    def replace(self, values: list[float]) -> None:
+        """New numbers for the same slots, written into `field` (which holds the old)."""
+        before, self.values = self.values, list(values)
+        self.upload(before)
+
     def upload(self, before: list[float] | None = None) -> None:
         """Write `values` into `field`, which holds `before` (None: a new field, zeros).
         While few differ (in float32 bits) they are written one by one, ~0.1 ms each:

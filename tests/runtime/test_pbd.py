@@ -538,15 +538,17 @@ def frames_of(graph, st, frames, **module_constants):
             setattr(pbd, k, v)
 
 
-def assert_lists_are_the_scan(graph, st, frames, **module_constants):
+def assert_lists_are_the_scan(graph, st, frames, also=(), **module_constants):
     """The frames with neighbour lists are bitwise those without (LIST_MAX_ENTRIES 0),
-    over a state with many contacts."""
+    over a state with many contacts: positions, velocities and the attributes `also`.
+    Returns the particles with lists."""
     want, s0 = frames_of(graph, st, frames, LIST_MAX_ENTRIES=0, **module_constants)
     got, s1 = frames_of(graph, st, frames, **module_constants)
-    for k in ("Position", "Velocity", "Previous.Position"):
+    for k in ("Position", "Velocity", "Previous.Position", *also):
         assert np.array_equal(want[k], got[k]), k
     assert s0["contacts"] == s1["contacts"] > 10
     assert s0["max_overlap"] == s1["max_overlap"]
+    return got
 
 
 def general_only(inputs) -> bool:
@@ -595,21 +597,16 @@ def test_the_neighbour_list_of_turning_spheres_is_the_scan_bitwise(inputs):
     st["RotationalInertia"] = 0.4 * st["Mass"] * st["CollisionRadius"] ** 2
     g = pbd_graph(rolling=True, sleep_speed=60.0, **inputs)
     g["emitters"][0]["particle_spawn"][0]["values"]["Particles.RotationalInertia"] = 1.0
-    assert_lists_are_the_scan(g, st, 3)
-    want, _ = frames_of(g, st, 3, LIST_MAX_ENTRIES=0)
-    got, _ = frames_of(g, st, 3)
-    assert np.array_equal(want["AngularVelocity"], got["AngularVelocity"])
+    assert_lists_are_the_scan(g, st, 3, also=("AngularVelocity",))
 
 
 def test_a_poured_bed_over_neighbour_lists_is_the_scan_bitwise():
     """A chaotic scene, where a rounding difference grows to centimetres in frames
     (docs/NOTES.md): 1600 turning grains with friction and sleep poured onto a floor, 16
     substeps of 4 iterations, 24 frames with and without lists."""
-    g = load_asset("validation/poured_bed.json")
-    runs = [frames_of(g, None, 24, LIST_MAX_ENTRIES=0)[0], frames_of(g, None, 24)[0]]
-    for k in ("Position", "Velocity", "AngularVelocity"):
-        assert np.array_equal(runs[0][k], runs[1][k]), k
-    assert np.ptp(runs[1]["Position"][:, 2]) > 5.0  # it fell and piled, not one layer
+    got = assert_lists_are_the_scan(load_asset("validation/poured_bed.json"), None, 24,
+                                    also=("AngularVelocity",))
+    assert np.ptp(got["Position"][:, 2]) > 5.0  # it fell and piled, not one layer
 
 
 @pytest.mark.parametrize("inputs", [{}, dict(static_friction=0.4, kinetic_friction=0.3)],
