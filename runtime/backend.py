@@ -71,6 +71,124 @@ def _lighter_frontend() -> None:
 
 _lighter_frontend()
 
+TRACEBACK_FRAMES = 8  # a field's declaration place: the innermost frames, as Taichi prints
+
+
+def _lighter_fields() -> None:
+    """Make Taichi 1.7's field declarations cheaper: every `ti.field` and `dense` kept
+    a formatted traceback of the whole Python stack as its debug info (`get_traceback`:
+    every frame's source line read and formatted, ~1 ms under pytest's deep stacks; a
+    third of the time some tests spend building graphs of many fields). The debug info
+    becomes the innermost TRACEBACK_FRAMES frames in the same format, walked from the
+    frame objects. Only where the Taichi internals are the ones this was measured on."""
+    import linecache
+
+    from taichi.lang import _ndarray, impl, matrix, snode, util
+
+    users = (impl, snode, matrix, _ndarray)
+    if ti.__version__[:2] != (1, 7) or getattr(util.get_traceback, "_takifx", False) \
+            or not all(getattr(m, "get_traceback", None) is util.get_traceback for m in users):
+        return
+
+    def get_traceback(stacklevel=1):
+        frame, frames = sys._getframe(1), []
+        for _ in range(stacklevel):  # extract_stack()[: -1 - stacklevel]
+            frame = frame.f_back if frame is not None else None
+        while frame is not None and len(frames) < TRACEBACK_FRAMES:
+            frames.append(frame)
+            frame = frame.f_back
+        out = []
+        for f in reversed(frames):
+            code = f.f_code
+            out.append(f'  File "{code.co_filename}", line {f.f_lineno}, in {code.co_name}\n')
+            line = linecache.getline(code.co_filename, f.f_lineno).strip()
+            if line:
+                out.append(f"    {line}\n")
+        return "".join(out)
+
+    get_traceback._takifx = True
+    for m in (util, *users):
+        m.get_traceback = get_traceback
+
+
+_lighter_fields()
+
+
+class Launcher:
+    """`kernel(*args)` for a @ti.kernel whose arguments are all i32 or f32 scalars and
+    which returns nothing, launched without Taichi 1.7's Python argument machinery after
+    its first call: 4.7 µs instead of 27 for four arguments (1.5 instead of 14 for none),
+    the same compiled kernel, the same launch. A frame launches a stage kernel per stage,
+    iteration and substep: ~140 launches a frame for a granular scene of 16 substeps.
+
+    The first call goes through Taichi (it compiles, or loads from the offline cache);
+    the later ones set the arguments on a launch context and launch the compiled kernel
+    data the first call left. Anything else (another Taichi, a kernel that prints, other
+    argument types) always takes Taichi's path. A re-init drops every direct launch (its
+    kernel data dies with the program, and what it holds is freed now, not when the
+    garbage collector finds the old Simulation's cycles: a live preview's rebuilds grew
+    ~10 MB each without it); a Simulation refuses to run after one (`generation`)."""
+
+    def __init__(self, kernel):
+        self.kernel = kernel
+        self._go = None
+        _launchers.add(self)
+
+    def __call__(self, *args):
+        if self._go:
+            return self._go(args)
+        out = self.kernel(*args)
+        if self._go is None:
+            self._go = _fast_launch(self.kernel, args) or False
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self.kernel, name)
+
+
+_launchers: "weakref.WeakSet[Launcher]" = weakref.WeakSet()
+
+
+def _fast_launch(kernel, args) -> "Callable | None":
+    """The direct launch of `kernel` (compiled by a call with `args`), or None."""
+    from taichi.lang import impl
+    from taichi.types import primitive_types
+
+    prim = getattr(kernel, "_primal", None)
+    if ti.__version__[:2] != (1, 7) or prim is None or prim.return_type is not None \
+            or getattr(prim, "has_print", True) or prim.runtime.target_tape is not None:
+        return None
+    setters = []
+    for a in prim.arguments:
+        t = id(a.annotation)
+        if t == id(primitive_types.i32):
+            setters.append("set_arg_int")
+        elif t == id(primitive_types.f32):
+            setters.append("set_arg_float")
+        else:
+            return None
+    try:
+        t_kernel = prim.compiled_kernels[prim.ensure_compiled(*args)]
+        prog = impl.get_runtime().prog
+        data = prog.compile_kernel(prog.config(), prog.get_device_caps(), t_kernel)
+    except Exception:  # internals other than 1.7's: Taichi's own path
+        return None
+    launch, make = prog.launch_kernel, t_kernel.make_launch_context
+    context = type(make())
+    sets = [((i,), getattr(context, s), int if s == "set_arg_int" else float)
+            for i, s in enumerate(setters)]
+
+    def go(values):
+        if len(values) != len(sets):
+            raise TypeError(f"{prim.func.__name__} takes {len(sets)} arguments, "
+                            f"not {len(values)}")
+        ctx = make()
+        for (i, put, cast), v in zip(sets, values):
+            put(ctx, i, cast(v))
+        launch(data, ctx)
+    return go
+
+
 _BY_NAME = {"cuda": "cuda", "vulkan": "vulkan", "metal": "metal", "opengl": "opengl",
             "x64": "x64", "arm64": "arm64", "cpu": "cpu"}
 _state: dict = {"key": None, "arch": None, "generation": 0}
@@ -170,6 +288,8 @@ def _init(arch: str, cpu_threads: int | None) -> str:
     else:
         raise ValueError(f"unknown arch {arch!r}: use cpu, gpu or one of {', '.join(_BY_NAME)}")
     if _state["key"] is not None:
+        for launcher in list(_launchers):
+            launcher._go = None
         ti.reset()
     kw = {"cpu_max_num_threads": cpu_threads} if cpu_threads else {}
     # ti.init prints its arch (stdout) and, where a backend is missing, raw C++ warnings

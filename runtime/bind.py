@@ -22,6 +22,7 @@ import taichi as ti
 
 from takifx.graph.check import shared_stage
 from takifx.graph.plan import EmitterPlan, KernelPlan, kernel_structure, segment_size
+from takifx.runtime import backend
 from takifx.runtime.colors import SRGB8, SRGB_STEPS
 from takifx.modules.api import (
     ATTRIBUTES,
@@ -77,7 +78,7 @@ class SystemFields:
         def set_engine(t: ti.f32, dt: ti.f32, frame: ti.i32, seed: ti.i32):
             ef[0], ef[1] = t, dt
             ei[0], ei[1] = frame, seed
-        self.set_engine = set_engine
+        self.set_engine = backend.Launcher(set_engine)
 
 
 def param_block(plan: EmitterPlan) -> ParamBlock:
@@ -783,7 +784,7 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
                     r.func(i)
 
     stage.__name__ = stage.__qualname__ = kernel_identifier(name)
-    return ti.kernel(stage)
+    return backend.Launcher(ti.kernel(stage))
 
 
 class Shared:

@@ -309,3 +309,77 @@ def test_a_taichi_error_keeps_its_file_line_and_caret():
     assert f'File "{__file__}", line {line}, in broken:' in msg, msg
     assert "x[i] = not_a_name + 1.0" in msg and "^^^^^^^^^^" in msg, msg
     assert 'Name "not_a_name" is not defined' in msg, msg
+
+
+def test_a_field_left_unplaced_still_names_the_line_that_declared_it():
+    """runtime/backend.py keeps a field's declaration place as the innermost frames
+    (not the whole stack, formatted): Taichi's "not placed" error still names the file,
+    line, function and source line that declared the field."""
+    import inspect
+
+    import taichi as ti
+
+    from takifx.runtime import backend
+
+    def declare():
+        return ti.field(ti.f32)  # no shape: never placed
+
+    line = inspect.getsourcelines(declare)[1] + 1
+    try:
+        declare()
+        with pytest.raises(RuntimeError) as e:
+            ti.lang.impl.get_runtime().materialize()
+        msg = str(e.value)
+        assert "not placed" in msg, msg
+        assert f'File "{__file__}", line {line}, in declare' in msg, msg
+        assert "return ti.field(ti.f32)  # no shape: never placed" in msg, msg
+        assert msg.count('File "') <= backend.TRACEBACK_FRAMES, msg
+    finally:
+        backend.restart()  # the program holds the unplaced field
+
+
+def test_the_direct_launch_is_the_kernel_call():
+    """runtime/backend.py's Launcher launches a scalar-argument kernel without Taichi's
+    Python argument path after its first call: the same results as the kernel's own
+    call (i32 and f32 arguments, negative and fractional), the wrong argument count
+    refused, other argument types left to Taichi, and the direct path dropped at a
+    re-init (its kernel data dies with the program)."""
+    import numpy as np
+    import taichi as ti
+
+    from takifx.runtime import backend
+
+    x = ti.field(ti.f32, 8)
+    n = ti.field(ti.i32, 8)
+
+    def body(a: ti.i32, b: ti.f32, c: ti.i32):
+        for i in range(a, c):
+            x[i] += b * i
+            n[i] += a - c
+
+    direct = backend.Launcher(ti.kernel(body))
+    calls = [(0, 1.25, 8), (2, -0.1, 7), (-1, 3.0e-3, 5), (3, 1 / 3, 8)]
+    for args in calls:
+        direct(*args)
+    assert direct._go  # the later calls took the direct path
+    fast = x.to_numpy(), n.to_numpy()
+    x.fill(0.0)
+    n.fill(0)
+    plain = ti.kernel(body)
+    for args in calls:
+        plain(*args)
+    assert np.array_equal(x.to_numpy().view(np.uint32), fast[0].view(np.uint32))
+    assert np.array_equal(n.to_numpy(), fast[1])
+    with pytest.raises(TypeError, match="takes 3 arguments"):
+        direct(1, 2.0)
+
+    @ti.kernel
+    def with_array(a: ti.types.ndarray(dtype=ti.f32, ndim=1)):
+        for i in range(a.shape[0]):
+            x[i] = a[i]
+    other = backend.Launcher(with_array)
+    for _ in range(2):
+        other(np.arange(8, dtype=np.float32))
+    assert other._go is False and x.to_numpy()[7] == 7.0
+    backend.restart()
+    assert direct._go is None
