@@ -189,6 +189,47 @@ def _fast_launch(kernel, args) -> "Callable | None":
     return go
 
 
+class Scalar:
+    """A 0-d field read (`get()`) and written (`set(v)`) from Python scope as
+    `field[None]` is, through the same host accessor without Taichi 1.7's per-access
+    Python checks after the first: ~3 µs instead of 6-11 (a frame reads and writes ~13 of
+    an emitter's counters). Set up on first use (the first access materialises Taichi's
+    pending fields, as field[None] does); anything else than the Taichi this was
+    measured on keeps `field[None]`."""
+
+    def __init__(self, field):
+        self.field = field
+
+    def get(self):
+        v = self.field[None]
+        self._direct()
+        return v
+
+    def set(self, v) -> None:
+        self.field[None] = v
+        self._direct()
+
+    def _direct(self) -> None:
+        """Replace get and set with the host accessor's own read and write."""
+        from taichi._lib import core
+
+        if ti.__version__[:2] != (1, 7) or self.field.shape != ():
+            return
+        try:
+            snode, key = self.field._snode.ptr, (0,) * core.get_max_num_indices()
+            dtype = snode.data_type()
+        except Exception:
+            return
+        if core.is_real(dtype):
+            read, write = snode.read_float, snode.write_float
+        elif core.is_signed(dtype):
+            read, write = snode.read_int, snode.write_int
+        else:
+            read, write = snode.read_uint, snode.write_uint
+        self.get = lambda: read(key)
+        self.set = lambda v: write(key, v)
+
+
 _BY_NAME = {"cuda": "cuda", "vulkan": "vulkan", "metal": "metal", "opengl": "opengl",
             "x64": "x64", "arm64": "arm64", "cpu": "cpu"}
 _state: dict = {"key": None, "arch": None, "generation": 0}

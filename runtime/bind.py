@@ -514,6 +514,7 @@ class ParticleFields:
         self.died = ti.field(ti.i32, ())  # removed this frame: the end-of-frame kernel counts
         self.iteration = ti.field(ti.i32, ())
         self.alive = ti.field(ti.i32, ())  # particles alive, for lockstep kernels
+        self._scalars: dict[int, tuple[Any, backend.Scalar]] = {}
         self.params = param_block(plan)
         self.stat_fields: dict[str, tuple[str, Any, Any]] = {}  # key -> (name, Stat, field)
         self.events: dict[str, EventBuffer] = {}  # the events it sends
@@ -535,6 +536,14 @@ class ParticleFields:
         # system grids it reads and others populate: found at compile time (SystemFields.grids)
         self.read_grids = {name: members for name, _, members in plan.reads}
         self._reading: dict[str, Any] = {}
+
+    def scalar(self, f) -> "backend.Scalar":
+        """The host's fast access to one of this emitter's 0-d fields (its counters, its
+        stats, its events' counts: read and written every frame)."""
+        got = self._scalars.get(id(f))
+        if got is None or got[0] is not f:
+            got = self._scalars[id(f)] = (f, backend.Scalar(f))
+        return got[1]
 
     def grid_for_reading(self, name: str) -> Any:
         """A system grid this emitter reads and does not populate: its storage as an

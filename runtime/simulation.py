@@ -419,16 +419,16 @@ class Simulation:
         e.killed = 0
         if kill:  # it completes in this frame with inactive_response "kill": its particles
             e.killed, e.n, want = e.n, 0, 0  # go, and none is born only to go at once
-            b.f.alive[None] = 0
+            b.f.scalar(b.f.alive).set(0)
         born = min(want, cap - e.n)
         dropped = want - born
         for buf in b.f.events.values():  # the events it sends this frame start from none
-            buf.count[None] = 0
+            b.f.scalar(buf.count).set(0)
         if b.plan.spec.event_handlers:  # K newborns per event of this frame, after the scripts'
             b.assign_events(e.n, e.n + born, -1, 0, 1)
             lo = e.n + born
             for h, (handler, buf) in enumerate(zip(b.plan.spec.event_handlers, b.f.handled())):
-                n_events = min(int(buf.count[None]), buf.capacity)
+                n_events = min(int(b.f.scalar(buf.count).get()), buf.capacity)
                 fewest, most = handler.counts()
                 if fewest == most:  # K each: newborn j of the handler is event j // K's
                     asked = n_events * most
@@ -448,7 +448,7 @@ class Simulation:
             born = lo - e.n
         for _, decl, f in b.f.stat_fields.values():
             if decl.reset == "frame":  # counters that accumulate over the frame's stages
-                f[None] = 0
+                b.f.scalar(f).set(0)
         spawn = b.kernels[0]
         if frame is not None:  # the frame's path, for emitter_motion's calls
             frame[6:8] = float(e.n), float(born)
@@ -471,7 +471,7 @@ class Simulation:
         n substeps at fixed_dt / n; a stage in `shared` (kernel index -> group kernel)
         runs once for all."""
         for e in runs:  # the kernels' count (lockstep stages, other emitters' readers)
-            e.b.f.alive[None] = e.n
+            e.b.f.scalar(e.b.f.alive).set(e.n)
         n_sub = runs[0].b.plan.spec.substeps
         h = self.dt / n_sub
         for sub in range(n_sub):
@@ -503,14 +503,14 @@ class Simulation:
         died = 0
         if e.n:
             end[1](0, e.n, 0, 0)  # the end-of-frame built-ins mark what goes
-            died = int(b.f.died[None])  # counted by the end-of-frame kernel
+            died = int(b.f.scalar(b.f.died).get())  # counted by the end-of-frame kernel
         moves = b.compact if died else None
         if b.reorder is not None and e.n and (died or self.frame % REORDER_EVERY == 0):
             moves = b.reorder  # stored in cell order: removals and the reorder in one
         if moves is not None:
             moves(e.n)
-            e.n = int(b.f.alive_after[None])
-            b.f.alive[None] = e.n
+            e.n = int(b.f.scalar(b.f.alive_after).get())
+            b.f.scalar(b.f.alive).set(e.n)
         if moves is not None or e.born:  # the store's order changed: its UniqueID order too
             e.id_order = None
         ms[end[0].label] = (time.perf_counter() - t0) * 1e3
@@ -525,7 +525,8 @@ class Simulation:
             for name, v in g.counters().items():
                 self._stat(s, f"{gname}/{name}", name, decls[name], v)
         for key, (name, decl, f) in b.f.stat_fields.items():
-            self._stat(s, key, name, decl, int(f[None]) if decl.dtype == INT else float(f[None]))
+            v = b.f.scalar(f).get()
+            self._stat(s, key, name, decl, int(v) if decl.dtype == INT else float(v))
         s["ms"] = ms
         e.frame_stats = s
         self._warn_losses(b.plan.name, s, cap)

@@ -352,13 +352,13 @@ def test_the_direct_launch_is_the_kernel_call():
     x = ti.field(ti.f32, 8)
     n = ti.field(ti.i32, 8)
 
-    def body(a: ti.i32, b: ti.f32, c: ti.i32):
+    def body(a: ti.i32, b: ti.f32, c: ti.i32, d: ti.i32):
         for i in range(a, c):
             x[i] += b * i
-            n[i] += a - c
+            n[i] += d
 
     direct = backend.Launcher(ti.kernel(body))
-    calls = [(0, 1.25, 8), (2, -0.1, 7), (-1, 3.0e-3, 5), (3, 1 / 3, 8)]
+    calls = [(0, 1.25, 8, 3), (2, -0.1, 7, -5), (1, 3.0e-3, 5, -70000), (3, 1 / 3, 8, 2**30)]
     for args in calls:
         direct(*args)
     assert direct._go  # the later calls took the direct path
@@ -370,8 +370,8 @@ def test_the_direct_launch_is_the_kernel_call():
         plain(*args)
     assert np.array_equal(x.to_numpy().view(np.uint32), fast[0].view(np.uint32))
     assert np.array_equal(n.to_numpy(), fast[1])
-    with pytest.raises(TypeError, match="takes 3 arguments"):
-        direct(1, 2.0)
+    with pytest.raises(TypeError, match="takes 4 arguments"):
+        direct(1, 2.0, 3)
 
     @ti.kernel
     def with_array(a: ti.types.ndarray(dtype=ti.f32, ndim=1)):
@@ -383,3 +383,30 @@ def test_the_direct_launch_is_the_kernel_call():
     assert other._go is False and x.to_numpy()[7] == 7.0
     backend.restart()
     assert direct._go is None
+
+
+def test_a_scalar_reads_and_writes_what_the_field_holds():
+    """runtime/backend.py's Scalar: a 0-d field's value read and written from Python as
+    field[None] does (i32 with negatives, f32 to its bits), from the first access on
+    (before and after its direct path is set up), as a kernel sees it."""
+    import numpy as np
+    import taichi as ti
+
+    from takifx.runtime import backend
+
+    i, f = ti.field(ti.i32, ()), ti.field(ti.f32, ())
+    si, sf = backend.Scalar(i), backend.Scalar(f)
+    assert si.get() == 0 and sf.get() == 0.0  # the first access: Taichi's own
+
+    @ti.kernel
+    def bump():
+        i[None] += 1
+        f[None] *= 3.0
+
+    for v, w in ((-7, 0.1), (2**31 - 1 - 1, -2.5e-8), (12, 1 / 3)):
+        si.set(v)
+        sf.set(w)
+        bump()
+        assert si.get() == i[None] == v + 1
+        assert np.float32(sf.get()).view(np.uint32) == np.float32(f[None]).view(np.uint32) \
+            == (np.float32(w) * np.float32(3.0)).view(np.uint32)
