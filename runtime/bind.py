@@ -838,7 +838,7 @@ def make_compaction(em: ParticleFields):
         for g in ti.static(grids):
             renumber_grid(g, moved, n)
 
-    return compact
+    return backend.Launcher(compact)
 
 
 @ti.func
@@ -905,7 +905,7 @@ def make_reorder(em: ParticleFields):
                     cells[k] = gr.cell[gr.base + src[k]]
             for k in range(n):
                 gr.cell[gr.base + k] = cells[k]
-    return reorder
+    return backend.Launcher(reorder)
 
 
 class CompiledEmitter:
@@ -1012,7 +1012,7 @@ def make_event_assignment(em: ParticleFields):
         for i in range(lo, hi):
             src[i] = handler
             at[i] = first + (i - lo) // per
-    return assign
+    return backend.Launcher(assign)
 
 
 def make_listed_assignment(em: ParticleFields):
