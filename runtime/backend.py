@@ -24,6 +24,9 @@ os.environ.setdefault("TI_LOG_LEVEL", "warn")
 import taichi as ti  # noqa: E402
 
 log = logging.getLogger("takifx")
+# the Taichi whose internals the patches and fast paths below were written against and
+# measured on; any other takes Taichi's own paths
+TAICHI_1_7 = tuple(ti.__version__[:2]) == (1, 7)
 
 
 def _lighter_frontend() -> None:
@@ -42,7 +45,7 @@ def _lighter_frontend() -> None:
     from taichi.lang.ast import ast_transformer_utils as atu
 
     context = getattr(atu, "ASTTransformerContext", None)
-    if ti.__version__[:2] != (1, 7) or context is None or getattr(context, "_takifx", False) \
+    if not TAICHI_1_7 or context is None or getattr(context, "_takifx", False) \
             or not callable(getattr(kernel_impl, "getsourcelines", None)):
         return
     getsourcelines, sources = kernel_impl.getsourcelines, {}
@@ -86,7 +89,7 @@ def _lighter_fields() -> None:
     from taichi.lang import _ndarray, impl, matrix, snode, util
 
     users = (impl, snode, matrix, _ndarray)
-    if ti.__version__[:2] != (1, 7) or getattr(util.get_traceback, "_takifx", False) \
+    if not TAICHI_1_7 or getattr(util.get_traceback, "_takifx", False) \
             or not all(getattr(m, "get_traceback", None) is util.get_traceback for m in users):
         return
 
@@ -142,9 +145,6 @@ class Launcher:
             self._go = _fast_launch(self.kernel, args) or False
         return out
 
-    def __getattr__(self, name):
-        return getattr(self.kernel, name)
-
 
 _launchers: "weakref.WeakSet[Launcher]" = weakref.WeakSet()
 
@@ -155,7 +155,7 @@ def _fast_launch(kernel, args) -> "Callable | None":
     from taichi.types import primitive_types
 
     prim = getattr(kernel, "_primal", None)
-    if ti.__version__[:2] != (1, 7) or prim is None or prim.return_type is not None \
+    if not TAICHI_1_7 or prim is None or prim.return_type is not None \
             or getattr(prim, "has_print", True) or prim.runtime.target_tape is not None:
         return None
     setters = []
@@ -202,32 +202,39 @@ class Scalar:
 
     def get(self):
         v = self.field[None]
-        self._direct()
+        self._settle()
         return v
 
     def set(self, v) -> None:
         self.field[None] = v
-        self._direct()
+        self._settle()
 
-    def _direct(self) -> None:
-        """Replace get and set with the host accessor's own read and write."""
+    def _settle(self) -> None:
+        """After the first access: get and set become the host accessor's own read and
+        write, or stay field[None] for good where that is not possible."""
+        self.get, self.set = self._direct() or (lambda: self.field[None], self._put)
+
+    def _put(self, v) -> None:
+        self.field[None] = v
+
+    def _direct(self):
+        """(read, write) through the host accessor, or None."""
         from taichi._lib import core
 
-        if ti.__version__[:2] != (1, 7) or self.field.shape != ():
-            return
+        if not TAICHI_1_7 or self.field.shape != ():
+            return None
         try:
             snode, key = self.field._snode.ptr, (0,) * core.get_max_num_indices()
             dtype = snode.data_type()
         except Exception:
-            return
+            return None
         if core.is_real(dtype):
             read, write = snode.read_float, snode.write_float
         elif core.is_signed(dtype):
             read, write = snode.read_int, snode.write_int
         else:
             read, write = snode.read_uint, snode.write_uint
-        self.get = lambda: read(key)
-        self.set = lambda v: write(key, v)
+        return (lambda: read(key)), (lambda v: write(key, v))
 
 
 _BY_NAME = {"cuda": "cuda", "vulkan": "vulkan", "metal": "metal", "opengl": "opengl",
