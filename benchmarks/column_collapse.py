@@ -125,8 +125,10 @@ def main() -> None:
     ap.add_argument("--sor", type=float, default=1.0, help="pbd sor_omega")
     ap.add_argument("--stack-scaling", type=float, default=0.0, help="pbd stack_mass_scaling")
     ap.add_argument("--cap", type=float, default=None, help="pbd max_depenetration_speed")
+    ap.add_argument("--solver", default="jacobi", choices=["jacobi", "gauss_seidel"],
+                    help="pbd solver")
     o = ap.parse_args()
-    solver = {"sor_omega": o.sor, "stack_mass_scaling": o.stack_scaling}
+    solver = {"sor_omega": o.sor, "stack_mass_scaling": o.stack_scaling, "solver": o.solver}
     if o.cap is not None:
         solver["max_depenetration_speed"] = o.cap
     print(f"L0 {o.l0:g} cm ({o.l0 / (2 * R):g} d), grains mu {o.mu}, floor mu {o.floor_mu}, "

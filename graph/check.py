@@ -541,6 +541,10 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
                     call.module.interface_problem(inp, known[grid])
                 if spec_problem:
                     report(loc, spec_problem)
+                system_problem = grid not in em.data_interfaces and \
+                    call.module.system_interface_problem(inp)
+                if system_problem:
+                    report(loc, system_problem)
                 if grid not in em.data_interfaces and grid not in mine:  # others' particles
                     if not call.module.reads_others_grid:
                         report(loc, f"{call.module.name} works on this emitter's own particles "

@@ -95,11 +95,15 @@ class Block:
     """A top-level loop of a stage kernel, outside the fused per-particle loop.
 
     `extent` is "particles" (the stage's particle range) or a fixed count; a block of
-    extent 1 runs its inner loops on one thread (prefix sums).
+    extent 1 runs its inner loops on one thread (prefix sums). `spread`: each iteration is
+    a CPU task of its own, for a block of a few long iterations (a Gauss-Seidel sweep's
+    planes): Taichi 1.7 hands a CPU thread at least 512 iterations at a time, so a loop
+    of fewer runs on one thread (docs/NOTES.md).
     """
 
     func: Callable
     extent: Any = "particles"
+    spread: bool = False
 
 
 @dataclass
@@ -296,6 +300,11 @@ class Module:
     def interface_problem(self, input: str, spec: Any) -> str | None:
         """A problem with the data interface (its model, as declared) that input `input`
         names, for this call (a search radius too wide for its cells); None if fine."""
+        return None
+
+    def system_interface_problem(self, input: str) -> str | None:
+        """A problem with input `input` naming a system-level data interface (one the
+        system declares, which emitters may share) for this call; None if fine."""
         return None
 
     def files(self) -> list[tuple[tuple, str]]:

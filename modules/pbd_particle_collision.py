@@ -100,6 +100,22 @@ Inputs beyond Niagara, each off by default (the seed's result is unchanged):
   it lets piles of turning spheres stand at sand-like angles. An unyielding sphere
   turns as little as it moves (its 1/I scaled like its share of the correction).
   Updated per iteration like the positions (Jacobi, averaged over contacts).
+- solver "gauss_seidel" (default "jacobi", the above): each contact is resolved once per
+  iteration, whole, on both spheres, from their current positions: xi += f (1 - w) o n,
+  xj -= f w o n, friction's correction t as -f (1 - w) t on i and +f w t on j, rolling's
+  impulse p as +p / mi and -p / mj with both spins turned (the formulas above, with
+  the pair's mean unyielding percentage), the cap's rest and stack scaling's excess
+  moving x and Previous.Position of both; f is the mean of the two spheres' omega /
+  relaxation_amount (0 for a sphere that does not simulate). The grid's cells are swept
+  in planes of one z, each plane row by row and each cell in x, a particle with the
+  later ones of its cell and the 13 cells after it in the grid's order (a half shell):
+  the even planes in parallel, then the odd ones (a plane writes itself and the one
+  above), so the result does not depend on the thread count. Nothing is averaged: a
+  deep bed converges like the Jacobi solve at about 4x the substeps (docs/physics.md),
+  and every contact keeps its pair's momentum. It takes the emitter's own grid (a
+  system one is refused: its contacts write both spheres) and not averaging "pair".
+  Its iteration costs ~1.4x a Jacobi one: the planes are few tasks, and the neighbour
+  lists are the Jacobi solve's only.
 On a grid shared by emitters (a system-level data interface) the snapshot holds every
 emitter's particles, each emitter gathering its own, and each particle collides with
 all of them by the formulas above: iteration k of every emitter reads the same
@@ -119,7 +135,7 @@ the stage's last iteration.
 import re
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict
+from pydantic import AfterValidator, BaseModel, ConfigDict, model_validator
 from pydantic_core import PydanticCustomError
 
 from .api import (
@@ -246,6 +262,10 @@ class PbdParticleCollision(TurningSpheres):
         sum by its own contact count) or "pair" (each contact's by the larger count of its
         two particles: both get the same impulse, so a dense bed keeps its momentum; a
         counting pass per iteration)"""
+        solver: Literal["jacobi", "gauss_seidel"] = "jacobi"
+        """"jacobi" (Niagara's: every particle from a snapshot, averaged over its contacts)
+        or "gauss_seidel" (each contact once, whole, in a fixed sweep of the cells: deep
+        beds converge with ~4x fewer substeps; the emitter's own grid only)"""
         rolling: bool = False
         """spheres turn: friction acts on the contact points' slip and spins
         Particles.AngularVelocity through RotationalInertia"""
@@ -253,6 +273,15 @@ class PbdParticleCollision(TurningSpheres):
         """mu_r of the torque mu_r r* N against the pair's relative rotation (needs rolling)"""
         outputs: Outputs = Outputs()
         """per-particle results: {"collided": "Particles.Collided", "contacts": ..., "max_overlap": ...}"""
+
+        @model_validator(mode="after")
+        def _gauss_seidel_does_not_average(self):
+            if self.solver == "gauss_seidel" and self.averaging == "pair":
+                raise PydanticCustomError(
+                    "takifx", "averaging 'pair' is the Jacobi solver's: solver 'gauss_seidel' "
+                    "resolves each contact whole, keeping momentum without it (drop averaging "
+                    "or use solver 'jacobi')", {})
+            return self
 
     def write_set(self) -> dict[str, str]:
         return {**super().write_set(), **self.inputs.outputs.kinds()}
@@ -275,7 +304,14 @@ class PbdParticleCollision(TurningSpheres):
         literals = tuple((self.literal(n) == 0.0, (self.literal(n) or 0.0) > 0.0)
                          for n in self.ZERO_COMPILED)
         return (tuple(self.inputs.outputs.kinds()), self.inputs.rolling, self.inputs.averaging,
-                literals)  # literals hold restitution_pass() too
+                self.inputs.solver, literals)  # literals hold restitution_pass() too
+
+    def system_interface_problem(self, input: str) -> str | None:
+        if self.inputs.solver == "gauss_seidel":
+            return ("solver 'gauss_seidel' needs a grid of the emitter's own (its contacts "
+                    "write both spheres): declare the grid in this emitter's data_interfaces, "
+                    "or use solver 'jacobi' on a system grid")
+        return None
 
     def lockstep(self) -> tuple:
         return (("restitution (a literal 0 or not)", self.restitution_pass()),
@@ -355,7 +391,9 @@ class PbdParticleCollision(TurningSpheres):
         # radii (the grid they keep: an earlier stage populates it, the graph check's rule);
         # module docstring. nlist: each particle's places in slots i * LIST_SLOTS ..,
         # n_listed how many (-1: more than fit, or not listed: it scans)
-        listed = (ctx.iterations > 1 and steady
+        seidel = self.inputs.solver == "gauss_seidel"
+        assert not (seidel and g.shared), "the graph check refuses it (system_interface_problem)"
+        listed = (not seidel and ctx.iterations > 1 and steady
                   and ctx.capacity * LIST_SLOTS <= LIST_MAX_ENTRIES)
         nlist = n_listed = xb = dirty = None
         lbuild = lseen = lstamp = lfar = lquarter = lgrow = lskin = None
@@ -392,7 +430,7 @@ class PbdParticleCollision(TurningSpheres):
             j = g.own(k)
             if j >= 0:
                 sx[k] = P[j]
-                if ti.static(capped_speed or rolling) or any_friction[None] != 0:  # where they came from
+                if ti.static(capped_speed or rolling or seidel) or any_friction[None] != 0:
                     sprev[k] = Prev[j]
                     smus[k], smuk[k] = mus(j), muk(j)
                 if ti.static(rolling):  # spin, 1/I (0: does not turn), mu_r
@@ -922,6 +960,233 @@ class PbdParticleCollision(TurningSpheres):
             mean_overlap[None] = ti.cast(overlap_sum[None], ti.f32) * 1e-7 / ti.max(
                 ti.cast(contacts[None], ti.f32), 1.0)
 
+        if seidel:  # the Gauss-Seidel solve (module docstring): its own blocks, no body
+            def per_place(names, kind, value):
+                """ti.func(k): value(j) of the particle j at place k — from the parameter
+                block where every input it reads is a literal (one value for all), else
+                snapshotted per place each iteration (gs_gather)."""
+                if all(self.literal(n) is not None for n in names):
+                    @ti.func
+                    def same(k):
+                        return value(0)
+                    return same, None
+                field = snap(kind)
+
+                @ti.func
+                def placed(k):
+                    return field[k]
+                return placed, (field, value)
+
+            @ti.func
+            def gain_of(j):  # a contact's correction is scaled by its spheres' mean gain
+                return omega(j) / relax(j)
+
+            @ti.func
+            def simulates(j):
+                return ti.cast(simulate(j), ti.i32)
+
+            gain, gain_s = per_place(("sor_omega", "relaxation_amount"), FLOAT, gain_of)
+            gpct, gpct_s = per_place(("unyielding_mass_percentage",), FLOAT, upct)
+            gks, gks_s = per_place(("stack_mass_scaling",), FLOAT, kstack)
+            gsim, gsim_s = per_place(("simulate",), INT, simulates)
+            snapped = [x for x in (gain_s, gpct_s, gks_s, gsim_s) if x is not None]
+            gcount = snap(INT)  # contacts this iteration, and the deepest (if an output)
+            gworst = snap(FLOAT) if deepest else None
+            # Previous.Position moves only with the depenetration cap or stack scaling
+            shifts = capped_speed or (general and (self.literal("stack_mass_scaling") or 1.0) != 0.0)
+
+            @ti.func
+            def gs_gather(k):
+                j = g.own(k)
+                if j >= 0:
+                    for field, value in ti.static(snapped):
+                        field[k] = value(j)
+                    gcount[k] = 0
+                    if ti.static(deepest):
+                        gworst[k] = 0.0
+
+            @ti.func
+            def gs_pair(ka, kb, xi, previ, wi, h, tally):
+                """Contact (ka, kb), resolved whole on both spheres: xi, previ, wi are
+                ka's (kept in registers by its cell's walk), kb's are updated in place.
+                tally: this cell's touching pairs, deepest overlap, summed overlap (1e-7 cm)."""
+                xj = sx[kb]
+                delta = xi - xj
+                d = delta.norm()
+                ri, rj = sr[ka], sr[kb]
+                o = ri + rj - d
+                if d > 1e-5 and o > 1e-5:
+                    n = delta / d
+                    mi, mj, ui, uj = sm[ka], sm[kb], su[ka] != 0, su[kb] != 0
+                    w = weight(mi, mj, ui, kb, 0.5 * (gpct(ka) + gpct(kb)))
+                    f = 0.5 * (gain(ka) + gain(kb))
+                    fa, fb = f * ti.cast(gsim(ka), ti.f32), f * ti.cast(gsim(kb), ti.f32)
+                    oc = o
+                    shift = ti.Vector([0.0, 0.0, 0.0])  # moves x and Prev of both alike
+                    if ti.static(capped_speed):  # as the Jacobi contact's cap
+                        before = ri + rj - (previ - sprev[kb]).norm()
+                        oc = ti.min(o, ti.max(o - ti.max(before, 0.0), 0.0)
+                                    + ti.min(scap[ka], scap[kb]))
+                    dxi, dxj = (1.0 - w) * oc * n, -w * oc * n
+                    if ti.static(capped_speed):
+                        previ += fa * (1.0 - w) * (o - oc) * n
+                        sprev[kb] -= fb * w * (o - oc) * n
+                        xi += fa * (1.0 - w) * (o - oc) * n
+                        xj -= fb * w * (o - oc) * n
+                    if ti.static(general):
+                        ks = 0.5 * (gks(ka) + gks(kb))
+                        if ks != 0.0:  # the scaled split's excess: the pair shifted
+                            ws = weight(mi, mj * ti.exp(-ks * (xj[2] - xi[2])), ui, kb,
+                                        0.5 * (gpct(ka) + gpct(kb)))
+                            shift = (w - ws) * o * n
+                        if ti.static(rolling) or any_friction[None] != 0:
+                            smu, kmu = fcombine(smus[ka], smus[kb]), fcombine(smuk[ka], smuk[kb])
+                            rel = (xi - previ) - (xj - sprev[kb])
+                            dt_ = rel - rel.dot(n) * n
+                            if ti.static(rolling):
+                                wj = sw[kb]
+                                fi, fj = 1.0, 1.0  # an unyielding sphere turns as little
+                                if uj and not ui:
+                                    fj = 1.0 - 0.5 * (gpct(ka) + gpct(kb))
+                                elif ui and not uj:
+                                    fi = 1.0 - 0.5 * (gpct(ka) + gpct(kb))
+                                a = 1.0 / mi + 1.0 / mj
+                                ci, cj = fi * sinv[ka], fj * sinv[kb]
+                                pn = o / a
+                                slip = dt_ - h * (ri * wi + rj * wj).cross(n)
+                                ls = slip.norm()
+                                if ls > 0.0:
+                                    total = a + ri * ri * ci + rj * rj * cj
+                                    pimp = -slip / total
+                                    if ls >= smu * pn * total:
+                                        pimp = -slip * ti.min(kmu * pn / ls, 1.0 / total)
+                                    dxi += (1.0 - w) * a * pimp
+                                    dxj -= w * a * pimp
+                                    wi += fa * ci * (-ri) * n.cross(pimp) / h
+                                    wj += fb * cj * (-rj) * n.cross(pimp) / h
+                                rmu = fcombine(smur[ka], smur[kb])
+                                if rmu > 0.0:
+                                    relw = wi - wj
+                                    sr_ = relw.norm()
+                                    if sr_ > 0.0 and ci + cj > 0.0:
+                                        most = rmu * (ri * rj / (ri + rj)) * pn / h
+                                        turn = ti.min(sr_ / (ci + cj), most) * relw / sr_
+                                        wi -= fa * ci * turn
+                                        wj += fb * cj * turn
+                                sw[kb] = wj
+                            else:
+                                lt = dt_.norm()
+                                if lt > 0.0:
+                                    slide = dt_
+                                    if lt >= smu * o:
+                                        slide = dt_ * ti.min(kmu * o / lt, 1.0)
+                                    dxi -= (1.0 - w) * slide
+                                    dxj += w * slide
+                    xi += fa * (dxi + shift)
+                    sx[kb] = xj + fb * (dxj + shift)
+                    if ti.static(shifts):
+                        previ += fa * shift
+                        sprev[kb] += fb * shift
+                    gcount[ka] += 1
+                    gcount[kb] += 1
+                    if ti.static(deepest):
+                        gworst[ka] = ti.max(gworst[ka], o)
+                        gworst[kb] = ti.max(gworst[kb], o)
+                    tally = ti.Vector([tally[0] + 1.0, ti.max(tally[1], o), tally[2]])
+                    tally[2] += o
+                return xi, previ, wi, tally
+
+            def plane_walk(a):
+                """ti.func(q): the q-th plane of cells z = a + 2 q, row by row (y), each
+                cell in x, resolves the contacts of each of its particles with the later
+                ones of its cell and of the 13 cells after it in the grid's order (a half
+                shell: (x + 1, y), (x - 1 .. x + 1, y + 1) in its plane and the 9 cells
+                above): every contact once. A plane writes planes z and z + 1; those of
+                one colour (z mod 2) are 2 apart, so no two threads write one particle,
+                whatever the thread count, and each thread's places are contiguous."""
+
+                @ti.func
+                def walk(q):
+                    cz = a + 2 * q
+                    tally = ti.Vector([0.0, 0.0, 0.0])
+                    for cy, cx in ti.ndrange(ny, nx):
+                        cell = (cz * ny + cy) * nx + cx
+                        lo = g.start[cell]
+                        hi = g.start[cell + 1]
+                        if ti.static(capped):
+                            hi = lo + g.count[cell]
+                        for ka in range(lo, hi):
+                            xi, previ = sx[ka], sprev[ka]
+                            wi = ti.Vector([0.0, 0.0, 0.0])
+                            if ti.static(rolling):
+                                wi = sw[ka]
+                            h = dt(g.own(ka))
+                            for seg in range(14):
+                                s0, s1 = ka + 1, hi  # seg 0: the later places of its cell
+                                if seg > 0:
+                                    dx, dy, dz = 1, 0, 0  # seg 1: the next cell in x
+                                    if seg > 1 and seg < 5:  # its row's neighbours in y + 1
+                                        dx, dy = seg - 3, 1
+                                    elif seg >= 5:  # the 9 cells above
+                                        dx, dy, dz = (seg - 5) % 3 - 1, (seg - 5) // 3 - 1, 1
+                                    x, y, z = cx + dx, cy + dy, cz + dz
+                                    s0, s1 = 0, 0
+                                    if 0 <= x and x < nx and 0 <= y and y < ny and z < nz:
+                                        m = (z * ny + y) * nx + x
+                                        s0 = g.start[m]
+                                        s1 = g.start[m + 1]
+                                        if ti.static(capped):
+                                            s1 = s0 + g.count[m]
+                                for kb in range(s0, s1):
+                                    xi, previ, wi, tally = gs_pair(ka, kb, xi, previ, wi, h, tally)
+                            sx[ka], sprev[ka] = xi, previ
+                            if ti.static(rolling):
+                                sw[ka] = wi
+                    if tally[0] > 0.0:  # a touching pair counts twice, as the Jacobi's
+                        ti.atomic_add(contacts[None], 2 * ti.cast(tally[0], ti.i32))
+                        ti.atomic_max(max_overlap[None], tally[1])
+                        ti.atomic_add(overlap_sum[None], 2 * ti.cast(tally[2] * 1e7, ti.i64))
+                return walk
+
+            def planes_of(a):
+                return (nz - a + 1) // 2
+
+            @ti.func
+            def gs_write(k):
+                """The solved snapshot back to the particles (those with a contact this
+                iteration), their velocities, sleep and the outputs."""
+                if k < g.start[g.n_cells]:
+                    j = g.own(k)
+                    count = gcount[k]
+                    if count > 0 and gsim(k) != 0:
+                        xi, previ = sx[k], sprev[k]
+                        asleep = False
+                        if ti.static(sleeps):  # particle sleeping, after the last iteration
+                            asleep = iteration[None] == last and \
+                                (xi - previ).norm() < sleep_speed(j) * dt(j)
+                            if asleep:
+                                xi = previ
+                        P[j], Prev[j] = xi, previ
+                        V[j] = (xi - previ) / dt(j)
+                        if su[k] != 0:  # the seed: ConstraintCount > 0 && IsMobile
+                            V[j] = ti.Vector([0.0, 0.0, 0.0])
+                        if ti.static(rolling):
+                            W[j] = sw[k]
+                            if asleep:
+                                W[j] = ti.Vector([0.0, 0.0, 0.0])
+                    worst = 0.0
+                    if ti.static(deepest):
+                        worst = gworst[k]
+                    record(j, count, ti.Vector([worst, 0.0]))
+                else:  # in no cell (outside the grid, or dead): no contact
+                    record(g.sorted[k] - base, 0, ti.Vector([0.0, 0.0]))
+
+            phases = [Block(plane_walk(a), planes_of(a), spread=True) for a in range(2)
+                      if planes_of(a) > 0]
+            pre = [Block(reset, 1)] + ([Block(find_flags)] if flags else []) + \
+                [Block(gather, every), Block(gs_gather, every)] + phases + [Block(gs_write, every)]
+            return Piece(pre=pre, post=([Block(gather_velocity, every), Block(rebound, every)]
+                                        if rebounds else []) + [Block(average, 1)])
         pre = [Block(reset, 1)] + ([Block(find_flags)] if flags else []) + [Block(gather, every)] \
             + ([Block(decide, 1)] if listed else []) \
             + ([Block(count_contacts, every)] if pairwise else [])

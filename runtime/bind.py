@@ -698,14 +698,20 @@ def kernel_identifier(name: str) -> str:
     return out if out[:1].isalpha() else "k_" + out
 
 
+# Taichi 1.7's CPU range-for hands out 512-1024 iterations a task (codegen_cpu.cpp: the
+# adaptive block_dim, which overrides ti.loop_config): a spread block's loop runs 1024
+# iterations per real one, the rest empty, so that each real one is a task of its own
+TASK_STRIDE = 1024
+
+
 class _Run:
     """One top-level loop of a stage kernel: a block (`func`, `extent`), or an emitter's
     fused particle loop (`bodies`, in `order`). Its particle range is the kernel's
     (lo, hi) arguments when `bounded` (one emitter's kernel), else [0, alive)."""
 
     def __init__(self, em: ParticleFields, bounded: bool, func: Callable | None = None,
-                 extent: Any = None, pieces: list[Piece] | None = None):
-        self.func, self.extent = func, extent
+                 extent: Any = None, pieces: list[Piece] | None = None, spread: bool = False):
+        self.func, self.extent, self.spread = func, extent, spread
         self.bodies = [p.body for p in pieces or () if p.body is not None]
         self.dead = em.dead
         orders = [p.order for p in pieces or () if p.order is not None]
@@ -750,7 +756,7 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
         out = []
         for m in range(len(members[0][0])):
             for j in range(max(len(getattr(ps[m], which)) for ps, _ in members)):
-                out += [_Run(em, bounded, b.func, b.extent) for ps, em in members
+                out += [_Run(em, bounded, b.func, b.extent, spread=b.spread) for ps, em in members
                         for b in getattr(ps[m], which)[j:j + 1]]
         return out
     loops = [r for r in (_Run(em, bounded, pieces=ps) for ps, em in members)
@@ -788,6 +794,10 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
                 ti.loop_config(serialize=True)  # one costs ~15 us of thread-pool dispatch
                 for i in range(1):
                     r.func(i)
+            elif ti.static(r.spread):  # one iteration in each task Taichi hands out
+                for i in range(r.extent * TASK_STRIDE):
+                    if i % TASK_STRIDE == 0:
+                        r.func(i // TASK_STRIDE)
             else:
                 for i in range(r.extent):
                     r.func(i)

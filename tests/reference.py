@@ -297,3 +297,129 @@ def collision_at_sdf(x0, v0, r, sdf, inside, e, mus, muk):
         s, grad = sdf(x)
         return (s + ri, -grad) if inside else (ri - s, grad)
     return collision_in_faces(x0, v0, r, [face], e, mus, muk)
+
+
+def gauss_seidel_order(x, cells, dims):
+    """The contacts' order of pbd_particle_collision's Gauss-Seidel solve (its docstring):
+    pairs (i, j) of particles in the grid, colours z mod 2, in a colour its planes of
+    cells (any order: they share no particle), each row by row (y), each cell in x, a
+    cell's particles by index, each with the later ones of its cell, then those of the
+    cells (x + 1, y), (x - 1 .. x + 1, y + 1) of its plane and the 9 above it (y - 1 ..
+    y + 1 outer, x - 1 .. x + 1 inner)."""
+    nx, ny, nz = dims
+    by_cell = {}
+    for i in np.flatnonzero(cells >= 0):
+        by_cell.setdefault(int(cells[i]), []).append(int(i))
+    shell = [(1, 0, 0)] + [(dx, 1, 0) for dx in (-1, 0, 1)] + \
+        [(dx, dy, 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    out = []
+    for a in range(2):
+        for cz in range(a, nz, 2):
+            for cy in range(ny):
+                for cx in range(nx):
+                    mine = by_cell.get((cz * ny + cy) * nx + cx, [])
+                    for n, i in enumerate(mine):
+                        out += [(i, j) for j in mine[n + 1:]]
+                        for dx, dy, dz in shell:
+                            X, Y, Z = cx + dx, cy + dy, cz + dz
+                            if 0 <= X < nx and 0 <= Y < ny and 0 <= Z < nz:
+                                out += [(i, j) for j in by_cell.get((Z * ny + Y) * nx + X, [])]
+    return out
+
+
+def pbd_gauss_seidel_iteration(x, prev, r, m, u, dt, order, relax=1.0, upct=1.0, mus=0.0,
+                               muk=0.0, simulate=True, v=None, omega=1.0, kstack=0.0, cap=None,
+                               iterations=1, combine="average", per=None, rolling=None):
+    """One Gauss-Seidel iteration: each contact of `order` resolved whole on both spheres
+    from their current positions (and spins), in turn. For a pair with overlap o and
+    normal n (from j to i), w as the Jacobi's with the mean of the two unyielding
+    percentages, f the mean of omega / relax (times 0 for a sphere that does not
+    simulate): xi += f (1 - w) o n, xj -= f w o n; friction (the Jacobi's formulas on
+    the pair's relative displacement since Previous.Position) -f (1 - w) t on i and
+    +f w t on j; the depenetration cap's rest and stack scaling's excess move x and
+    Previous.Position together; rolling shares its impulse p as +p / mi, -p / mj and
+    spins both (the Jacobi's formulas). Contacts count for both spheres; a sphere with a
+    contact gets Velocity (x - prev) / dt, 0 if unyielding. Returns as pbd_iteration."""
+    n = len(x)
+    x, prev = x.copy(), prev.copy()
+    new_v = v.copy() if v is not None else np.zeros_like(x)
+    b = lambda a: np.broadcast_to(np.asarray(a, float), n)  # noqa: E731
+    gain, sim = b(omega) / b(relax), b(simulate)
+    pct_all, ks_all, mus_all, muk_all = b(upct), b(kstack), b(mus), b(muk)
+    cap_all = None if cap is None else b(cap) * dt / iterations
+    pair = COMBINE[combine]
+    count, deepest, total = np.zeros(n, int), np.zeros(n), 0.0
+    if rolling is not None:
+        w_ = np.asarray(rolling["w"], float).copy()
+        inv = np.where(rolling["inertia"] > 0, 1.0 / np.maximum(rolling["inertia"], 1e-30), 0.0)
+        mur_all = b(rolling.get("mu_r", 0.0))
+    for i, j in order:
+        delta = x[i] - x[j]
+        d = np.linalg.norm(delta)
+        o = r[i] + r[j] - d
+        if not (d > 1e-5 and o > 1e-5):
+            continue
+        nrm = delta / d
+        pct = 0.5 * (pct_all[i] + pct_all[j])
+        w = pbd_weight(m[i], m[j], u[i], u[j], pct)
+        f = 0.5 * (gain[i] + gain[j])
+        fa, fb = f * sim[i], f * sim[j]
+        oc, shift = o, np.zeros(3)
+        if cap_all is not None:
+            before = max(r[i] + r[j] - np.linalg.norm(prev[i] - prev[j]), 0.0)
+            oc = min(o, max(o - before, 0.0) + min(cap_all[i], cap_all[j]))
+            for k, s in ((i, fa * (1 - w)), (j, -fb * w)):
+                x[k] += s * (o - oc) * nrm
+                prev[k] += s * (o - oc) * nrm
+        dxi, dxj = (1 - w) * oc * nrm, -w * oc * nrm
+        ks = 0.5 * (ks_all[i] + ks_all[j])
+        if ks:
+            ws = pbd_weight(m[i], m[j] * np.exp(-ks * (x[j][2] - x[i][2])), u[i], u[j], pct)
+            shift = (w - ws) * o * nrm
+        smu, kmu = pair(mus_all[i], mus_all[j]), pair(muk_all[i], muk_all[j])
+        rel = (x[i] - prev[i]) - (x[j] - prev[j])
+        dtan = rel - rel.dot(nrm) * nrm
+        if rolling is not None:
+            fi = 1 - pct if u[i] and not u[j] else 1.0
+            fj = 1 - pct if u[j] and not u[i] else 1.0
+            a = 1 / m[i] + 1 / m[j]
+            ci, cj = fi * inv[i], fj * inv[j]
+            pn = o / a
+            slip = dtan - dt * np.cross(r[i] * w_[i] + r[j] * w_[j], nrm)
+            ls = np.linalg.norm(slip)
+            if ls > 0:
+                total_w = a + r[i] ** 2 * ci + r[j] ** 2 * cj
+                p = -slip / total_w if ls < smu * pn * total_w else \
+                    -slip * min(kmu * pn / ls, 1 / total_w)
+                dxi, dxj = dxi + (1 - w) * a * p, dxj - w * a * p
+                w_[i] += fa * ci * -r[i] * np.cross(nrm, p) / dt
+                w_[j] += fb * cj * -r[j] * np.cross(nrm, p) / dt
+            rmu = pair(mur_all[i], mur_all[j])
+            relw = w_[i] - w_[j]
+            sr = np.linalg.norm(relw)
+            if rmu > 0 and sr > 0 and ci + cj > 0:
+                most = rmu * r[i] * r[j] / (r[i] + r[j]) * pn / dt
+                turn = min(sr / (ci + cj), most) * relw / sr
+                w_[i] -= fa * ci * turn
+                w_[j] += fb * cj * turn
+        else:
+            lt = np.linalg.norm(dtan)
+            if lt > 0 and (smu > 0 or kmu > 0):
+                slide = dtan if lt < smu * o else dtan * min(kmu * o / lt, 1.0)
+                dxi, dxj = dxi - (1 - w) * slide, dxj + w * slide
+        x[i] += fa * (dxi + shift)
+        prev[i] += fa * shift
+        x[j] += fb * (dxj + shift)
+        prev[j] += fb * shift
+        for k in (i, j):
+            count[k] += 1
+            deepest[k] = max(deepest[k], o)
+        total += 2 * o
+    moved = (count > 0) & (sim > 0)
+    new_v[moved] = (x[moved] - prev[moved]) / dt
+    new_v[moved & np.asarray(u, bool)] = 0.0
+    if per is not None:
+        per["count"], per["worst"], per["total"] = count, deepest, total
+    if rolling is not None:
+        rolling["w"] = w_
+    return x, new_v, prev, int(count.sum()), float(deepest.max(initial=0.0))

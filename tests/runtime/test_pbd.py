@@ -40,15 +40,22 @@ def random_state(n=70, seed=0, box=45.0):
 
 def reference_frame(st, iterations=4, relax=1.0, upct=1.0, mus=0.0, muk=0.0, simulate=True,
                     omega=1.0, kstack=0.0, cap=None, restitution=0.0, combine="average",
-                    sleep=None, rolling=None, stats=None, averaging="particle"):
+                    sleep=None, rolling=None, stats=None, averaging="particle", solver="jacobi"):
     f32 = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
     x0, v0 = f32(st["Position"]), f32(st["Velocity"])
     r, m, u = f32(st["CollisionRadius"]), f32(st["Mass"]), st["Unyielding"]
     prev, v, x = ref.solve_forces(x0, v0, np.zeros_like(x0), m, np.zeros(len(m)), DT)
-    in_grid = ref.grid_cells(x, GRID["num_cells"], GRID["world_bbox_size"], GRID["center"]) >= 0
+    cells = ref.grid_cells(x, GRID["num_cells"], GRID["world_bbox_size"], GRID["center"])
+    in_grid = cells >= 0
+    order = ref.gauss_seidel_order(x, cells, GRID["num_cells"]) if solver == "gauss_seidel" else None
     v_before = v.copy()
     for _ in range(iterations):
         per = {}
+        if order is not None:
+            x, v, prev, contacts, worst = ref.pbd_gauss_seidel_iteration(
+                x, prev, r, m, u, DT, order, relax, upct, mus, muk, simulate, v, omega, kstack,
+                cap, iterations, combine, per=per, rolling=rolling)
+            continue
         x, v, prev, contacts, worst = ref.pbd_iteration(
             x, prev, r, m, u, DT, in_grid, relax, upct, mus, muk, simulate, v, omega, kstack, cap,
             iterations, combine, per=per, rolling=rolling, averaging=averaging)
@@ -111,25 +118,34 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("inputs", CASES, ids=[str(c) or "seed" for c in CASES])
+# the Gauss-Seidel solve takes every input of the Jacobi's but averaging
+SEIDEL = [dict(c, solver="gauss_seidel") for c in CASES if "averaging" not in c]
+
+
+@pytest.mark.parametrize("inputs", CASES + SEIDEL, ids=[str(c) or "seed" for c in CASES + SEIDEL])
 def test_one_frame_matches_brute_force(inputs):
-    st = random_state(seed=len(str(inputs)))
-    sim = takifx.Simulation.from_dict(pbd_graph(**inputs))
+    # Gauss-Seidel resolves contacts whole: after 4 iterations most pairs sit within
+    # float rounding of touching, where the contact test is ill-conditioned; 2 for it
+    iterations = 2 if inputs.get("solver") == "gauss_seidel" else 4
+    st = random_state(seed=len(str({k: v for k, v in inputs.items() if k != "solver"})))
+    sim = takifx.Simulation.from_dict(pbd_graph(iterations, **inputs))
     sim.set_particles("E", st)
     sim.step(1)
     p = sim.particles("E")
     want = {}
     x, v, contacts, worst = reference_frame(
-        st, relax=inputs.get("relaxation_amount", 1.0),
+        st, iterations, relax=inputs.get("relaxation_amount", 1.0),
         upct=inputs.get("unyielding_mass_percentage", 1.0),
         mus=inputs.get("static_friction", 0.0), muk=inputs.get("kinetic_friction", 0.0),
         simulate=inputs.get("simulate", True), omega=inputs.get("sor_omega", 1.0),
         kstack=inputs.get("stack_mass_scaling", 0.0), cap=inputs.get("max_depenetration_speed"),
         restitution=inputs.get("restitution", 0.0), sleep=inputs.get("sleep_speed"), stats=want,
-        averaging=inputs.get("averaging", "particle"))
+        averaging=inputs.get("averaging", "particle"), solver=inputs.get("solver", "jacobi"))
     assert contacts > 20, "the state must have many contacts to test anything"
-    assert np.abs(p["Position"] - x).max() <= 1e-4
-    assert np.abs(p["Velocity"] - v).max() <= 1e-4 / DT
+    # a Gauss-Seidel chain of contacts carries float32 rounding from one to the next
+    tol = 3e-4 if iterations == 2 else 1e-4
+    assert np.abs(p["Position"] - x).max() <= tol
+    assert np.abs(p["Velocity"] - v).max() <= tol / DT
     s = sim.stats("E")
     assert s["contacts"] == contacts
     assert s["max_overlap"] == pytest.approx(worst, abs=1e-4)
@@ -199,7 +215,11 @@ ROLLING = [dict(static_friction=0.4, kinetic_friction=0.3),
                 averaging="pair")]
 
 
-@pytest.mark.parametrize("inputs", ROLLING, ids=[str(c) for c in ROLLING])
+ROLLING_SEIDEL = [dict(c, solver="gauss_seidel") for c in ROLLING if "averaging" not in c]
+
+
+@pytest.mark.parametrize("inputs", ROLLING + ROLLING_SEIDEL,
+                         ids=[str(c) for c in ROLLING + ROLLING_SEIDEL])
 def test_rolling_frame_matches_brute_force(inputs):
     """rolling: friction on the contact points' slip, shared with AngularVelocity through
     RotationalInertia; rolling resistance against the pairs' relative rolling."""
@@ -222,7 +242,7 @@ def test_rolling_frame_matches_brute_force(inputs):
         mus=inputs.get("static_friction", 0.0), muk=inputs.get("kinetic_friction", 0.0),
         cap=inputs.get("max_depenetration_speed"),
         combine=inputs.get("friction_combine", "average"), rolling=rolling,
-        averaging=inputs.get("averaging", "particle"))
+        averaging=inputs.get("averaging", "particle"), solver=inputs.get("solver", "jacobi"))
     assert contacts > 20
     assert np.abs(p["Position"] - x).max() <= 1e-4
     assert np.abs(p["Velocity"] - v).max() <= 1e-4 / DT
