@@ -510,17 +510,25 @@ def momentum() -> list[Row]:
     # not symmetric between two particles of different counts: reported.
     # With averaging "pair" each contact's correction is divided by the larger count of
     # its two particles instead: both get the same impulse, and the bed keeps its momentum.
-    for averaging in ("particle", "pair"):
+    # The Gauss-Seidel solve resolves each contact whole on both spheres: it keeps it too.
+    for averaging, solver in (("particle", "jacobi"), ("pair", "jacobi"),
+                              ("particle", "gauss_seidel")):
         g = scene("depenetration")
         g["emitters"][0]["particle_spawn"][0]["mass"] = {"random_range": [1.0, 4.0]}
         for call in modules_named(g, "pbd_particle_collision"):
             call["averaging"] = averaging
+            if solver == "gauss_seidel":  # with friction too
+                call.update(solver=solver, static_friction=0.4, kinetic_friction=0.3)
         sim = sim_of(g)
         sim.step(1)
         p = sim.particles("P")
         mv = p["Mass"][:, None].astype(np.float64) * p["Velocity"]
         drift = float(np.linalg.norm(mv.sum(0)) / np.linalg.norm(mv, axis=1).sum())
-        if averaging == "particle":
+        if solver == "gauss_seidel":
+            rows.append(Row("the same bed, solver gauss_seidel, friction 0.4/0.3",
+                            "|momentum| / sum m|v| after frame 1", drift, 0.0, "float32: < 1e-5",
+                            drift < 1e-5))
+        elif averaging == "particle":
             rows.append(Row("1000 overlapping spheres at rest, masses 1-4", "|momentum| / sum "
                             "m|v| after frame 1", drift, 0.0,
                             "reported (Jacobi averaging by each particle's count)", True))

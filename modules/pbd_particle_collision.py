@@ -1096,20 +1096,21 @@ class PbdParticleCollision(TurningSpheres):
                     tally[2] += o
                 return xi, previ, wi, tally
 
-            def plane_walk(a):
-                """ti.func(q): the q-th plane of cells z = a + 2 q, row by row (y), each
-                cell in x, resolves the contacts of each of its particles with the later
-                ones of its cell and of the 13 cells after it in the grid's order (a half
-                shell: (x + 1, y), (x - 1 .. x + 1, y + 1) in its plane and the 9 cells
-                above): every contact once. A plane writes planes z and z + 1; those of
-                one colour (z mod 2) are 2 apart, so no two threads write one particle,
-                whatever the thread count, and each thread's places are contiguous."""
+            def slab_walk(a):
+                """ti.func(q): the q-th slab of cells x = a + 2 q, column by column (y), each
+                bottom to top, resolves the contacts of each of its particles with the
+                later ones of its cell and of 13 cells around it (a half shell: the cell
+                above, and at z - 1 .. z + 1 the cells (x + 1, y), (x, y + 1),
+                (x + 1, y + 1), (x + 1, y - 1)): every contact once, a stack's from its
+                foot up. A slab writes slabs x and x + 1; those of one colour (x mod 2)
+                are 2 apart, so no two threads write one particle, whatever the thread
+                count."""
 
                 @ti.func
                 def walk(q):
-                    cz = a + 2 * q
+                    cx = a + 2 * q
                     tally = ti.Vector([0.0, 0.0, 0.0])
-                    for cy, cx in ti.ndrange(ny, nx):
+                    for cy, cz in ti.ndrange(ny, nz):
                         cell = (cz * ny + cy) * nx + cx
                         lo = g.start[cell]
                         hi = g.start[cell + 1]
@@ -1124,14 +1125,20 @@ class PbdParticleCollision(TurningSpheres):
                             for seg in range(14):
                                 s0, s1 = ka + 1, hi  # seg 0: the later places of its cell
                                 if seg > 0:
-                                    dx, dy, dz = 1, 0, 0  # seg 1: the next cell in x
-                                    if seg > 1 and seg < 5:  # its row's neighbours in y + 1
-                                        dx, dy = seg - 3, 1
-                                    elif seg >= 5:  # the 9 cells above
-                                        dx, dy, dz = (seg - 5) % 3 - 1, (seg - 5) // 3 - 1, 1
+                                    dx, dy, dz = 0, 0, 1  # seg 1: the cell above
+                                    if seg > 1:  # then 4 cells at z - 1, z and z + 1 each
+                                        grp = (seg - 2) // 3
+                                        dz = (seg - 2) % 3 - 1
+                                        dx, dy = 1, 0
+                                        if grp == 1:
+                                            dx, dy = 0, 1
+                                        elif grp == 2:
+                                            dx, dy = 1, 1
+                                        elif grp == 3:
+                                            dx, dy = 1, -1
                                     x, y, z = cx + dx, cy + dy, cz + dz
                                     s0, s1 = 0, 0
-                                    if 0 <= x and x < nx and 0 <= y and y < ny and z < nz:
+                                    if x < nx and 0 <= y and y < ny and 0 <= z and z < nz:
                                         m = (z * ny + y) * nx + x
                                         s0 = g.start[m]
                                         s1 = g.start[m + 1]
@@ -1148,8 +1155,8 @@ class PbdParticleCollision(TurningSpheres):
                         ti.atomic_add(overlap_sum[None], 2 * ti.cast(tally[2] * 1e7, ti.i64))
                 return walk
 
-            def planes_of(a):
-                return (nz - a + 1) // 2
+            def slabs_of(a):
+                return (nx - a + 1) // 2
 
             @ti.func
             def gs_write(k):
@@ -1181,8 +1188,8 @@ class PbdParticleCollision(TurningSpheres):
                 else:  # in no cell (outside the grid, or dead): no contact
                     record(g.sorted[k] - base, 0, ti.Vector([0.0, 0.0]))
 
-            phases = [Block(plane_walk(a), planes_of(a), spread=True) for a in range(2)
-                      if planes_of(a) > 0]
+            phases = [Block(slab_walk(a), slabs_of(a), spread=True) for a in range(2)
+                      if slabs_of(a) > 0]
             pre = [Block(reset, 1)] + ([Block(find_flags)] if flags else []) + \
                 [Block(gather, every), Block(gs_gather, every)] + phases + [Block(gs_write, every)]
             return Piece(pre=pre, post=([Block(gather_velocity, every), Block(rebound, every)]

@@ -301,22 +301,22 @@ def collision_at_sdf(x0, v0, r, sdf, inside, e, mus, muk):
 
 def gauss_seidel_order(x, cells, dims):
     """The contacts' order of pbd_particle_collision's Gauss-Seidel solve (its docstring):
-    pairs (i, j) of particles in the grid, colours z mod 2, in a colour its planes of
-    cells (any order: they share no particle), each row by row (y), each cell in x, a
-    cell's particles by index, each with the later ones of its cell, then those of the
-    cells (x + 1, y), (x - 1 .. x + 1, y + 1) of its plane and the 9 above it (y - 1 ..
-    y + 1 outer, x - 1 .. x + 1 inner)."""
+    pairs (i, j) of particles in the grid, colours x mod 2, in a colour its slabs of cells
+    at one x (any order: they share no particle), each column by column (y), each bottom
+    to top, a cell's particles by index, each with the later ones of its cell, then those
+    of the cell above, then of (x + 1, y), (x, y + 1), (x + 1, y + 1), (x + 1, y - 1) at
+    z - 1, z and z + 1."""
     nx, ny, nz = dims
     by_cell = {}
     for i in np.flatnonzero(cells >= 0):
         by_cell.setdefault(int(cells[i]), []).append(int(i))
-    shell = [(1, 0, 0)] + [(dx, 1, 0) for dx in (-1, 0, 1)] + \
-        [(dx, dy, 1) for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    shell = [(0, 0, 1)] + [(dx, dy, dz) for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1))
+                           for dz in (-1, 0, 1)]
     out = []
     for a in range(2):
-        for cz in range(a, nz, 2):
+        for cx in range(a, nx, 2):
             for cy in range(ny):
-                for cx in range(nx):
+                for cz in range(nz):
                     mine = by_cell.get((cz * ny + cy) * nx + cx, [])
                     for n, i in enumerate(mine):
                         out += [(i, j) for j in mine[n + 1:]]

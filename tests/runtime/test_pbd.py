@@ -674,3 +674,38 @@ def test_neighbour_lists_over_substeps_are_the_scan_bitwise():
     g = pbd_graph()
     g["emitters"][0]["substeps"] = 3
     assert_lists_are_the_scan(g, random_state(seed=11), 2)
+
+
+def test_gauss_seidel_refuses_pair_averaging_and_a_system_grid_with_their_places():
+    from conftest import problems_after
+
+    def pbd(g):
+        return g["emitters"][0]["simulation_stages"][1]["modules"][0]
+
+    got = problems_after(pbd_graph(solver="gauss_seidel"),
+                         lambda g: pbd(g).update(averaging="pair"))
+    place = "emitters[0].simulation_stages[1].modules[0]"
+    assert list(got) == [place], got
+    assert "averaging 'pair' is the Jacobi solver's" in got[place]
+
+    def to_system(g):
+        g["data_interfaces"] = {"G": g["emitters"][0].pop("data_interfaces")["G"]}
+    got = problems_after(pbd_graph(solver="gauss_seidel"), to_system)
+    assert list(got) == [place + ".grid"], got
+    assert "needs a grid of the emitter's own" in got[place + ".grid"]
+    to_system(g := pbd_graph())  # the Jacobi solve takes a system grid
+    takifx.Simulation.from_dict(g)
+
+
+def test_gauss_seidel_solver_is_not_inert_and_converges_faster():
+    """The same state, 4 iterations: the Gauss-Seidel solve leaves less overlap (summed
+    over the touching pairs of the last iteration; measured 0.31 of the Jacobi's)."""
+    st = random_state(seed=4)
+    left = {}
+    for solver in ("jacobi", "gauss_seidel"):
+        sim = takifx.Simulation.from_dict(pbd_graph(4, solver=solver))
+        sim.set_particles("E", st)
+        sim.step(1)
+        s = sim.stats("E")
+        left[solver] = s["mean_overlap"] * s["contacts"] / 2
+    assert left["gauss_seidel"] < 0.5 * left["jacobi"], left
