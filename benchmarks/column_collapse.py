@@ -2,12 +2,14 @@
 
     python benchmarks/column_collapse.py                       # a = 0.5, 1, 2, 4, L0 = 10 d
     python benchmarks/column_collapse.py --a 1 2 --l0 40 --mu 0.4 0.3 --floor-mu 0.8 0.7 \
-        --substeps 64 --iterations 4              # converged (docs/physics.md), minutes
+        --substeps 24 --iterations 4 --solver gauss_seidel   # converged (docs/physics.md)
+    python benchmarks/column_collapse.py --a 1 2 --l0 40 --cost   # ms/frame of the settings
 
 It prints the measured normalised runout (L_inf - L0) / L0 beside Lube's 1.2 a
 (a < 2.3) or 1.9 a^(2/3) and the ratio, for the settings given. benchmarks/physics.py's
-column row (asserted by the tests) is its a ~ 1 at L0 = 20 d, 64 x 4, settled 1 s and
-run 1 s: the other aspect ratios cost minutes each at converged settings. The scene
+column rows (asserted by the tests) are its a ~ 0.5, 1 and 2 at L0 = 20 d (a ~ 0.5:
+40 d), solver gauss_seidel 24 x 4 (the Jacobi solve converges at 64 x 4, ~3-6x the
+time); a ~ 4 (24 x 8) is its slow row. The scene
 (built here from real modules): grains of d = 2 cm filled by
 random_packing_location (phi 0.29) behind a gate at x = L0 in a channel W wide
 (frictionless side walls: a 2D collapse), settled for 2 s under gravity, then the gate
@@ -110,6 +112,36 @@ def collapse(a: float, L0: float = 20.0, W: float = 12.0, mu=(0.5, 0.4), floor_m
             "lost": sim.stats("Grains").get("grid_out_of_grid", 0)}
 
 
+SETTINGS = (("jacobi", 16, 4), ("jacobi", 64, 4), ("gauss_seidel", 16, 4),
+            ("gauss_seidel", 24, 4), ("gauss_seidel", 24, 8))
+
+
+def cost(a: float, L0: float, settings=SETTINGS, settle: int = 40, frames: int = 15,
+         mu=(0.4, 0.3), floor_mu=(0.8, 0.7), rr: float = 0.3) -> dict:
+    """ms per frame of each (solver, substeps, iterations) on the column while it settles
+    (after `settle` frames), the settings' frames interleaved in one process (this
+    machine drifts by tens of percent over minutes), medians."""
+    import time
+
+    import takifx
+    from takifx.graph import compile_data
+    from takifx.graph.load import Locator
+
+    sims = {}
+    for solver, substeps, iterations in settings:
+        g = graph(a, L0, 12.0, mu, floor_mu, rr, substeps, iterations, solver=solver)
+        sim = takifx.Simulation(compile_data(g, Locator(None, {})))
+        sim.step(settle)
+        sims[(solver, substeps, iterations)] = sim
+    times = {k: [] for k in sims}
+    for _ in range(frames):
+        for k, sim in sims.items():
+            t = time.perf_counter()
+            sim.step()
+            times[k].append(time.perf_counter() - t)
+    return {k: 1e3 * float(np.median(v)) for k, v in times.items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--a", type=float, nargs="+", default=[0.5, 1.0, 2.0, 4.0])
@@ -127,7 +159,14 @@ def main() -> None:
     ap.add_argument("--cap", type=float, default=None, help="pbd max_depenetration_speed")
     ap.add_argument("--solver", default="jacobi", choices=["jacobi", "gauss_seidel"],
                     help="pbd solver")
+    ap.add_argument("--cost", action="store_true", help="ms/frame of the Jacobi and "
+                    "Gauss-Seidel settings of docs/physics.md on each column, interleaved")
     o = ap.parse_args()
+    if o.cost:
+        for a in o.a:
+            print(f"a {a:g}, L0 {o.l0:g} cm: " + ", ".join(
+                f"{s} {n} x {k} {ms:.1f} ms" for (s, n, k), ms in cost(a, o.l0).items()), flush=True)
+        return
     solver = {"sor_omega": o.sor, "stack_mass_scaling": o.stack_scaling, "solver": o.solver}
     if o.cap is not None:
         solver["max_depenetration_speed"] = o.cap

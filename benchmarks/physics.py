@@ -375,15 +375,17 @@ def poured_bed() -> list[Row]:
 COLUMN_FRICTION = dict(mu=(0.4, 0.3), floor_mu=(0.8, 0.7), rr=0.3)  # grains, floor, mu_r
 
 
-def collapse_rows(a: float, L0: float, iterations: int, law: str, detail: str = "",
-                  lost: str | None = None, **timing) -> list[Row]:
-    """One converged column collapse (64 substeps, COLUMN_FRICTION; column_collapse.py):
-    its runout within 0.8-1.25 of Lube's (`law` names it) and its grains lost (none)."""
+def collapse_rows(a: float, L0: float, substeps: int, iterations: int, law: str,
+                  detail: str = "", lost: str | None = None, **timing) -> list[Row]:
+    """One column collapse solved to convergence by the Gauss-Seidel solve
+    (COLUMN_FRICTION; column_collapse.py): its runout within 0.8-1.25 of Lube's (`law`
+    names it) and its grains lost (none)."""
     from column_collapse import R, collapse
 
-    r = collapse(a, L0, substeps=64, iterations=iterations, **COLUMN_FRICTION, **timing)
+    r = collapse(a, L0, substeps=substeps, iterations=iterations, solver="gauss_seidel",
+                 **COLUMN_FRICTION, **timing)
     how = (f"column collapse, L0 {L0 / (2 * R):g} d, a {r['a']:.2f}, {r['grains']} grains, "
-           f"64 substeps x {iterations}{detail}")
+           f"gauss_seidel {substeps} substeps x {iterations}{detail}")
     return [Row(how, "runout (L_inf - L0) / L0", r["runout"], r["lube"],
                 f"Lube et al. 2005{law}; within 0.8-1.25 of it (#8)", 0.8 <= r["ratio"] <= 1.25),
             Row(lost or f"{how}: grains", "outside the grid", r["lost"], 0.0, "none lost",
@@ -394,24 +396,35 @@ def column() -> list[Row]:
     """Granular column collapse in a channel (benchmarks/column_collapse.py: a random
     fill behind a gate, frictionless side walls, the gate moved away by a value edit)
     against Lube et al. 2005's (L_inf - L0) / L0 = 1.2 a, at a ~ 1 with a column 20
-    grains across, solved to convergence (64 x 4: 64 x 8 gives the same; 16 x 4 runs
-    1.45x Lube's: docs/physics.md)."""
-    return collapse_rows(1.0, 40.0, 4, ": 1.2 a",
+    grains across, solved to convergence by the Gauss-Seidel solve at 24 x 4 (the
+    Jacobi solve needs 64 x 4: docs/physics.md)."""
+    return collapse_rows(1.0, 40.0, 24, 4, ": 1.2 a",
                          ", grains mu 0.4/0.3, floor 0.8/0.7, rolling_resistance 0.3",
                          "column collapse: grains", settle_s=1.0, run_s=1.0)
 
 
-# The aspect ratios the suite has no room for, each solved to convergence: a column at
-# least 20 grains across and tall, 64 substeps (docs/physics.md: the error grows with the
-# depth squared, so a ~ 4 needs 8 iterations). 3-13 minutes each on 2 cores:
-# `python benchmarks/physics.py --slow`, or the tests with TAKIFX_SLOW=1.
-TALL_COLUMNS = ((0.5, 80.0, 4), (2.0, 40.0, 4), (4.0, 40.0, 8))  # a, L0 cm, iterations
+def column_deep() -> list[Row]:
+    """The column collapse of column() at a ~ 2: 40 grains deep (settled 2 s, run 2 s)."""
+    return collapse_rows(2.0, 40.0, 24, 4, ": 1.2 a")
+
+
+def column_wide() -> list[Row]:
+    """The column collapse of column() at a ~ 0.5: 40 grains across (2 s + 2 s)."""
+    return collapse_rows(0.5, 80.0, 24, 4, ": 1.2 a")
+
+
+# The aspect ratio the suite has no room for, solved to convergence: a ~ 4, 80 grains
+# deep, needs 8 iterations (docs/physics.md: the error grows with the depth squared),
+# ~1.5 minutes on 2 cores: `python benchmarks/physics.py --slow`, or the tests with
+# TAKIFX_SLOW=1.
+TALL_COLUMNS = ((4.0, 40.0, 24, 8, 1.5),)  # a, L0 cm, substeps, iterations, settle = run s
 
 
 def columns_tall() -> list[Row]:
-    """The column collapse of column() at a ~ 0.5, 2 and 4 (settled 2 s, run 2 s)."""
-    return [row for a, L0, iterations in TALL_COLUMNS
-            for row in collapse_rows(a, L0, iterations, "")]
+    """The column collapse of column() at a ~ 4."""
+    return [row for a, L0, substeps, iterations, t in TALL_COLUMNS
+            for row in collapse_rows(a, L0, substeps, iterations, ": 1.9 a^(2/3)",
+                                     settle_s=t, run_s=t)]
 
 
 ROSE_TANAKA = -0.35  # W ~ (tan theta)^-0.35 below the stagnant zone's angle (Rose & Tanaka 1956)
@@ -620,7 +633,8 @@ def iterations_vs_substeps() -> list[tuple[int, int, tuple[float, float]]]:
 
 
 SCENES_ALL = (sliding, slopes, rolling, bed, stack, piles, rolling_piles, beverloo, hopper,
-              poured_bed, column, restitution, momentum, depenetration, box)
+              poured_bed, column, column_deep, column_wide, restitution, momentum, depenetration,
+              box)
 SCENES_SLOW = (columns_tall,)  # not in the default table nor in CI's tests: minutes each
 
 
@@ -628,7 +642,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip the 10k table")
     ap.add_argument("--slow", action="store_true",
-                    help="only the rows CI has no room for (the tall columns, ~20 min)")
+                    help="only the rows CI has no room for (the a ~ 4 column, ~1.5 min)")
     a = ap.parse_args()
     rows = [r for f in (SCENES_SLOW if a.slow else SCENES_ALL) for r in f()]
     head = ("scene", "quantity", "measured", "analytic", "error", "tolerance", "ok")

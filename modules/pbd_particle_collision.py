@@ -132,6 +132,7 @@ max_overlap (cm, over the step's iterations); a particle outside the grid gets f
 the stage's last iteration.
 """
 
+import math
 import re
 from typing import Annotated, Literal
 
@@ -1106,9 +1107,15 @@ class PbdParticleCollision(TurningSpheres):
                 are 2 apart, so no two threads write one particle, whatever the thread
                 count."""
 
+                # task q takes slab q * hop mod n: Taichi hands a thread its tasks in one
+                # run, and a bed fills a run of neighbouring slabs (docs/NOTES.md)
+                n = slabs_of(a)
+                hop = next(h for h in range(max(1, round(0.618 * n)), n + 1)
+                           if math.gcd(h, n) == 1)
+
                 @ti.func
                 def walk(q):
-                    cx = a + 2 * q
+                    cx = a + 2 * ((q * hop) % n)
                     tally = ti.Vector([0.0, 0.0, 0.0])
                     for cy, cz in ti.ndrange(ny, nz):
                         cell = (cz * ny + cy) * nx + cx

@@ -15,6 +15,8 @@ os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 # The longest tests (20-60 s each here) run first: pytest-xdist hands tests out in order,
 # so a long one collected last kept one worker busy while the other had nothing to do.
 HEAVY_FIRST = ("tests/test_physics.py::test_validation_scene[beverloo]",
+               "tests/test_physics.py::test_validation_scene[column_deep]",
+               "tests/test_physics.py::test_validation_scene[column_wide]",
                "tests/test_physics.py::test_validation_scene[column]",
                "tests/test_physics.py::test_validation_scene", "tests/runtime/test_wedge.py",
                "tests/runtime/test_determinism.py", "tests/runtime/test_live.py",
