@@ -635,7 +635,7 @@ def iterations_vs_substeps() -> list[tuple[int, int, tuple[float, float]]]:
 SCENES_ALL = (sliding, slopes, rolling, bed, stack, piles, rolling_piles, beverloo, hopper,
               poured_bed, column, column_deep, column_wide, restitution, momentum, depenetration,
               box)
-SCENES_SLOW = (columns_tall,)  # not in the default table nor in CI's tests: minutes each
+SCENES_SLOW = (columns_tall,)  # not in the default table nor in CI's tests: 1.5 minutes
 
 
 def main() -> None:
