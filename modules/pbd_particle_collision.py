@@ -994,7 +994,7 @@ class PbdParticleCollision(TurningSpheres):
             gcount = snap(INT)  # contacts this iteration, and the deepest (if an output)
             gworst = snap(FLOAT) if deepest else None
             # Previous.Position moves only with the depenetration cap or stack scaling
-            shifts = capped_speed or (general and (self.literal("stack_mass_scaling") or 1.0) != 0.0)
+            shifts = capped_speed or (general and self.literal("stack_mass_scaling") != 0.0)
 
             @ti.func
             def gs_gather(k):
@@ -1010,7 +1010,7 @@ class PbdParticleCollision(TurningSpheres):
             def gs_pair(ka, kb, xi, previ, wi, h, tally):
                 """Contact (ka, kb), resolved whole on both spheres: xi, previ, wi are
                 ka's (kept in registers by its cell's walk), kb's are updated in place.
-                tally: this cell's touching pairs, deepest overlap, summed overlap (1e-7 cm)."""
+                tally: its slab's touching pairs, deepest overlap and summed overlap."""
                 xj = sx[kb]
                 delta = xi - xj
                 d = delta.norm()
@@ -1019,7 +1019,8 @@ class PbdParticleCollision(TurningSpheres):
                 if d > 1e-5 and o > 1e-5:
                     n = delta / d
                     mi, mj, ui, uj = sm[ka], sm[kb], su[ka] != 0, su[kb] != 0
-                    w = weight(mi, mj, ui, kb, 0.5 * (gpct(ka) + gpct(kb)))
+                    pct = 0.5 * (gpct(ka) + gpct(kb))
+                    w = weight(mi, mj, ui, kb, pct)
                     f = 0.5 * (gain(ka) + gain(kb))
                     fa, fb = f * ti.cast(gsim(ka), ti.f32), f * ti.cast(gsim(kb), ti.f32)
                     oc = o
@@ -1037,8 +1038,7 @@ class PbdParticleCollision(TurningSpheres):
                     if ti.static(general):
                         ks = 0.5 * (gks(ka) + gks(kb))
                         if ks != 0.0:  # the scaled split's excess: the pair shifted
-                            ws = weight(mi, mj * ti.exp(-ks * (xj[2] - xi[2])), ui, kb,
-                                        0.5 * (gpct(ka) + gpct(kb)))
+                            ws = weight(mi, mj * ti.exp(-ks * (xj[2] - xi[2])), ui, kb, pct)
                             shift = (w - ws) * o * n
                         if ti.static(rolling) or any_friction[None] != 0:
                             smu, kmu = fcombine(smus[ka], smus[kb]), fcombine(smuk[ka], smuk[kb])
@@ -1048,9 +1048,9 @@ class PbdParticleCollision(TurningSpheres):
                                 wj = sw[kb]
                                 fi, fj = 1.0, 1.0  # an unyielding sphere turns as little
                                 if uj and not ui:
-                                    fj = 1.0 - 0.5 * (gpct(ka) + gpct(kb))
+                                    fj = 1.0 - pct
                                 elif ui and not uj:
-                                    fi = 1.0 - 0.5 * (gpct(ka) + gpct(kb))
+                                    fi = 1.0 - pct
                                 a = 1.0 / mi + 1.0 / mj
                                 ci, cj = fi * sinv[ka], fj * sinv[kb]
                                 pn = o / a
@@ -1093,13 +1093,12 @@ class PbdParticleCollision(TurningSpheres):
                     if ti.static(deepest):
                         gworst[ka] = ti.max(gworst[ka], o)
                         gworst[kb] = ti.max(gworst[kb], o)
-                    tally = ti.Vector([tally[0] + 1.0, ti.max(tally[1], o), tally[2]])
-                    tally[2] += o
+                    tally = ti.Vector([tally[0] + 1.0, ti.max(tally[1], o), tally[2] + o])
                 return xi, previ, wi, tally
 
             def slab_walk(a):
-                """ti.func(q): the q-th slab of cells x = a + 2 q, column by column (y), each
-                bottom to top, resolves the contacts of each of its particles with the
+                """ti.func(q): a slab of cells of one x = a mod 2 (task q takes the
+                (q hop mod n)-th), column by column (y), each bottom to top, resolves the contacts of each of its particles with the
                 later ones of its cell and of 13 cells around it (a half shell: the cell
                 above, and at z - 1 .. z + 1 the cells (x + 1, y), (x, y + 1),
                 (x + 1, y + 1), (x + 1, y - 1)): every contact once, a stack's from its
