@@ -1096,6 +1096,15 @@ class PbdParticleCollision(TurningSpheres):
                     tally = ti.Vector([tally[0] + 1.0, ti.max(tally[1], o), tally[2] + o])
                 return xi, previ, wi, tally
 
+            @ti.func
+            def cell_range(c):
+                """The places of cell c (a capped grid's cell keeps its first count)."""
+                lo = g.start[c]
+                hi = g.start[c + 1]
+                if ti.static(capped):
+                    hi = lo + g.count[c]
+                return lo, hi
+
             def slab_walk(a):
                 """ti.func(q): a slab of cells of one x = a mod 2 (task q takes the
                 (q hop mod n)-th), column by column (y), each bottom to top, resolves the contacts of each of its particles with the
@@ -1117,11 +1126,7 @@ class PbdParticleCollision(TurningSpheres):
                     cx = a + 2 * ((q * hop) % n)
                     tally = ti.Vector([0.0, 0.0, 0.0])
                     for cy, cz in ti.ndrange(ny, nz):
-                        cell = (cz * ny + cy) * nx + cx
-                        lo = g.start[cell]
-                        hi = g.start[cell + 1]
-                        if ti.static(capped):
-                            hi = lo + g.count[cell]
+                        lo, hi = cell_range((cz * ny + cy) * nx + cx)
                         for ka in range(lo, hi):
                             xi, previ = sx[ka], sprev[ka]
                             wi = ti.Vector([0.0, 0.0, 0.0])
@@ -1145,11 +1150,7 @@ class PbdParticleCollision(TurningSpheres):
                                     x, y, z = cx + dx, cy + dy, cz + dz
                                     s0, s1 = 0, 0
                                     if x < nx and 0 <= y and y < ny and 0 <= z and z < nz:
-                                        m = (z * ny + y) * nx + x
-                                        s0 = g.start[m]
-                                        s1 = g.start[m + 1]
-                                        if ti.static(capped):
-                                            s1 = s0 + g.count[m]
+                                        s0, s1 = cell_range((z * ny + y) * nx + x)
                                 for kb in range(s0, s1):
                                     xi, previ, wi, tally = gs_pair(ka, kb, xi, previ, wi, h, tally)
                             sx[ka], sprev[ka] = xi, previ

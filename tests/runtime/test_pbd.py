@@ -709,3 +709,21 @@ def test_gauss_seidel_solver_is_not_inert_and_converges_faster():
         s = sim.stats("E")
         left[solver] = s["mean_overlap"] * s["contacts"] / 2
     assert left["gauss_seidel"] < 0.5 * left["jacobi"], left
+
+
+def test_gauss_seidel_on_a_capped_grid_is_the_uncapped_one_bitwise():
+    """A grid with max_neighbors_per_cell walks each cell by its kept count: with a cap
+    no cell reaches, the frame is the uncapped grid's, bitwise."""
+    st = random_state(seed=6)
+    out = []
+    for cap in (None, 64):
+        g = pbd_graph(solver="gauss_seidel", static_friction=0.3, kinetic_friction=0.2)
+        if cap:
+            g["emitters"][0]["data_interfaces"]["G"]["max_neighbors_per_cell"] = cap
+        sim = takifx.Simulation.from_dict(g)
+        sim.set_particles("E", st)
+        sim.step(2)
+        out.append(sim.particles("E"))
+        assert sim.stats("E")["contacts"] > 0
+    for k in ("Position", "Velocity"):
+        assert np.array_equal(out[0][k], out[1][k]), k
