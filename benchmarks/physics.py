@@ -409,8 +409,9 @@ def column_deep() -> list[Row]:
 
 
 def column_wide() -> list[Row]:
-    """The column collapse of column() at a ~ 0.5: 40 grains across (2 s + 2 s)."""
-    return collapse_rows(0.5, 80.0, 24, 4, ": 1.2 a")
+    """The column collapse of column() at a ~ 0.5: 40 grains across, 1.5 s + 1.5 s
+    (2 s + 2 s gives 1.10 of Lube against 1.09)."""
+    return collapse_rows(0.5, 80.0, 24, 4, ": 1.2 a", settle_s=1.5, run_s=1.5)
 
 
 # The aspect ratio the suite has no room for, solved to convergence: a ~ 4, 80 grains
