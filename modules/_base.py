@@ -97,7 +97,7 @@ class Block:
     `extent` is "particles" (the stage's particle range) or a fixed count; a block of
     extent 1 runs its inner loops on one thread (prefix sums). `spread`: each iteration is
     a CPU task of its own, for a block of a few long iterations (a Gauss-Seidel sweep's
-    planes): Taichi 1.7 hands a CPU thread at least 512 iterations at a time, so a loop
+    slabs): Taichi 1.7 hands a CPU thread at least 512 iterations at a time, so a loop
     of fewer runs on one thread (docs/NOTES.md).
     """
 
