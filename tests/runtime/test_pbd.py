@@ -487,13 +487,15 @@ OUTPUTS = {"collided": "Particles.Collided", "contacts": "Particles.Contacts",
            "max_overlap": "Particles.Deepest"}
 
 
-def test_per_particle_outputs_match_the_reference_and_later_stages_read_them():
+@pytest.mark.parametrize("solver", ["jacobi", "gauss_seidel"])
+def test_per_particle_outputs_match_the_reference_and_later_stages_read_them(solver):
     """collided: a contact in any iteration; contacts: the last iteration's count;
     max_overlap: the deepest over the iterations; a particle outside the grid: none. A
     later stage colours by contact with an expression reading them."""
     st = random_state(seed=4)
     st["Position"][0] = [500.0, 0.0, 0.0]  # outside the grid
-    g = pbd_graph(iterations=3, outputs=OUTPUTS, static_friction=0.2, kinetic_friction=0.1)
+    g = pbd_graph(iterations=3, outputs=OUTPUTS, static_friction=0.2, kinetic_friction=0.1,
+                  solver=solver)
     g["emitters"][0]["simulation_stages"].append({"name": "shade", "modules": [
         {"module": "set_parameters", "values": {"Particles.Color": {
             "expr": "vec4(1, 0, 0, 1) if Particles.Contacts > 2 else vec4(0, 0, 1, 1)"}}}]})
@@ -505,12 +507,17 @@ def test_per_particle_outputs_match_the_reference_and_later_stages_read_them():
     x0, v0 = f32(st["Position"]), f32(st["Velocity"])
     r, m, u = f32(st["CollisionRadius"]), f32(st["Mass"]), st["Unyielding"]
     prev, v, x = ref.solve_forces(x0, v0, np.zeros_like(x0), m, np.zeros(len(m)), DT)
-    in_grid = ref.grid_cells(x, GRID["num_cells"], GRID["world_bbox_size"], GRID["center"]) >= 0
+    cells = ref.grid_cells(x, GRID["num_cells"], GRID["world_bbox_size"], GRID["center"])
+    order = ref.gauss_seidel_order(x, cells, GRID["num_cells"])
     hit, deepest = np.zeros(len(m), bool), np.zeros(len(m))
     for _ in range(3):
         per = {}
-        x, v, prev, _, _ = ref.pbd_iteration(x, prev, r, m, u, DT, in_grid, mus=0.2, muk=0.1,
-                                             v=v, iterations=3, per=per)
+        if solver == "gauss_seidel":
+            x, v, prev, _, _ = ref.pbd_gauss_seidel_iteration(
+                x, prev, r, m, u, DT, order, mus=0.2, muk=0.1, v=v, iterations=3, per=per)
+        else:
+            x, v, prev, _, _ = ref.pbd_iteration(x, prev, r, m, u, DT, cells >= 0, mus=0.2,
+                                                 muk=0.1, v=v, iterations=3, per=per)
         hit |= per["count"] > 0
         deepest = np.maximum(deepest, per["worst"])
     assert hit.sum() > 20 and not hit.all()
