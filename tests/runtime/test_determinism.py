@@ -75,19 +75,7 @@ def test_seed_changes_the_result():
     assert hashlib.sha256(pos[0].tobytes()).hexdigest()
 
 
-def test_gauss_seidel_turning_grains_bitwise_across_thread_counts(tmp_path):
-    """The Gauss-Seidel solve (planes of cells swept in parallel, each contact writing
-    both spheres) with rolling friction: a settling column of ~1400 grains."""
-    import json
-    sys.path.insert(0, str(ASSETS.parent / "benchmarks"))
-    from column_collapse import graph
-
-    g = graph(1.0, 20.0, 12.0, (0.4, 0.3), (0.8, 0.7), 0.3, 4, 4, solver="gauss_seidel")
-    path = tmp_path / "column.json"
-    path.write_text(json.dumps(g))
-    out = []
-    for threads in (1, 2):
-        r = subprocess.run([sys.executable, "-c", SCRIPT, str(path), str(threads), "40"],
-                           capture_output=True, text=True, check=True)
-        out.append(r.stdout.strip().splitlines()[-1])
-    assert out[0] == out[1]
+def test_gauss_seidel_turning_grains_bitwise_across_thread_counts():
+    """The Gauss-Seidel solve (slabs of cells swept in parallel, each contact writing
+    both spheres) with rolling friction: sand_column's falling column of 2750 grains."""
+    assert digest("sand_column.json", 1, 40) == digest("sand_column.json", 2, 40)
