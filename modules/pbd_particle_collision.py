@@ -107,15 +107,17 @@ Inputs beyond Niagara, each off by default (the seed's result is unchanged):
   the pair's mean unyielding percentage), the cap's rest and stack scaling's excess
   moving x and Previous.Position of both; f is the mean of the two spheres' omega /
   relaxation_amount (0 for a sphere that does not simulate). The grid's cells are swept
-  in planes of one z, each plane row by row and each cell in x, a particle with the
-  later ones of its cell and the 13 cells after it in the grid's order (a half shell):
-  the even planes in parallel, then the odd ones (a plane writes itself and the one
-  above), so the result does not depend on the thread count. Nothing is averaged: a
-  deep bed converges like the Jacobi solve at about 4x the substeps (docs/physics.md),
-  and every contact keeps its pair's momentum. It takes the emitter's own grid (a
-  system one is refused: its contacts write both spheres) and not averaging "pair".
-  Its iteration costs ~1.4x a Jacobi one: the planes are few tasks, and the neighbour
-  lists are the Jacobi solve's only.
+  in slabs of one x, each column of cells (y) from the bottom up, a particle with the
+  later ones of its cell and 13 cells around it (a half shell: the cell above, and at
+  z - 1 .. z + 1 the cells (x + 1, y), (x, y + 1), (x + 1, y + 1), (x + 1, y - 1)):
+  the even slabs in parallel, then the odd ones (a slab writes itself and the next), so
+  the result does not depend on the thread count. Nothing is averaged and a stack's
+  correction climbs its whole column in one sweep: a deep bed converges as the Jacobi
+  solve's at ~3/8 of the substeps (24 against 64, docs/physics.md), and every contact
+  keeps its pair's momentum. It takes the emitter's own grid (a system one is refused:
+  its contacts write both spheres) and not averaging "pair". Its iteration costs
+  1.3-1.7x a Jacobi one: the slabs are few tasks, and the neighbour lists are the
+  Jacobi solve's only.
 On a grid shared by emitters (a system-level data interface) the snapshot holds every
 emitter's particles, each emitter gathering its own, and each particle collides with
 all of them by the formulas above: iteration k of every emitter reads the same
@@ -266,7 +268,7 @@ class PbdParticleCollision(TurningSpheres):
         solver: Literal["jacobi", "gauss_seidel"] = "jacobi"
         """"jacobi" (Niagara's: every particle from a snapshot, averaged over its contacts)
         or "gauss_seidel" (each contact once, whole, in a fixed sweep of the cells: deep
-        beds converge with ~4x fewer substeps; the emitter's own grid only)"""
+        beds converge at ~3/8 of the substeps; the emitter's own grid only)"""
         rolling: bool = False
         """spheres turn: friction acts on the contact points' slip and spins
         Particles.AngularVelocity through RotationalInertia"""
