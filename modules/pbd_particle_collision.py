@@ -23,7 +23,8 @@ particle with a contact this iteration gets Velocity 0 (the seed's ConstraintCou
 Neighbour lists (they change no result): where the stage runs more than one iteration,
 no call of it writes the radii, masses or unyielding flags and the grid is the emitter's
 own, a step's first iteration lists for each particle the places of its 27-cell scan within
-ri + rj + skin, in scan order (15 at most; more: it scans), and the later iterations read
+ri + rj + skin, in scan order (31 at most, 15 from 2^18 particles; more: it scans), and
+the later iterations read
 that list instead of the 27 cells. A particle that has moved half the skin since it was
 listed, and every particle in the 27 cells around it, scan again in that iteration (more
 than 1/16 of them: all are listed again). A pair left out is then still apart (each moved
@@ -33,9 +34,10 @@ frame. The skin starts at a quarter of the grid's smallest cell side and adapts 
 a quarter of it), within 4-50% of the cell. The fast contact (friction and stack mass
 scaling 0, not rolling) and the general one list alike; the general one reads its list
 and its scan through one copy of its code (fast-math would round two copies apart:
-docs/NOTES.md). Cost: 80 bytes a particle and 4 a cell; emitters over 4M particles do
-not list (docs/benchmarks.md: the 4 iterations of the 1M frame 30% faster; granular
-scenes with friction 3-8%).
+docs/NOTES.md). Cost: 144 bytes a particle (80 from 2^18) and 4 a cell; emitters over
+4M particles do not list (docs/benchmarks.md: the 4 iterations of the 1M frame 30%
+faster; granular scenes with friction 3-8%; 31 places instead of 15: the dense 10k
+frame 6.0 -> 3.3 ms, 100k -3%, 1M +4%, whose lists' traffic then outweighs them).
 
 The fast contact without the depenetration cap and with particle averaging (the seed's)
 adds its test's outcome by selects instead of a branch: the same sums, bitwise (a test
@@ -189,7 +191,9 @@ class Outputs(BaseModel):
 BRANCH_FREE = True  # the fast contact without a branch on its contact test
 UNROLL_MIN_PARTICLES = 8192  # a grid's particles from which the fast scan is unrolled
 TOUCH = 1.001  # restitution acts on pairs closer than 1.001 (ri + rj) after the solve
-LIST_SLOTS = 16  # a particle's list: 15 places and a slot to overflow into (more: it scans)
+LIST_SLOTS = 32  # a particle's list: 31 places and a slot to overflow into (more: it scans)
+LIST_SLOTS_LARGE = 16  # from LIST_LARGE particles: 15 places (the lists' memory traffic)
+LIST_LARGE = 1 << 18  # particles from which lists are LIST_SLOTS_LARGE long (32 MB of lists)
 LIST_MAX_ENTRIES = 1 << 26  # lists for emitters of up to 4M particles (256 MB of them)
 LIST_MARGIN = 0.999  # lists kept while twice the farthest move is under 0.999 x the skin
 LIST_SKIN_MOST = 0.5  # the skin at most half the grid's smallest cell side
@@ -392,17 +396,18 @@ class PbdParticleCollision(TurningSpheres):
         fast = not rolling and not any((self.literal(n) or 0.0) > 0.0 for n in general_inputs)
         # The fast contact's neighbour (Verlet) lists, where the stage's iterations keep the
         # radii (the grid they keep: an earlier stage populates it, the graph check's rule);
-        # module docstring. nlist: each particle's places in slots i * LIST_SLOTS ..,
+        # module docstring. nlist: each particle's places in slots i * slots ..,
         # n_listed how many (-1: more than fit, or not listed: it scans)
         seidel = self.inputs.solver == "gauss_seidel"
         assert not (seidel and g.shared), "the graph check refuses it (system_interface_problem)"
+        slots = LIST_SLOTS if ctx.capacity < LIST_LARGE else LIST_SLOTS_LARGE
         listed = (not seidel and ctx.iterations > 1 and steady
-                  and ctx.capacity * LIST_SLOTS <= LIST_MAX_ENTRIES)
+                  and ctx.capacity * slots <= LIST_MAX_ENTRIES)
         nlist = n_listed = xb = dirty = None
         lbuild = lseen = lstamp = lfar = lquarter = lgrow = lskin = None
         skin_most = LIST_SKIN_MOST * min(g.cell_size)  # cm: the skin's range
         if listed:
-            nlist = ti.field(ti.i32, ctx.capacity * LIST_SLOTS)
+            nlist = ti.field(ti.i32, ctx.capacity * slots)
             n_listed, xb = ctx.scratch(INT), ctx.scratch(VEC3)  # xb: where it was listed
             dirty = ti.field(ti.i32, g.n_cells)  # cells around a far mover: lstamp there
             lbuild, lseen, lstamp, lfar, lquarter, lgrow = (ctx.scalar(ti.i32) for _ in range(6))
@@ -619,14 +624,14 @@ class PbdParticleCollision(TurningSpheres):
         def list_place(at, listed_n, k, o, skin):
             """A listing scan's candidate k (overlap o): written always, kept (the count
             advanced) where within ri + rj + skin; branch-free (docs/benchmarks.md)."""
-            nlist[at + ti.min(listed_n, LIST_SLOTS - 1)] = k
+            nlist[at + ti.min(listed_n, slots - 1)] = k
             return listed_n + ti.select(o > -skin, 1, 0)
 
         @ti.func
         def close_list(i, xi, listed_n):
             """Particle i was listed at xi with listed_n places (more than fit: it scans)."""
             xb[i] = xi
-            n_listed[i] = listed_n if listed_n < LIST_SLOTS else -1
+            n_listed[i] = listed_n if listed_n < slots else -1
 
         def make_scan(contact, unrolled, builds=False):
             """Sum `contact` (the fast one) over the 27 cells around cell coordinates cc,
@@ -720,7 +725,7 @@ class PbdParticleCollision(TurningSpheres):
             spin = ti.Vector([0.0, 0.0, 0.0])
             count, listed_n = 0, 0
             worst = ti.Vector([0.0, 0.0])
-            at, building, from_list, skin = i * LIST_SLOTS, 0, 0, 0.0
+            at, building, from_list, skin = i * slots, 0, 0, 0.0
             segments = 9
             if ti.static(capped):
                 segments = 27
@@ -801,7 +806,7 @@ class PbdParticleCollision(TurningSpheres):
                                                  ti.Vector([0.0, 0.0]))
             args = (cc, xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
             if ti.static(listed):  # one call of each: every call is a copy of the code
-                at, building = i * LIST_SLOTS, lbuild[None]
+                at, building = i * slots, lbuild[None]
                 if reads_list(i, building):
                     offset, shift, spin, count, worst = list_sum(
                         at, n_listed[i], xi, di, ri, mi, ui, pct, s_mu, k_mu, ks, cap, ci, roll)
