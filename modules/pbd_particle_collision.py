@@ -433,6 +433,46 @@ class PbdParticleCollision(TurningSpheres):
             if rest(i) > 0.0:
                 any_restitution[None] = 1
 
+        # The Gauss-Seidel solve's inputs per place, its contact counts and deepest overlaps
+        # (gathered with the snapshot)
+        gain = gpct = gks = gsim = gcount = gworst = None
+        snapped, worst_out = [], self.inputs.outputs.max_overlap is not None
+        shifts = False
+        if seidel:
+            def per_place(names, kind, value):
+                """ti.func(k): value(j) of the particle j at place k — from the parameter
+                block where every input it reads is a literal (one value for all), else
+                snapshotted per place each iteration (gather)."""
+                if all(self.literal(n) is not None for n in names):
+                    @ti.func
+                    def same(k):
+                        return value(0)
+                    return same, None
+                field = snap(kind)
+
+                @ti.func
+                def placed(k):
+                    return field[k]
+                return placed, (field, value)
+
+            @ti.func
+            def gain_of(j):  # a contact's correction is scaled by its spheres' mean gain
+                return omega(j) / relax(j)
+
+            @ti.func
+            def simulates(j):
+                return ti.cast(simulate(j), ti.i32)
+
+            gain, gain_s = per_place(("sor_omega", "relaxation_amount"), FLOAT, gain_of)
+            gpct, gpct_s = per_place(("unyielding_mass_percentage",), FLOAT, upct)
+            gks, gks_s = per_place(("stack_mass_scaling",), FLOAT, kstack)
+            gsim, gsim_s = per_place(("simulate",), INT, simulates)
+            snapped = [x for x in (gain_s, gpct_s, gks_s, gsim_s) if x is not None]
+            gcount = snap(INT)  # contacts this iteration, and the deepest (if an output)
+            gworst = snap(FLOAT) if worst_out else None
+            # Previous.Position moves only with the depenetration cap or stack scaling
+            shifts = capped_speed or (general and self.literal("stack_mass_scaling") != 0.0)
+
         @ti.func
         def gather(k):
             j = g.own(k)
@@ -453,6 +493,12 @@ class PbdParticleCollision(TurningSpheres):
                     sr[k], sm[k], su[k] = radius(j), mass(j), ti.cast(unyielding(j), ti.i32)
                     if su[k] != 0:
                         any_unyielding[None] = 1  # every writer writes 1: race-free
+                if ti.static(seidel):
+                    for field, value in ti.static(snapped):
+                        field[k] = value(j)
+                    gcount[k] = 0
+                    if ti.static(worst_out):
+                        gworst[k] = 0.0
                 if ti.static(listed):  # has a listable particle moved far since listed?
                     if iteration[None] == 0:
                         xb[j] = P[j]
@@ -969,50 +1015,6 @@ class PbdParticleCollision(TurningSpheres):
                 ti.cast(contacts[None], ti.f32), 1.0)
 
         if seidel:  # the Gauss-Seidel solve (module docstring): its own blocks, no body
-            def per_place(names, kind, value):
-                """ti.func(k): value(j) of the particle j at place k — from the parameter
-                block where every input it reads is a literal (one value for all), else
-                snapshotted per place each iteration (gs_gather)."""
-                if all(self.literal(n) is not None for n in names):
-                    @ti.func
-                    def same(k):
-                        return value(0)
-                    return same, None
-                field = snap(kind)
-
-                @ti.func
-                def placed(k):
-                    return field[k]
-                return placed, (field, value)
-
-            @ti.func
-            def gain_of(j):  # a contact's correction is scaled by its spheres' mean gain
-                return omega(j) / relax(j)
-
-            @ti.func
-            def simulates(j):
-                return ti.cast(simulate(j), ti.i32)
-
-            gain, gain_s = per_place(("sor_omega", "relaxation_amount"), FLOAT, gain_of)
-            gpct, gpct_s = per_place(("unyielding_mass_percentage",), FLOAT, upct)
-            gks, gks_s = per_place(("stack_mass_scaling",), FLOAT, kstack)
-            gsim, gsim_s = per_place(("simulate",), INT, simulates)
-            snapped = [x for x in (gain_s, gpct_s, gks_s, gsim_s) if x is not None]
-            gcount = snap(INT)  # contacts this iteration, and the deepest (if an output)
-            gworst = snap(FLOAT) if deepest else None
-            # Previous.Position moves only with the depenetration cap or stack scaling
-            shifts = capped_speed or (general and self.literal("stack_mass_scaling") != 0.0)
-
-            @ti.func
-            def gs_gather(k):
-                j = g.own(k)
-                if j >= 0:
-                    for field, value in ti.static(snapped):
-                        field[k] = value(j)
-                    gcount[k] = 0
-                    if ti.static(deepest):
-                        gworst[k] = 0.0
-
             @ti.func
             def gs_pair(ka, kb, xi, previ, wi, h, tally):
                 """Contact (ka, kb), resolved whole on both spheres: xi, previ, wi are
@@ -1032,16 +1034,15 @@ class PbdParticleCollision(TurningSpheres):
                     fa, fb = f * ti.cast(gsim(ka), ti.f32), f * ti.cast(gsim(kb), ti.f32)
                     oc = o
                     shift = ti.Vector([0.0, 0.0, 0.0])  # moves x and Prev of both alike
-                    if ti.static(capped_speed):  # as the Jacobi contact's cap
-                        before = ri + rj - (previ - sprev[kb]).norm()
+                    if ti.static(capped_speed):  # as the Jacobi contact's cap; the rest
+                        before = ri + rj - (previ - sprev[kb]).norm()  # moves x and Prev
                         oc = ti.min(o, ti.max(o - ti.max(before, 0.0), 0.0)
                                     + ti.min(scap[ka], scap[kb]))
-                    dxi, dxj = (1.0 - w) * oc * n, -w * oc * n
-                    if ti.static(capped_speed):
                         previ += fa * (1.0 - w) * (o - oc) * n
                         sprev[kb] -= fb * w * (o - oc) * n
                         xi += fa * (1.0 - w) * (o - oc) * n
                         xj -= fb * w * (o - oc) * n
+                    dxi, dxj = (1.0 - w) * oc * n, -w * oc * n
                     if ti.static(general):
                         ks = 0.5 * (gks(ka) + gks(kb))
                         if ks != 0.0:  # the scaled split's excess: the pair shifted
@@ -1114,8 +1115,9 @@ class PbdParticleCollision(TurningSpheres):
 
             def slab_walk(a):
                 """ti.func(q): a slab of cells of one x = a mod 2 (task q takes the
-                (q hop mod n)-th), column by column (y), each bottom to top, resolves the contacts of each of its particles with the
-                later ones of its cell and of 13 cells around it (a half shell: the cell
+                (q hop mod n)-th), column by column (y), each bottom to top, resolves the
+                contacts of each of its particles with the later ones of its cell and of 13
+                cells around it (a half shell: the cell
                 above, and at z - 1 .. z + 1 the cells (x + 1, y), (x, y + 1),
                 (x + 1, y + 1), (x + 1, y - 1)): every contact once, a stack's from its
                 foot up. A slab writes slabs x and x + 1; those of one colour (x mod 2)
@@ -1205,7 +1207,7 @@ class PbdParticleCollision(TurningSpheres):
             phases = [Block(slab_walk(a), slabs_of(a), spread=True) for a in range(2)
                       if slabs_of(a) > 0]
             pre = [Block(reset, 1)] + ([Block(find_flags)] if flags else []) + \
-                [Block(gather, every), Block(gs_gather, every)] + phases + [Block(gs_write, every)]
+                [Block(gather, every)] + phases + [Block(gs_write, every)]
             return Piece(pre=pre, post=([Block(gather_velocity, every), Block(rebound, every)]
                                         if rebounds else []) + [Block(average, 1)])
         pre = [Block(reset, 1)] + ([Block(find_flags)] if flags else []) + [Block(gather, every)] \
