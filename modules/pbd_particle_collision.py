@@ -554,58 +554,37 @@ class PbdParticleCollision(TurningSpheres):
             return w
 
         @ti.func
-        def rolling_impulse(n, dt_, o, ri, rj, mi, mj, inv_i, inv_j, ui, uj, pct, wi, wj, h,
-                            smu, kmu):
-            """Rolling friction of a contact (module docstring): A = 1/mi + 1/mj, the normal
-            correction's impulse pn = o / A (kg cm), each sphere's turning share c = f / I
-            (an unyielding sphere turns as little as it moves), and friction's impulse p on
-            the contact points' slip with whether there is slip (p sticks: the slip
-            cancelled, below the static cone; else the kinetic at most)."""
-            fi, fj = 1.0, 1.0
-            if uj and not ui:
-                fj = 1.0 - pct
-            elif ui and not uj:
-                fi = 1.0 - pct
-            a = 1.0 / mi + 1.0 / mj
-            total = a + fi * ri * ri * inv_i + fj * rj * rj * inv_j
-            pn = o / a
-            slip = dt_ - h * (ri * wi + rj * wj).cross(n)
-            ls = slip.norm()
-            p = ti.Vector([0.0, 0.0, 0.0])
-            if ls > 0.0:
-                p = -slip / total
-                if ls >= smu * pn * total:
-                    p = -slip * ti.min(kmu * pn / ls, 1.0 / total)
-            return a, pn, fi * inv_i, fj * inv_j, p, ls > 0.0
-
-        @ti.func
-        def resistance(rmu, ri, rj, pn, h, relw, ci, cj):
-            """Rolling resistance against relw, the pair's relative rotation (rolling and
-            twisting alike): the torque mu_r r* N as an impulse, stopping it at most. Its
-            size (0: none) and relw's norm."""
-            m, sr_ = 0.0, 0.0
-            if rmu > 0.0:
-                sr_ = relw.norm()
-                if sr_ > 0.0 and ci + cj > 0.0:
-                    m = ti.min(sr_ / (ci + cj), rmu * (ri * rj / (ri + rj)) * pn / h)
-            return m, sr_
-
-        @ti.func
         def rolling_contact(roll, n, dt_, o, w, ri, mi, ui, k, pct, smu, kmu, offset, spin):
             """Friction on the slip of the contact points, its impulse shared between the
             pair's positions and spins, and rolling resistance (module docstring). roll:
             i's spin (3), 1/I (0: does not turn), dt and mu_r."""
             wi = ti.Vector([roll[0], roll[1], roll[2]])
             inv_i, h, rj, wj = roll[3], roll[4], sr[k], sw[k]
-            a, pn, ci, cj, p, slips = rolling_impulse(n, dt_, o, ri, rj, mi, sm[k], inv_i, sinv[k],
-                                                      ui, su[k] != 0, pct, wi, wj, h, smu, kmu)
-            if slips:
+            fi, fj = 1.0, 1.0  # an unyielding sphere turns as little as it moves
+            uj = su[k] != 0
+            if uj and not ui:
+                fj = 1.0 - pct
+            elif ui and not uj:
+                fi = 1.0 - pct
+            a = 1.0 / mi + 1.0 / sm[k]
+            total = a + fi * ri * ri * inv_i + fj * rj * rj * sinv[k]
+            pn = o / a  # the normal correction's impulse, kg cm
+            slip = dt_ - h * (ri * wi + rj * wj).cross(n)
+            ls = slip.norm()
+            if ls > 0.0:
+                p = -slip / total  # sticks: the slip cancelled
+                if ls >= smu * pn * total:
+                    p = -slip * ti.min(kmu * pn / ls, 1.0 / total)
                 offset += (1.0 - w) * a * p  # = p / mi for yielding spheres
-                spin += ci * (-ri) * n.cross(p) / h
-            relw = wi - wj
-            m, sr_ = resistance(fcombine(roll[5], smur[k]), ri, rj, pn, h, relw, ci, cj)
-            if m > 0.0:
-                spin -= ci * m * relw / sr_
+                spin += fi * inv_i * (-ri) * n.cross(p) / h
+            rmu = fcombine(roll[5], smur[k])
+            if rmu > 0.0:
+                relw = wi - wj  # rolling and twisting alike
+                sr_ = relw.norm()
+                ci, cj = fi * inv_i, fj * sinv[k]
+                if sr_ > 0.0 and ci + cj > 0.0:
+                    most = rmu * (ri * rj / (ri + rj)) * pn / h  # torque mu_r r* N, impulse
+                    spin -= ci * ti.min(sr_ / (ci + cj), most) * relw / sr_
             return offset, spin
 
         @ti.func
@@ -888,24 +867,6 @@ class PbdParticleCollision(TurningSpheres):
             return offset, shift, spin, count, worst
 
         @ti.func
-        def settle(i, xi, previ, ui):
-            """Particle i, with a contact, ends an iteration at xi: put back where the step
-            began if it sleeps (after the last iteration, moved less than sleep_speed * dt
-            this step), Position and Velocity written (Velocity 0 for an unyielding one:
-            the seed's ConstraintCount > 0 && IsMobile). Whether it sleeps."""
-            asleep = False
-            if ti.static(sleeps):
-                asleep = iteration[None] == last and \
-                    (xi - previ).norm() < sleep_speed(i) * dt(i)
-                if asleep:
-                    xi = previ  # at rest where the step began, without spin
-            P[i] = xi
-            V[i] = (xi - previ) / dt(i)
-            if ui:
-                V[i] = ti.Vector([0.0, 0.0, 0.0])
-            return asleep
-
-        @ti.func
         def solve(i):
             c = g.cell[base + i]
             count = 0
@@ -955,12 +916,21 @@ class PbdParticleCollision(TurningSpheres):
                             previ += omega(i) * shift / share
                             Prev[i] = previ
                         xi += omega(i) * offset / share
-                        asleep = settle(i, xi, previ, ui)
+                        asleep = False
+                        if ti.static(sleeps):  # particle sleeping, after the last iteration
+                            asleep = iteration[None] == last and \
+                                (xi - previ).norm() < sleep_speed(i) * dt(i)
+                            if asleep:
+                                xi = previ  # at rest where the step began, without spin
+                        P[i] = xi
                         if ti.static(rolling):
                             if asleep:
                                 W[i] = ti.Vector([0.0, 0.0, 0.0])
                             else:
                                 W[i] += omega(i) * spin / share
+                        V[i] = (xi - previ) / dt(i)
+                        if ui:  # the seed: ConstraintCount > 0 && IsMobile
+                            V[i] = ti.Vector([0.0, 0.0, 0.0])
             record(i, count, worst)
 
         def around(visit):
@@ -1084,21 +1054,34 @@ class PbdParticleCollision(TurningSpheres):
                             dt_ = rel - rel.dot(n) * n
                             if ti.static(rolling):
                                 wj = sw[kb]
-                                a, pn, ci, cj, pimp, slips = rolling_impulse(
-                                    n, dt_, o, ri, rj, mi, mj, sinv[ka], sinv[kb], ui, uj, pct,
-                                    wi, wj, h, smu, kmu)
-                                if slips:
+                                fi, fj = 1.0, 1.0  # an unyielding sphere turns as little
+                                if uj and not ui:
+                                    fj = 1.0 - pct
+                                elif ui and not uj:
+                                    fi = 1.0 - pct
+                                a = 1.0 / mi + 1.0 / mj
+                                ci, cj = fi * sinv[ka], fj * sinv[kb]
+                                pn = o / a
+                                slip = dt_ - h * (ri * wi + rj * wj).cross(n)
+                                ls = slip.norm()
+                                if ls > 0.0:
+                                    total = a + ri * ri * ci + rj * rj * cj
+                                    pimp = -slip / total
+                                    if ls >= smu * pn * total:
+                                        pimp = -slip * ti.min(kmu * pn / ls, 1.0 / total)
                                     dxi += (1.0 - w) * a * pimp
                                     dxj -= w * a * pimp
                                     wi += fa * ci * (-ri) * n.cross(pimp) / h
                                     wj += fb * cj * (-rj) * n.cross(pimp) / h
-                                relw = wi - wj
-                                m, sr_ = resistance(fcombine(smur[ka], smur[kb]), ri, rj, pn, h,
-                                                    relw, ci, cj)
-                                if m > 0.0:
-                                    turn = m * relw / sr_
-                                    wi -= fa * ci * turn
-                                    wj += fb * cj * turn
+                                rmu = fcombine(smur[ka], smur[kb])
+                                if rmu > 0.0:
+                                    relw = wi - wj
+                                    sr_ = relw.norm()
+                                    if sr_ > 0.0 and ci + cj > 0.0:
+                                        most = rmu * (ri * rj / (ri + rj)) * pn / h
+                                        turn = ti.min(sr_ / (ci + cj), most) * relw / sr_
+                                        wi -= fa * ci * turn
+                                        wj += fb * cj * turn
                                 sw[kb] = wj
                             else:
                                 lt = dt_.norm()
@@ -1199,8 +1182,17 @@ class PbdParticleCollision(TurningSpheres):
                     j = g.own(k)
                     count = gcount[k]
                     if count > 0 and gsim(k) != 0:
-                        Prev[j] = sprev[k]
-                        asleep = settle(j, sx[k], sprev[k], su[k] != 0)
+                        xi, previ = sx[k], sprev[k]
+                        asleep = False
+                        if ti.static(sleeps):  # particle sleeping, after the last iteration
+                            asleep = iteration[None] == last and \
+                                (xi - previ).norm() < sleep_speed(j) * dt(j)
+                            if asleep:
+                                xi = previ
+                        P[j], Prev[j] = xi, previ
+                        V[j] = (xi - previ) / dt(j)
+                        if su[k] != 0:  # the seed: ConstraintCount > 0 && IsMobile
+                            V[j] = ti.Vector([0.0, 0.0, 0.0])
                         if ti.static(rolling):
                             W[j] = sw[k]
                             if asleep:
