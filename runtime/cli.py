@@ -61,7 +61,7 @@ MAX_MEMORY = typer.Option(None, "--max-memory", min=1, metavar="MB",
 
 
 def _plan(graph: Path, allow_outside: bool = False, max_memory: Optional[int] = None,
-          library: Optional[list[Path]] = None):
+          library: Optional[list[Path]] = None, first: bool = True):
     import os
 
     from takifx.modules.api import PLUGIN_PROBLEMS
@@ -69,7 +69,7 @@ def _plan(graph: Path, allow_outside: bool = False, max_memory: Optional[int] = 
     if max_memory is not None:  # reloads in preview read it too
         os.environ["TAKIFX_MAX_MEMORY"] = str(max_memory)
     use_library(library)
-    for problem in PLUGIN_PROBLEMS:  # a broken plugin is said, once, and changes nothing else
+    for problem in PLUGIN_PROBLEMS if first else ():  # said once, changes nothing else
         typer.echo(f"warning: {problem}", err=True)
     from takifx.graph.plan import lint
 
@@ -114,12 +114,25 @@ def _simulation(plan, arch: str, seed):
 
 
 @app.command()
-def validate(graph: Path = typer.Argument(..., help="system graph JSON"),
+def validate(graphs: list[Path] = typer.Argument(..., help="system graph JSON files"),
              allow_outside: bool = OUTSIDE, max_memory: Optional[int] = MAX_MEMORY,
              library: list[Path] = LIBRARY) -> None:
-    """Check a graph: exit 0, or print every problem with its place and exit 2."""
-    plan = _plan(graph, allow_outside, max_memory, library)
-    typer.echo(f"{graph}: ok ({len(plan.emitters)} emitter(s))")
+    """Check graphs (an asset folder in one process: `takifx validate assets/*.json`):
+    each is said ok, or its every problem with its place; exit 0 when all are ok, else 2
+    after the last."""
+    failed = 0
+    for k, graph in enumerate(graphs):
+        try:  # the library path and a broken plugin's warning: once, with the first
+            plan = _plan(graph, allow_outside, max_memory, None if k else library, first=not k)
+        except typer.Exit as e:
+            if e.exit_code != EXIT_GRAPH or len(graphs) == 1:
+                raise
+            failed += 1
+            continue
+        typer.echo(f"{graph}: ok ({len(plan.emitters)} emitter(s))")
+    if failed:
+        typer.echo(f"{failed} of {len(graphs)} graphs failed.", err=True)
+        raise typer.Exit(EXIT_GRAPH)
 
 
 @app.command()

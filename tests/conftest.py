@@ -12,15 +12,21 @@ sys.path.insert(0, str(Path(__file__).parent))
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
 
 
-# The longest tests (20-60 s each here) run first: pytest-xdist hands tests out in order,
-# so a long one collected last kept one worker busy while the other had nothing to do.
-HEAVY_FIRST = ("tests/test_physics.py::test_validation_scene[beverloo]",
-               "tests/test_physics.py::test_validation_scene[column_deep]",
+# The longest tests (5-35 s each here) run first. pytest-xdist (--dist worksteal, in
+# pyproject.toml) gives each worker half the list and a worker that runs out takes the
+# end of the other's: a long test near the end kept one worker busy ~30 s while the other
+# had nothing to do (a 3:51 run: the workers ended 32 s apart).
+HEAVY_FIRST = ("tests/test_physics.py::test_validation_scene[column_deep]",
                "tests/test_physics.py::test_validation_scene[column_wide]",
+               "tests/test_physics.py::test_validation_scene[beverloo]",
+               "tests/test_physics.py::test_validation_scene[hopper]",
                "tests/test_physics.py::test_validation_scene[column]",
                "tests/test_physics.py::test_validation_scene", "tests/runtime/test_wedge.py",
-               "tests/runtime/test_determinism.py", "tests/runtime/test_live.py",
-               "tests/test_assets.py")
+               "tests/graph/test_fuzz.py::test_validate_raises_only_graph_errors_with_places",
+               "tests/runtime/test_determinism.py", "tests/runtime/test_preview.py",
+               "tests/runtime/test_web.py", "tests/runtime/test_live.py",
+               "tests/test_assets.py", "tests/modules/test_plugins.py",
+               "tests/runtime/test_recording.py")
 
 
 def pytest_collection_modifyitems(items):

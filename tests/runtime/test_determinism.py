@@ -10,23 +10,38 @@ from conftest import ASSETS
 import takifx
 
 SCRIPT = """
-import hashlib, sys, numpy as np, takifx
-sim = takifx.Simulation.from_file(sys.argv[1], cpu_threads=int(sys.argv[2]))
-sim.step(int(sys.argv[3]))
-h = hashlib.sha256()
-for name in sim.emitter_names:
-    for k, v in sorted(sim.particles(name).items()):
-        h.update(k.encode()); h.update(np.ascontiguousarray(v).tobytes())
-    stats = {k: v for k, v in sim.stats(name).items() if k != "ms"}  # the counters too
-    h.update(repr(sorted(stats.items())).encode())
-print(h.hexdigest())
+import hashlib, sys, numpy as np, takifx, takifx.runtime.backend
+for threads in sys.argv[3:]:  # each thread count in a fresh Taichi program (a re-init)
+    sim = takifx.Simulation.from_file(sys.argv[1], cpu_threads=int(threads))
+    assert takifx.runtime.backend.ti.lang.impl.current_cfg().cpu_max_num_threads == int(threads)
+    sim.step(int(sys.argv[2]))
+    h = hashlib.sha256()
+    for name in sim.emitter_names:
+        for k, v in sorted(sim.particles(name).items()):
+            h.update(k.encode()); h.update(np.ascontiguousarray(v).tobytes())
+        stats = {k: v for k, v in sim.stats(name).items() if k != "ms"}  # the counters too
+        h.update(repr(sorted(stats.items())).encode())
+    del sim
+    print(h.hexdigest())
 """
 
 
+def digests(asset, frames, *threads):
+    """The particles' and counters' digest after `frames`, for each thread count."""
+    out = subprocess.run([sys.executable, "-c", SCRIPT, str(ASSETS / asset), str(frames),
+                          *map(str, threads)], capture_output=True, text=True, check=True)
+    return out.stdout.strip().splitlines()[-len(threads):]
+
+
 def digest(asset, threads, frames):
-    out = subprocess.run([sys.executable, "-c", SCRIPT, str(ASSETS / asset), str(threads),
-                          str(frames)], capture_output=True, text=True, check=True)
-    return out.stdout.strip().splitlines()[-1]
+    return digests(asset, frames, threads)[0]
+
+
+def same_on_1_and_2_threads(asset, frames) -> bool:
+    """One process, a Taichi program on 1 thread and then one on 2 (the process start is
+    a third of a small scene's test; test_bitwise_across_processes covers processes)."""
+    one, two = digests(asset, frames, 1, 2)
+    return one == two
 
 
 def test_bitwise_across_processes_and_thread_counts():
@@ -37,32 +52,32 @@ def test_bitwise_across_processes_and_thread_counts():
 
 
 def test_fountain_with_deaths_bitwise_across_thread_counts():
-    assert digest("fountain.json", 1, 150) == digest("fountain.json", 2, 150)
+    assert same_on_1_and_2_threads("fountain.json", 150)
 
 
 def test_emitters_sharing_a_grid_bitwise_across_thread_counts():
-    assert digest("pbd_pile.json", 1, 100) == digest("pbd_pile.json", 2, 100)
+    assert same_on_1_and_2_threads("pbd_pile.json", 100)
 
 
 def test_events_bitwise_across_thread_counts():
-    assert digest("sparks_on_impact.json", 1, 150) == digest("sparks_on_impact.json", 2, 150)
+    assert same_on_1_and_2_threads("sparks_on_impact.json", 150)
 
 
 def test_grid_reads_of_another_emitter_bitwise_across_thread_counts():
-    assert digest("swarm_on_rocks.json", 1, 120) == digest("swarm_on_rocks.json", 2, 120)
+    assert same_on_1_and_2_threads("swarm_on_rocks.json", 120)
 
 
 def test_turning_grains_moving_emitters_and_granular_stats_bitwise_across_thread_counts():
     """Rolling contacts (debris), a circling emitter with interpolated spawning
     (sparks_trail), and the silo's sleeping grains with its flux and packing stats."""
     for asset, frames in (("debris.json", 90), ("sparks_trail.json", 90), ("silo.json", 30)):
-        assert digest(asset, 1, frames) == digest(asset, 2, frames), asset
+        assert same_on_1_and_2_threads(asset, frames), asset
 
 
 def test_mesh_collider_bitwise_across_thread_counts():
     """The rock's distance field is baked on the thread count given (min and integer
     atomics only), and pebbles land on it."""
-    assert digest("rockfall.json", 1, 24) == digest("rockfall.json", 2, 24)
+    assert same_on_1_and_2_threads("rockfall.json", 24)
 
 
 def test_seed_changes_the_result():
@@ -78,4 +93,4 @@ def test_seed_changes_the_result():
 def test_gauss_seidel_turning_grains_bitwise_across_thread_counts():
     """The Gauss-Seidel solve (slabs of cells swept in parallel, each contact writing
     both spheres) with rolling friction: sand_column's falling column of 2750 grains."""
-    assert digest("sand_column.json", 1, 40) == digest("sand_column.json", 2, 40)
+    assert same_on_1_and_2_threads("sand_column.json", 40)

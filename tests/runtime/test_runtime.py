@@ -1,5 +1,7 @@
 """The particle store: capacity, UniqueID, death and stable compaction, NaN kill, stats."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import system
@@ -266,10 +268,18 @@ def test_lint_warns_of_a_stack_that_never_moves_and_explain_lists_optional_reads
     assert r.returncode == 0
     assert "warning: emitters[0] (E): velocities or forces change but nothing moves the " \
            "particles" in r.stderr
-    for asset in ASSETS.glob("*.json"):  # the shipped assets are clean
-        r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "validate", str(asset)],
-                           capture_output=True, text=True)
-        assert "warning" not in r.stderr, (asset, r.stderr)
+    assets = sorted(ASSETS.glob("*.json"))  # the shipped assets are clean: one process
+    r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "validate",
+                        *map(str, assets)], capture_output=True, text=True)
+    assert r.returncode == 0 and "warning" not in r.stderr, r.stderr
+    assert r.stdout.count(": ok (") == len(assets) > 10
+    # several graphs: each said, exit 2 after the last where one fails
+    bad = Path(__file__).parents[1] / "bad_graphs" / "misspelt_module.json"
+    r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "validate", str(bad),
+                        str(path), str(bad)], capture_output=True, text=True)
+    assert r.returncode == 2 and f"{path}: ok (1 emitter(s))" in r.stdout
+    assert r.stderr.count("did you mean 'point_attraction_force'") == 2
+    assert r.stderr.rstrip().endswith("2 of 3 graphs failed.")
     from takifx.graph import compile_file, describe
 
     text = describe(compile_file(ASSETS / "pbd_basic.json"))
