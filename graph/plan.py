@@ -113,21 +113,40 @@ def _slots(em: EmitterPlan) -> list:
 
 def changed_kernels(a: EmitterPlan, b: EmitterPlan) -> list[int] | None:
     """The kernels of `b` to compile again for `a`, where nothing else differs: the same
-    attributes, storage, data interfaces, events and parameter segments (each kernel's
-    stays where it was), only some stage kernels' calls or iterations and the spawn
-    scripts (host code). None where more than that changed (the emitter is bound anew)."""
+    storage, data interfaces, events and parameter segments (each kernel's stays where
+    it was), only some stage kernels' calls or iterations, the spawn scripts (host
+    code) and attributes added or removed (those common to both of one kind). A kernel
+    whose calls are unchanged compiles again where the attributes it may touch
+    (kernel_attributes: an optional read that now finds one, say) differ. None where
+    more than that changed (the emitter is bound anew)."""
     def rest(em: EmitterPlan) -> tuple:
         whole = structure(em)
         kernels = tuple((k.name, k.stage) for k in em.kernels)
         events = [(n, v) for c in em.calls() for n, v in c.module.events().items()]
         segments = [segment_size(sum(len(v) for _, v in seg)) for seg in em.params]
-        return whole[:4], whole[6:], kernels, events, segments  # 4, 5: scripts, kernels
+        return whole[:3], whole[6:], kernels, events, segments  # 3-5: attributes, scripts,
+        # kernels
 
-    if len(a.kernels) != len(b.kernels) or rest(a) != rest(b):
+    if len(a.kernels) != len(b.kernels) or rest(a) != rest(b) or any(
+            b.attributes.get(n, k) != k for n, k in a.attributes.items()):
         return None
     sa, sb = _slots(a), _slots(b)
     return [s for s, (ka, kb) in enumerate(zip(a.kernels, b.kernels))
-            if kernel_structure(ka) != kernel_structure(kb) or sa[s] != sb[s]]
+            if kernel_structure(ka) != kernel_structure(kb) or sa[s] != sb[s]
+            or kernel_attributes(a, ka) != kernel_attributes(b, kb)]
+
+
+def kernel_attributes(em: EmitterPlan, k: KernelPlan) -> tuple:
+    """(name, kind) of the emitter's attributes that kernel k's calls may touch: those
+    they read (optionally too), write or reference in inputs; every one for a call that
+    sees every attribute (a built-in acting on all)."""
+    names: set[str] = set()
+    for c in k.calls:
+        m = c.module
+        if m.sees_every_attribute:
+            return tuple(em.attributes.items())
+        names |= set(m.read_set()) | set(m.optional_reads) | set(m.write_set()) | input_reads(m)
+    return tuple((n, kind) for n, kind in em.attributes.items() if n in names)
 
 
 def layout(calls: dict[str, Any]) -> dict[str, str]:

@@ -21,7 +21,8 @@ import numpy as np
 import taichi as ti
 
 from takifx.graph.check import shared_stage
-from takifx.graph.plan import EmitterPlan, KernelPlan, kernel_structure, segment_size
+from takifx.graph.plan import (EmitterPlan, KernelPlan, kernel_attributes, kernel_structure,
+                               segment_size)
 from takifx.runtime import backend
 from takifx.runtime.colors import SRGB8, SRGB_STEPS
 from takifx.modules.api import (
@@ -344,6 +345,9 @@ class EventBuffer:
 
 
 SELECTED_MAX = 6  # Transfer: at most this many attributes get a kernel of their own
+# kernels an in-place recompile that changes the attribute set makes besides the stages'
+# (the compaction, a snapshot's read and write): RECOMPILE_LIMIT counts them
+ATTRIBUTE_KERNELS = 3
 
 
 class Transfer:
@@ -507,6 +511,7 @@ class ParticleFields:
         self.capacity = plan.spec.capacity
         self.kinds = dict(plan.attributes)
         self.fields = {n: new_field(k, self.capacity) for n, k in self.kinds.items()}
+        self._spare: dict[tuple[str, str], Any] = {}  # (name, kind) -> a field no longer stored
         self.transfer = Transfer(self)
         self.dead = ti.field(ti.i32, self.capacity)
         self.id_base = ti.field(ti.i32, ())
@@ -536,6 +541,33 @@ class ParticleFields:
         # system grids it reads and others populate: found at compile time (SystemFields.grids)
         self.read_grids = {name: members for name, _, members in plan.reads}
         self._reading: dict[str, Any] = {}
+
+    def take_attributes(self, attributes: dict[str, str]) -> None:
+        """Store `attributes` (in their order): a new one gets a new field (in the running
+        program, beside the others: Taichi frees fields only with the program), one
+        stored before takes its field again; one no longer stored keeps its field for a
+        later edit back. The transfers are made anew (their kernels compile on first
+        use)."""
+        for n, f in self.fields.items():
+            self._spare[(n, self.kinds[n])] = f
+        kinds = dict(attributes)
+        self.fields = {n: self._spare.pop((n, k)) if (n, k) in self._spare
+                       else new_field(k, self.capacity) for n, k in kinds.items()}
+        self.kinds = kinds
+        self.transfer = Transfer(self)
+
+    def storage(self) -> tuple:
+        """What take_attributes changes, for restore_storage."""
+        return dict(self.kinds), dict(self.fields), self.transfer
+
+    def restore_storage(self, storage: tuple) -> None:
+        kinds, fields, transfer = storage
+        for n, f in self.fields.items():
+            if fields.get(n) is not f:
+                self._spare[(n, self.kinds[n])] = f
+        for n, f in fields.items():
+            self._spare.pop((n, kinds[n]), None)
+        self.kinds, self.fields, self.transfer = kinds, fields, transfer
 
     def scalar(self, f) -> "backend.Scalar":
         """The host's fast access to one of this emitter's 0-d fields (its counters, its
@@ -972,9 +1004,14 @@ class CompiledEmitter:
         slots the new kernels look up are set."""
         assert not self._stages
         f = self.f
-        old = (self.plan, list(self.kernels), dict(self._stats_of), f.params.slots)
+        old = (self.plan, list(self.kernels), dict(self._stats_of), f.params.slots,
+               f.storage(), self.compact, self.reorder)
         self.plan = f.plan = plan
         f.params.slots = param_block(plan).slots
+        if dict(plan.attributes) != f.kinds:  # attributes added or removed: the kernels
+            f.take_attributes(plan.attributes)  # that move every one are made anew
+            self.compact = make_compaction(f)
+            self.reorder = make_reorder(f) if plan.cell_order else None
         for s in stages:
             k = plan.kernels[s]
             for key in self._stats_of.pop(s, {}):
@@ -989,13 +1026,17 @@ class CompiledEmitter:
         return old
 
     def compiles(self, plan: EmitterPlan, stages: list[int]) -> int:
-        """How many kernels `recompile(plan, stages)` would compile (not made before)."""
-        return sum(made_key(plan, s) not in self._made for s in stages)
+        """How many kernels `recompile(plan, stages)` would compile (not made before):
+        with other attributes, also the compaction and the transfers (read-back, write)."""
+        return sum(made_key(plan, s) not in self._made for s in stages) + \
+            (ATTRIBUTE_KERNELS if dict(plan.attributes) != self.f.kinds else 0)
 
     def undo(self, old: tuple) -> None:
         """Back to the plan and kernels before a `recompile` (its return value); the
         caller writes the old plan's values."""
-        self.plan, self.kernels, self._stats_of, self.f.params.slots = old
+        self.plan, self.kernels, self._stats_of, self.f.params.slots, storage, \
+            self.compact, self.reorder = old
+        self.f.restore_storage(storage)
         self.f.plan = self.plan
         self._order_stats()
 
@@ -1008,7 +1049,9 @@ class CompiledEmitter:
 def made_key(plan: EmitterPlan, s: int) -> tuple:
     """What kernel s of `plan` compiles to, among plans whose parameter segments lie
     where `plan`'s do (graph/plan.changed_kernels)."""
-    return s, kernel_structure(plan.kernels[s]), tuple((p, len(v)) for p, v in plan.params[s])
+    k = plan.kernels[s]
+    return (s, kernel_structure(k), tuple((p, len(v)) for p, v in plan.params[s]),
+            kernel_attributes(plan, k))
 
 
 def make_event_assignment(em: ParticleFields):

@@ -24,9 +24,9 @@ import numpy as np
 
 from takifx.graph import Plan, compile_data, compile_file
 from takifx.graph.load import Locator
-from takifx.graph.plan import changed_kernels, same_kernels
+from takifx.graph.plan import changed_kernels, input_reads, same_kernels
 from takifx.modules._rng import fnv1a32, np_uniform
-from takifx.modules.api import BOOL, FLOAT32_MAX, INT, WIDTH, default_of
+from takifx.modules.api import BOOL, FLOAT32_MAX, INT, WIDTH, default_of, split_foreign
 from takifx.modules.emitter_motion import EmitterMotion
 
 from . import backend
@@ -90,6 +90,19 @@ class _EmitterRun:
         # Simulation._id_order's (UniqueID order, and each store place's rank in it), kept
         # until the store changes
         self.id_order: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def read_by_others(plan: Plan, name: str) -> bool:
+    """Does another emitter of `plan` read emitter `name`'s attributes (Name.Particles.X)?
+    Its kernels were made with the fields it found: those stay bound in place only while
+    `name`'s attribute set does."""
+    for ep in plan.emitters:
+        if ep.name != name:
+            for c in ep.calls():
+                refs = set(c.module.read_set()) | set(c.module.optional_reads) | input_reads(c.module)
+                if any((split_foreign(r) or ("",))[0] == name for r in refs):
+                    return True
+    return False
 
 
 class Simulation:
@@ -218,7 +231,8 @@ class Simulation:
             if ep.name in keep:
                 continue
             stages = changed_kernels(ep, b.plan)
-            if stages is None or b.grouped:
+            if stages is None or b.grouped or (dict(ep.attributes) != b.f.kinds
+                                                and read_by_others(plan, ep.name)):
                 return None
             out[ep.name] = stages
             new += b.compiles(ep, stages)

@@ -187,3 +187,52 @@ def test_an_in_place_recompile_leaves_the_other_emitters_running():
     for a in ("UniqueID", "Position", "Velocity"):
         assert np.array_equal(sim.particles("Spheres")[a], never.particles("Spheres")[a]), a
     assert sim.alive("B") == 10
+
+
+def test_a_module_adding_an_attribute_recompiles_in_place():
+    """drag inserted into pbd_basic's update adds Particles.PhysicsDrag: its field is made
+    in the running program (no new Taichi program) and only the kernels that may touch it
+    compile (the update, and the spawn defaults and NaN guards, which see every
+    attribute); the collision stage's kernel is kept. The emitter restarts and runs
+    bitwise as the edited graph does from the start. Removing drag again takes the
+    kernels made before; revert goes back to the drag graph with its particles."""
+    from takifx.runtime import backend
+
+    g = load_asset("pbd_basic.json")
+
+    def drag(h):
+        h["emitters"][0]["particle_update"].insert(2, {"module": "drag", "drag": 0.5})
+
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(12)
+    generation, b = backend.generation(), sim._emitters["Spheres"].b
+    collide = b.kernels[3]
+    r = sim.reload(edited(g, drag))
+    assert r["kind"] == "structural" and r["restarted"] == ["Spheres"]
+    assert r["recompiled"] == {"Spheres": ["particle_spawn", "particle_update", "end_of_frame"]}
+    assert backend.generation() == generation and sim._emitters["Spheres"].b is b
+    assert b.kernels[3] is collide and sim.alive("Spheres") == 0
+    sim.step(30)
+    fresh = takifx.Simulation(edited(g, drag))
+    fresh.step(30)
+    undragged = takifx.Simulation.from_dict(g)
+    undragged.step(30)
+    p, q = sim.particles("Spheres"), fresh.particles("Spheres")
+    assert set(p) == set(q) and "PhysicsDrag" in p
+    for a in q:
+        assert np.array_equal(p[a], q[a]), a
+    assert sim.stats("Spheres")["contacts"] == fresh.stats("Spheres")["contacts"]
+    assert not np.array_equal(p["Velocity"], undragged.particles("Spheres")["Velocity"])
+    dragged = p
+    # back to the asset: the kernels made for it before, nothing compiled
+    made = b.recompiled
+    r = sim.reload(compile_data(g))
+    assert r["recompiled"] == {"Spheres": ["particle_spawn", "particle_update", "end_of_frame"]}
+    assert b.recompiled == made and "PhysicsDrag" not in sim.particles("Spheres")
+    assert sim.revert() and sim.alive("Spheres") == len(dragged["UniqueID"])
+    for a, v in sim.particles("Spheres").items():  # the drag graph's particles, again
+        assert np.array_equal(v, dragged[a]), a
+    sim.step(5)
+    fresh.step(5)
+    for a, v in fresh.particles("Spheres").items():
+        assert np.array_equal(sim.particles("Spheres")[a], v), a
