@@ -175,9 +175,11 @@ class Simulation:
         restarts that emitter; a change of the user parameters' names or kinds, or of
         the emitter list, restarts them all. Where an edit changes only some stage
         kernels (modules inserted, removed or reordered in a stage, an expression, a
-        stage's iterations: graph/plan.changed_kernels), those kernels alone are
-        compiled into the running program and everything else is kept, compiled
-        (`_recompile`; at most RECOMPILE_LIMIT kernels between restarts). Otherwise,
+        stage's iterations, attributes added or removed: graph/plan.changed_kernels),
+        those kernels alone are compiled into the running program and everything else
+        is kept, compiled (`_recompile`; a new attribute's field is made beside the
+        others; at most RECOMPILE_LIMIT kernels between restarts; not where another
+        emitter reads the attributes of one whose set changes). Otherwise,
         where this Simulation is the only one in the process, Taichi is re-initialised
         and every emitter rebuilt (unchanged ones keep their particles, and their
         kernels come from the offline cache): Taichi frees fields and compiled kernels

@@ -236,3 +236,33 @@ def test_a_module_adding_an_attribute_recompiles_in_place():
     fresh.step(5)
     for a, v in fresh.particles("Spheres").items():
         assert np.array_equal(sim.particles("Spheres")[a], v), a
+
+
+def test_an_attribute_edit_of_an_emitter_another_reads_rebuilds():
+    """R reads Spheres.Particles.Velocity: R's kernels hold Spheres' fields, so an edit
+    that changes Spheres' attribute set rebuilds the system in a fresh program (and
+    one that does not recompiles in place)."""
+    from takifx.runtime import backend
+
+    g = load_asset("pbd_basic.json")
+    g["emitters"].append({"name": "R", "capacity": 8, "particle_update": [
+        {"module": "set_parameters", "values": {"Particles.Velocity": {
+            "attribute": "Spheres.Particles.Velocity"}}}]})
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(3)
+
+    def drag(h):
+        h["emitters"][0]["particle_update"].insert(2, {"module": "drag", "drag": 0.5})
+
+    generation = backend.generation()
+    r = sim.reload(edited(g, drag))
+    assert r["kind"] == "structural" and r["recompiled"] == {}
+    assert backend.generation() == generation + 1
+    sim.step(2)
+
+    def drag_and_friction(h):
+        drag(h)
+        friction(0.5)(h)
+
+    assert sim.reload(edited(g, drag_and_friction))["recompiled"] == {
+        "Spheres": ["Particle Collisions"]}
