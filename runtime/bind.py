@@ -992,6 +992,8 @@ class CompiledEmitter:
         p.upload()
         self.compact = make_compaction(self.f)
         self.reorder = make_reorder(self.f) if self.plan.cell_order else None
+        # each attribute set's storage and the kernels that move all of it (`recompile`)
+        self._kept = {tuple(self.f.kinds.items()): (self.f.storage(), self.compact, self.reorder)}
         handlers = self.plan.spec.event_handlers
         self.assign_events = make_event_assignment(self.f) if handlers else None
         self.assign_listed = make_listed_assignment(self.f) if handlers else None
@@ -1009,9 +1011,16 @@ class CompiledEmitter:
         self.plan = f.plan = plan
         f.params.slots = param_block(plan).slots
         if dict(plan.attributes) != f.kinds:  # attributes added or removed: the kernels
-            f.take_attributes(plan.attributes)  # that move every one are made anew
-            self.compact = make_compaction(f)
-            self.reorder = make_reorder(f) if plan.cell_order else None
+            key = tuple(plan.attributes.items())  # that move every one, made once a set
+            kept = self._kept.get(key)
+            if kept is None:
+                f.take_attributes(plan.attributes)
+                kept = self._kept[key] = (f.storage(), make_compaction(f),
+                                          make_reorder(f) if plan.cell_order else None)
+                self.recompiled += ATTRIBUTE_KERNELS
+            else:
+                f.restore_storage(kept[0])
+            self.compact, self.reorder = kept[1:]
         for s in stages:
             k = plan.kernels[s]
             for key in self._stats_of.pop(s, {}):
@@ -1029,7 +1038,7 @@ class CompiledEmitter:
         """How many kernels `recompile(plan, stages)` would compile (not made before):
         with other attributes, also the compaction and the transfers (read-back, write)."""
         return sum(made_key(plan, s) not in self._made for s in stages) + \
-            (ATTRIBUTE_KERNELS if dict(plan.attributes) != self.f.kinds else 0)
+            (ATTRIBUTE_KERNELS if tuple(plan.attributes.items()) not in self._kept else 0)
 
     def undo(self, old: tuple) -> None:
         """Back to the plan and kernels before a `recompile` (its return value); the

@@ -236,6 +236,14 @@ def test_a_module_adding_an_attribute_recompiles_in_place():
     fresh.step(5)
     for a, v in fresh.particles("Spheres").items():
         assert np.array_equal(sim.particles("Spheres")[a], v), a
+    # drag off and on again, and again: the fields and kernels made for each set, kept
+    made = b.recompiled
+    for _ in range(3):
+        assert sim.reload(compile_data(g))["recompiled"]
+        sim.step(1)
+        assert sim.reload(edited(g, drag))["recompiled"]
+        sim.step(1)
+    assert b.recompiled == made and backend.generation() == generation
 
 
 def test_an_attribute_edit_of_an_emitter_another_reads_rebuilds():
