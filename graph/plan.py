@@ -144,9 +144,9 @@ def kernel_attributes(em: EmitterPlan, k: KernelPlan) -> tuple:
     for c in k.calls:
         m = c.module
         if m.sees_every_attribute:
-            return tuple(em.attributes.items())
+            return tuple(sorted(em.attributes.items()))
         names |= set(m.read_set()) | set(m.optional_reads) | set(m.write_set()) | input_reads(m)
-    return tuple((n, kind) for n, kind in em.attributes.items() if n in names)
+    return tuple(sorted((n, kind) for n, kind in em.attributes.items() if n in names))
 
 
 def layout(calls: dict[str, Any]) -> dict[str, str]:

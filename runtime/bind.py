@@ -993,7 +993,7 @@ class CompiledEmitter:
         self.compact = make_compaction(self.f)
         self.reorder = make_reorder(self.f) if self.plan.cell_order else None
         # each attribute set's storage and the kernels that move all of it (`recompile`)
-        self._kept = {tuple(self.f.kinds.items()): (self.f.storage(), self.compact, self.reorder)}
+        self._kept = {attribute_set(self.f.kinds): (self.f.storage(), self.compact, self.reorder)}
         handlers = self.plan.spec.event_handlers
         self.assign_events = make_event_assignment(self.f) if handlers else None
         self.assign_listed = make_listed_assignment(self.f) if handlers else None
@@ -1010,9 +1010,9 @@ class CompiledEmitter:
                f.storage(), self.compact, self.reorder)
         self.plan = f.plan = plan
         f.params.slots = param_block(plan).slots
-        if dict(plan.attributes) != f.kinds:  # attributes added or removed: the kernels
-            key = tuple(plan.attributes.items())  # that move every one, made once a set
-            kept = self._kept.get(key)
+        key = attribute_set(plan.attributes)
+        if key != attribute_set(f.kinds):  # attributes added or removed: the kernels that
+            kept = self._kept.get(key)  # move every one, made once a set
             if kept is None:
                 f.take_attributes(plan.attributes)
                 kept = self._kept[key] = (f.storage(), make_compaction(f),
@@ -1038,7 +1038,7 @@ class CompiledEmitter:
         """How many kernels `recompile(plan, stages)` would compile (not made before):
         with other attributes, also the compaction and the transfers (read-back, write)."""
         return sum(made_key(plan, s) not in self._made for s in stages) + \
-            (ATTRIBUTE_KERNELS if tuple(plan.attributes.items()) not in self._kept else 0)
+            (ATTRIBUTE_KERNELS if attribute_set(plan.attributes) not in self._kept else 0)
 
     def undo(self, old: tuple) -> None:
         """Back to the plan and kernels before a `recompile` (its return value); the
@@ -1053,6 +1053,11 @@ class CompiledEmitter:
         """stat_fields in kernel order, as a fresh bind would list them."""
         self.f.stat_fields = {key: v for s in sorted(self._stats_of)
                               for key, v in self._stats_of[s].items()}
+
+
+def attribute_set(kinds: dict[str, str]) -> tuple:
+    """An emitter's attributes and their kinds, whatever their order."""
+    return tuple(sorted(kinds.items()))
 
 
 def made_key(plan: EmitterPlan, s: int) -> tuple:

@@ -30,7 +30,8 @@ from takifx.modules.api import BOOL, FLOAT32_MAX, INT, WIDTH, default_of, split_
 from takifx.modules.emitter_motion import EmitterMotion
 
 from . import backend
-from .bind import CompiledEmitter, CompiledGroup, SystemFields, param_block, user_floats
+from .bind import (CompiledEmitter, CompiledGroup, SystemFields, attribute_set, param_block,
+                   user_floats)
 
 log = logging.getLogger("takifx")
 
@@ -233,8 +234,8 @@ class Simulation:
             if ep.name in keep:
                 continue
             stages = changed_kernels(ep, b.plan)
-            if stages is None or b.grouped or (dict(ep.attributes) != b.f.kinds
-                                                and read_by_others(plan, ep.name)):
+            if stages is None or b.grouped or (attribute_set(ep.attributes) != attribute_set(
+                    b.f.kinds) and read_by_others(plan, ep.name)):
                 return None
             out[ep.name] = stages
             new += b.compiles(ep, stages)
