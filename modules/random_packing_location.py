@@ -6,8 +6,10 @@ overlaps, and the solver's push-apart then throws grains).
 The points are placed once, on the host when the graph compiles, by random sequential
 addition in batches: candidates uniform in the box, each kept unless it lies within
 2 radius of a point kept before it or of an earlier candidate of its batch (a grid of
-cells of 2 radius / sqrt 3 holds at most one point each, so a candidate checks the 125
-cells around it). The draws come from `seed` alone, not from the graph's seed: the
+cells of 2 radius / sqrt 3 holds at most one point each, so a candidate checks the 117
+cells within reach: the 27 nearest for all candidates at once, the rest only for those
+still kept, the same points as one test of every cell, 7-13x sooner). The draws come
+from `seed` alone, not from the graph's seed: the
 packing is a fixed shape, as a mesh is, made when the graph loads. Random sequential addition
 jams near a volume fraction of 0.38, and slows well before it, so count is limited to a
 fraction of 0.3 of the box (a load problem beyond); a pour of such a cloud settles to a
@@ -27,9 +29,10 @@ from ._rng import fnv1a32
 from .api import INT, PARTICLE_SPAWN, VEC3, Lit, Module, ModuleInputs, Piece, Vec3, ti
 
 MAX_FRACTION = 0.3
-MAX_POINTS = 200_000  # placed once per process: 10k points in 1.7 s here, 100k in 33 s
+MAX_POINTS = 200_000  # placed once per process: at 0.3 of the box, 10k points in 0.28 s, 100k in 1.9 s
 
 
+CHUNK = 2048  # candidates tested at once against all their cells (~4.6 MB of distances)
 _PACKED: dict[tuple, np.ndarray] = {}
 
 
@@ -39,6 +42,16 @@ def packed(size, radius: float, count: int, seed: int) -> np.ndarray:
     if key not in _PACKED:
         _PACKED[key] = pack(size, radius, count, fnv1a32(f"random_packing_location#{seed}"))
     return _PACKED[key]
+
+
+def dist2(p: np.ndarray, q: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """|p[i] - q[at[i, c]]|^2 for each point i and column c, summed x, y, z in that order
+    (as numpy sums a row of three)."""
+    out = None
+    for d in range(3):
+        t = p[:, d, None] - q[at, d]
+        out = t * t if out is None else out + t * t
+    return out
 
 
 def pack(size, radius: float, count: int, seed: int) -> np.ndarray:
@@ -55,6 +68,9 @@ def pack(size, radius: float, count: int, seed: int) -> np.ndarray:
     reach = np.array([(a, b, c) for a in range(-2, 3) for b in range(-2, 3) for c in range(-2, 3)
                       if (max(abs(a) - 1, 0) ** 2 + max(abs(b) - 1, 0) ** 2
                           + max(abs(c) - 1, 0) ** 2) < 3]) @ strides  # cells within 2 radius
+    near = np.array([(a, b, c) for a in range(-1, 2) for b in range(-1, 2) for c in range(-1, 2)])
+    inner = near @ strides
+    outer = np.array([r for r in reach if r not in set(inner.tolist())])
     owner = np.full(int(np.prod(padded)), -1, np.int64)  # the kept point in each cell
     first = np.full(len(owner), np.iinfo(np.int64).max, np.int64)  # per batch, reset after
     pts = np.empty((count + 1, 3), np.float64)
@@ -64,9 +80,14 @@ def pack(size, radius: float, count: int, seed: int) -> np.ndarray:
         m = int(min(max(2 * (count - n), 256), 65_536))
         cand = -half + rng.random((m, 3)) * (2 * half)
         lin = (np.minimum(((cand + half) / cell).astype(np.int64), dims - 1) + 2) @ strides
-        ok = np.ones(m, bool)
-        for off in reach:  # against the points kept before
-            ok &= ((cand - pts[owner[lin + off]]) ** 2).sum(1) >= d2
+        ok = np.empty(m, bool)
+        for a in range(0, m, CHUNK):  # against the points kept before: the 27 cells
+            b = slice(a, a + CHUNK)  # around first (most candidates end there), then the rest
+            ok[b] = (dist2(cand[b], pts, owner[lin[b, None] + inner]) >= d2).all(1)
+        left = np.flatnonzero(ok)
+        for a in range(0, len(left), CHUNK):
+            b = left[a:a + CHUNK]
+            ok[b] = (dist2(cand[b], pts, owner[lin[b, None] + outer]) >= d2).all(1)
         cand, lin = cand[ok], lin[ok]
         k = len(cand)
         idle = idle + 1 if k == 0 else 0
@@ -75,11 +96,13 @@ def pack(size, radius: float, count: int, seed: int) -> np.ndarray:
         order = np.arange(k)
         np.minimum.at(first, lin, order)  # the earliest candidate in each cell
         keep = first[lin] == order
-        for off in reach:  # against earlier candidates of this batch
-            j = first[lin + off]
-            earlier = j < order
+        firsts = np.flatnonzero(keep)  # the others are out already
+        for a in range(0, len(firsts), CHUNK):  # against earlier candidates of this batch
+            b = firsts[a:a + CHUNK]
+            j = first[lin[b, None] + reach]
+            earlier = j < order[b, None]
             jj = np.where(earlier, j, 0)
-            keep &= ~(earlier & (((cand - cand[jj]) ** 2).sum(1) < d2))
+            keep[b] &= ~(earlier & (dist2(cand[b], cand, jj) < d2)).any(1)
         first[lin] = np.iinfo(np.int64).max
         new = cand[keep][: count - n]
         owner[lin[keep][: len(new)]] = np.arange(n, n + len(new))

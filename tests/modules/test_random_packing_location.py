@@ -65,3 +65,21 @@ def test_the_poured_bed_asset_row_inputs_hold(seed):
     """The packing the poured bed starts from is free of overlaps for any seed."""
     p = pack((21.0, 13.0, 108.0), 1.0, 1600, seed).astype(np.float64)
     assert len(p) == 1600 and _min_distance(p) >= 2.0 * (1 - 1e-6)
+
+
+def test_the_points_are_those_the_calibrated_scenes_were_tuned_on():
+    """The granular rows of benchmarks/physics.py (column collapses, silo fills, the poured
+    bed) are calibrated on these exact packings: a faster pack must place the same points
+    in the same order, bitwise (digests of the points of the version before the cells were
+    tested nearest first: sand_column's fill, and a small jammed-near box)."""
+    import hashlib
+
+    from takifx.modules._rng import fnv1a32
+
+    def digest(*args):
+        return hashlib.sha256(pack(*args).tobytes()).hexdigest()
+
+    assert digest([40.0, 12.0, 86.8], 1.0, 2750, fnv1a32("random_packing_location#5")) == \
+        "2b688575e52f124086dd996452bc2e2db51eba4896922753f42577c1b2fddd6b"
+    assert digest((20.0, 12.0, 30.0), 1.0, 400, 7) == \
+        "03649fa36621aeeb3a2c51711544d4ed3bd0c62db4d0c2e087c988005b9bd052"
