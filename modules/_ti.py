@@ -78,7 +78,9 @@ def nonfinite(x):
 
 @func
 def nonfinite_vec(v):
+    """nonfinite of any component, inlined here (not a call per component: Taichi's front
+    end transforms a function again for each call, ~0.3 ms each)."""
     b = False
     for k in ti.static(range(v.n)):
-        b = b | nonfinite(v[k])
+        b = b | ((ti.bit_cast(ti.cast(v[k], ti.f32), ti.u32) & ti.u32(_EXP)) == ti.u32(_EXP))
     return b
