@@ -145,7 +145,7 @@ def kernel_attributes(em: EmitterPlan, k: KernelPlan) -> tuple:
         m = c.module
         if m.sees_every_attribute:
             return tuple(sorted(em.attributes.items()))
-        names |= set(m.read_set()) | set(m.optional_reads) | set(m.write_set()) | input_reads(m)
+        names |= call_reads(m) | set(m.write_set())
     return tuple(sorted((n, kind) for n, kind in em.attributes.items() if n in names))
 
 
@@ -245,13 +245,10 @@ def cell_order(graph: SystemGraph, emitter_calls: list[dict[str, Any]], e: int) 
     if any(spec(n).max_neighbors_per_cell and n not in em.data_interfaces for n in named):
         return None
 
-    def foreign(c):
-        return {split_foreign(n)[0] for n in set(c.module.read_set()) | input_reads(c.module)
-                if split_foreign(n)}
-    if any(foreign(c) - {em.name} or c.module.events() for c in calls):
+    if any(foreign_reads(c.module) - {em.name} or c.module.events() for c in calls):
         return None
     for o, calls_o in enumerate(emitter_calls):
-        if o != e and any(em.name in foreign(c) for c in all_calls(calls_o)):
+        if o != e and any(em.name in foreign_reads(c.module) for c in all_calls(calls_o)):
             return None
     return populated[0]
 
@@ -353,6 +350,16 @@ def lint(p: Plan) -> list[str]:
                        "moves the particles (no module after spawn writes Particles.Position; "
                        "add solve_forces_and_velocity)")
     return out
+
+
+def call_reads(m) -> set[str]:
+    """Every attribute a module call may read: declared (optionally too) or in its inputs."""
+    return set(m.read_set()) | set(m.optional_reads) | input_reads(m)
+
+
+def foreign_reads(m) -> set[str]:
+    """The emitters whose attributes a module call reads (Name.Particles.X)."""
+    return {split_foreign(n)[0] for n in call_reads(m) if split_foreign(n)}
 
 
 def input_reads(m) -> set[str]:

@@ -436,7 +436,7 @@ class PbdParticleCollision(TurningSpheres):
         # The Gauss-Seidel solve's inputs per place, its contact counts and deepest overlaps
         # (gathered with the snapshot)
         gain = gpct = gks = gsim = gcount = gworst = None
-        snapped, worst_out = [], self.inputs.outputs.max_overlap is not None
+        snapped, deepest = [], self.inputs.outputs.max_overlap is not None
         shifts = False
         if seidel:
             def per_place(names, kind, value):
@@ -469,7 +469,7 @@ class PbdParticleCollision(TurningSpheres):
             gsim, gsim_s = per_place(("simulate",), INT, simulates)
             snapped = [x for x in (gain_s, gpct_s, gks_s, gsim_s) if x is not None]
             gcount = snap(INT)  # contacts this iteration, and the deepest (if an output)
-            gworst = snap(FLOAT) if worst_out else None
+            gworst = snap(FLOAT) if deepest else None
             # Previous.Position moves only with the depenetration cap or stack scaling
             shifts = capped_speed or (general and self.literal("stack_mass_scaling") != 0.0)
 
@@ -497,7 +497,7 @@ class PbdParticleCollision(TurningSpheres):
                     for field, value in ti.static(snapped):
                         field[k] = value(j)
                     gcount[k] = 0
-                    if ti.static(worst_out):
+                    if ti.static(deepest):
                         gworst[k] = 0.0
                 if ti.static(listed):  # has a listable particle moved far since listed?
                     if iteration[None] == 0:
@@ -823,7 +823,7 @@ class PbdParticleCollision(TurningSpheres):
         o_hit = ctx.attr(out.collided) if out.collided else None
         o_count = ctx.attr(out.contacts) if out.contacts else None
         o_worst = ctx.attr(out.max_overlap) if out.max_overlap else None
-        hit, counts, deepest = o_hit is not None, o_count is not None, o_worst is not None
+        hit, counts = o_hit is not None, o_count is not None  # deepest: o_worst is not None
 
         @ti.func
         def record(i, count, worst):

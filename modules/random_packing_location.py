@@ -65,12 +65,12 @@ def pack(size, radius: float, count: int, seed: int) -> np.ndarray:
     dims = np.maximum(np.ceil(2 * half / cell).astype(np.int64), 1)
     padded = dims + 4  # two empty cells around: neighbour indices need no bounds checks
     strides = np.array([padded[1] * padded[2], padded[2], 1])
-    reach = np.array([(a, b, c) for a in range(-2, 3) for b in range(-2, 3) for c in range(-2, 3)
-                      if (max(abs(a) - 1, 0) ** 2 + max(abs(b) - 1, 0) ** 2
-                          + max(abs(c) - 1, 0) ** 2) < 3]) @ strides  # cells within 2 radius
-    near = np.array([(a, b, c) for a in range(-1, 2) for b in range(-1, 2) for c in range(-1, 2)])
-    inner = near @ strides
-    outer = np.array([r for r in reach if r not in set(inner.tolist())])
+    offsets = [(a, b, c) for a in range(-2, 3) for b in range(-2, 3) for c in range(-2, 3)
+               if (max(abs(a) - 1, 0) ** 2 + max(abs(b) - 1, 0) ** 2
+                   + max(abs(c) - 1, 0) ** 2) < 3]  # cells within 2 radius
+    reach = np.array(offsets) @ strides
+    inner = np.array([o for o in offsets if max(map(abs, o)) <= 1]) @ strides  # the 27 nearest
+    outer = np.array([o for o in offsets if max(map(abs, o)) > 1]) @ strides
     owner = np.full(int(np.prod(padded)), -1, np.int64)  # the kept point in each cell
     first = np.full(len(owner), np.iinfo(np.int64).max, np.int64)  # per batch, reset after
     pts = np.empty((count + 1, 3), np.float64)

@@ -511,7 +511,8 @@ class ParticleFields:
         self.capacity = plan.spec.capacity
         self.kinds = dict(plan.attributes)
         self.fields = {n: new_field(k, self.capacity) for n, k in self.kinds.items()}
-        self._spare: dict[tuple[str, str], Any] = {}  # (name, kind) -> a field no longer stored
+        # every attribute field made, by (name, kind): an attribute stored again takes its own
+        self._made_fields = {(n, self.kinds[n]): f for n, f in self.fields.items()}
         self.transfer = Transfer(self)
         self.dead = ti.field(ti.i32, self.capacity)
         self.id_base = ti.field(ti.i32, ())
@@ -545,15 +546,13 @@ class ParticleFields:
     def take_attributes(self, attributes: dict[str, str]) -> None:
         """Store `attributes` (in their order): a new one gets a new field (in the running
         program, beside the others: Taichi frees fields only with the program), one
-        stored before takes its field again; one no longer stored keeps its field for a
-        later edit back. The transfers are made anew (their kernels compile on first
-        use)."""
-        for n, f in self.fields.items():
-            self._spare[(n, self.kinds[n])] = f
-        kinds = dict(attributes)
-        self.fields = {n: self._spare.pop((n, k)) if (n, k) in self._spare
-                       else new_field(k, self.capacity) for n, k in kinds.items()}
-        self.kinds = kinds
+        stored before takes its field again (one no longer stored keeps it for an edit
+        back). The transfers are made anew (their kernels compile on first use)."""
+        self.kinds = dict(attributes)
+        for key in self.kinds.items():
+            if key not in self._made_fields:
+                self._made_fields[key] = new_field(key[1], self.capacity)
+        self.fields = {n: self._made_fields[(n, k)] for n, k in self.kinds.items()}
         self.transfer = Transfer(self)
 
     def storage(self) -> tuple:
@@ -561,13 +560,8 @@ class ParticleFields:
         return dict(self.kinds), dict(self.fields), self.transfer
 
     def restore_storage(self, storage: tuple) -> None:
-        kinds, fields, transfer = storage
-        for n, f in self.fields.items():
-            if fields.get(n) is not f:
-                self._spare[(n, self.kinds[n])] = f
-        for n, f in fields.items():
-            self._spare.pop((n, kinds[n]), None)
-        self.kinds, self.fields, self.transfer = kinds, fields, transfer
+        kinds, fields, self.transfer = storage
+        self.kinds, self.fields = dict(kinds), dict(fields)
 
     def scalar(self, f) -> "backend.Scalar":
         """The host's fast access to one of this emitter's 0-d fields (its counters, its

@@ -62,15 +62,18 @@ MAX_MEMORY = typer.Option(None, "--max-memory", min=1, metavar="MB",
 
 def _plan(graph: Path, allow_outside: bool = False, max_memory: Optional[int] = None,
           library: Optional[list[Path]] = None, first: bool = True):
+    """The checked plan of `graph` (every problem said, exit 2); `first`: the command's
+    first graph, which puts --library on the library path and says broken plugins."""
     import os
 
     from takifx.modules.api import PLUGIN_PROBLEMS
 
     if max_memory is not None:  # reloads in preview read it too
         os.environ["TAKIFX_MAX_MEMORY"] = str(max_memory)
-    use_library(library)
-    for problem in PLUGIN_PROBLEMS if first else ():  # said once, changes nothing else
-        typer.echo(f"warning: {problem}", err=True)
+    if first:  # the library path, and a broken plugin said once (it changes nothing else)
+        use_library(library)
+        for problem in PLUGIN_PROBLEMS:
+            typer.echo(f"warning: {problem}", err=True)
     from takifx.graph.plan import lint
 
     try:
@@ -122,8 +125,8 @@ def validate(graphs: list[Path] = typer.Argument(..., help="system graph JSON fi
     after the last."""
     failed = 0
     for k, graph in enumerate(graphs):
-        try:  # the library path and a broken plugin's warning: once, with the first
-            plan = _plan(graph, allow_outside, max_memory, None if k else library, first=not k)
+        try:
+            plan = _plan(graph, allow_outside, max_memory, library, first=not k)
         except typer.Exit as e:
             if e.exit_code != EXIT_GRAPH or len(graphs) == 1:
                 raise

@@ -24,9 +24,9 @@ import numpy as np
 
 from takifx.graph import Plan, compile_data, compile_file
 from takifx.graph.load import Locator
-from takifx.graph.plan import changed_kernels, input_reads, same_kernels
+from takifx.graph.plan import changed_kernels, foreign_reads, same_kernels
 from takifx.modules._rng import fnv1a32, np_uniform
-from takifx.modules.api import BOOL, FLOAT32_MAX, INT, WIDTH, default_of, split_foreign
+from takifx.modules.api import BOOL, FLOAT32_MAX, INT, WIDTH, default_of
 from takifx.modules.emitter_motion import EmitterMotion
 
 from . import backend
@@ -97,13 +97,8 @@ def read_by_others(plan: Plan, name: str) -> bool:
     """Does another emitter of `plan` read emitter `name`'s attributes (Name.Particles.X)?
     Its kernels were made with the fields it found: those stay bound in place only while
     `name`'s attribute set does."""
-    for ep in plan.emitters:
-        if ep.name != name:
-            for c in ep.calls():
-                refs = set(c.module.read_set()) | set(c.module.optional_reads) | input_reads(c.module)
-                if any((split_foreign(r) or ("",))[0] == name for r in refs):
-                    return True
-    return False
+    return any(name in foreign_reads(c.module) for ep in plan.emitters if ep.name != name
+               for c in ep.calls())
 
 
 class Simulation:
