@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
+import re
 import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from json_source_map import calculate
 from pydantic import BaseModel, ValidationError
 
 from takifx.modules.api import FLOAT32_MAX
@@ -16,38 +16,83 @@ from takifx.modules.api import FLOAT32_MAX
 from .errors import GraphError, Problem, did_you_mean, format_path
 from .model import SystemGraph
 
-SOURCE_MAP_BYTES = 1 << 20
-"""line:column places for graphs up to this size; larger ones get key paths only (the
-source map is pure Python, ~2 s per MB)"""
+_SKIP = json.JSONDecoder(parse_int=lambda _: 0, parse_float=lambda _: 0.0,
+                         parse_constant=lambda _: 0.0)  # skips values at C speed
+_WS = re.compile(r"[ \t\n\r]*")
+
+
+def _place(text: str, parts: list) -> tuple[int | None, int] | None:
+    """(offset of its key or None, offset of its value) of the value at key path `parts`
+    in JSON `text`, or None where there is none. Only that path is walked: each sibling
+    before it is skipped by the C decoder (a full source map in Python took ~2 s a MB).
+    A key given twice is the last, as json.loads reads it."""
+    ws = _WS.match
+    at, key_at = ws(text, 0).end(), None
+    for part in parts:
+        if text[at] == "{":
+            at, found = ws(text, at + 1).end(), None
+            while text[at] != "}":
+                k = at
+                key, at = json.decoder.scanstring(text, at + 1)
+                at = ws(text, at).end()
+                if text[at] != ":":
+                    return None
+                at = ws(text, at + 1).end()
+                if key == str(part):
+                    found = (k, at)
+                at = ws(text, _SKIP.raw_decode(text, at)[1]).end()
+                if text[at] == ",":
+                    at = ws(text, at + 1).end()
+                elif text[at] != "}":
+                    return None
+            if found is None:
+                return None
+            key_at, at = found
+        elif text[at] == "[" and str(part).isdigit():
+            at = ws(text, at + 1).end()
+            for _ in range(int(part)):
+                if text[at] == "]":
+                    return None
+                at = ws(text, _SKIP.raw_decode(text, at)[1]).end()
+                if text[at] != ",":
+                    return None
+                at = ws(text, at + 1).end()
+            if text[at] == "]":
+                return None
+            key_at = None
+        else:
+            return None
+    return key_at, at
 
 
 @dataclass
 class Locator:
-    """Maps a location (("emitters", 0, "capacity")) to a Problem with line and column.
-    The source map is built on the first problem (a valid graph never pays for it)."""
+    """Maps a location (("emitters", 0, "capacity")) to a Problem with line and column,
+    found in the source text when a problem is reported (a valid graph never pays)."""
 
     file: str | None
-    entries: dict
-    text: str | None = None  # the source, mapped lazily
+    entries: dict  # key path -> its (key offset, value offset), as found
+    text: str | None = None  # the source
 
-    def _entries(self) -> dict:
-        if self.text is not None:
-            text, self.text = self.text, None
-            if len(text) <= SOURCE_MAP_BYTES:
-                try:
-                    self.entries = calculate(text)
-                except Exception:  # a convenience; never let it hide the real problems
-                    pass  # (a RecursionError on deep nesting, which scan() then reports)
-        return self.entries
+    def _find(self, parts: list) -> tuple[int | None, int] | None:
+        path = tuple(parts)
+        if path not in self.entries:
+            try:
+                self.entries[path] = _place(self.text, parts) if self.text else None
+            except (ValueError, IndexError, RecursionError):  # text beyond what it can walk
+                self.entries[path] = None
+        return self.entries[path]
 
     def problem(self, loc: tuple, message: str, at_key: bool = False) -> Problem:
         parts = list(loc)
-        entries = self._entries()
         while True:
-            e = entries.get("".join(f"/{p}" for p in parts))
-            if e is not None:
-                spot = e.key_start if (at_key and e.key_start is not None) else e.value_start
-                return Problem(format_path(loc), message, spot.line + 1, spot.column + 1, self.file)
+            found = self._find(parts)
+            if found is not None:
+                key, value = found
+                spot = key if (at_key and key is not None) else value
+                line = self.text.count("\n", 0, spot) + 1
+                column = spot - (self.text.rfind("\n", 0, spot) + 1) + 1
+                return Problem(format_path(loc), message, line, column, self.file)
             if not parts:
                 return Problem(format_path(loc), message, None, None, self.file)
             parts.pop()

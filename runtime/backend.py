@@ -10,11 +10,13 @@ remembers the generation it was built in and refuses to run after a re-init.
 from __future__ import annotations
 
 import contextlib
+import functools
 import gc
 import io
 import logging
 import os
 import sys
+import textwrap
 import weakref
 
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
@@ -40,6 +42,9 @@ def _lighter_frontend() -> None:
     - `inspect.getsourcelines` tokenised a function's file again for every kernel that
       inlines it. It is remembered per code object (a code object's source does not
       change; a reloaded file makes new code objects).
+    - Each inlined function's lines went through `textwrap.fill` (pure Python, one call a
+      line) and `textwrap.dedent` again: ~13 ms of pbd_basic's ~200 ms first frame. Their
+      results are remembered per line and per source (the same strings in, the same out).
     Only where the Taichi internals are the ones this was measured on (1.7)."""
     from taichi.lang import kernel_impl
     from taichi.lang.ast import ast_transformer_utils as atu
@@ -67,7 +72,13 @@ def _lighter_frontend() -> None:
         return (f'File "{self.file}", line {node.lineno + self.lineno_offset}, in '
                 f'{self.func.func.__name__}:\n{line}\n{" " * start}{"^" * max(end - start, 1)}\n')
 
+    class Textwrap:  # kernel_impl's `textwrap`: fill and dedent remembered
+        fill = staticmethod(functools.lru_cache(maxsize=1 << 16)(textwrap.fill))
+        dedent = staticmethod(functools.lru_cache(maxsize=1 << 12)(textwrap.dedent))
+
     kernel_impl.getsourcelines = remembered
+    if getattr(kernel_impl, "textwrap", None) is textwrap:
+        kernel_impl.textwrap = Textwrap
     context.get_pos_info = get_pos_info
     context._takifx = True
 

@@ -159,19 +159,27 @@ def _encoding(rng: random.Random, text: str) -> bytes:
 
 
 def _big(rng: random.Random, g: Any) -> bytes:
+    """A graph past one of the reader's limits (graph/load.py), or big and allowed: just
+    past each limit, or a few times it (tests/graph/test_load.py refuses graphs far past
+    them, once each; the encoding of those took half this category's time)."""
+    from takifx.graph.load import MAX_FILE_BYTES, MAX_ITEMS
+
+    over = MAX_ITEMS * rng.choice([1, 1, 2, 4]) + 1
     kind = rng.randrange(6)
     if kind == 0:
-        g["user"] = {f"P{i}": float(i) for i in range(2_000_000)}
+        g["user"] = {f"P{i}": float(i) for i in range(over)}
     elif kind == 1:
-        g["emitters"] = [dict(g["emitters"][0], name=f"E{i}") for i in range(30_000)]
+        g["emitters"] = [dict(g["emitters"][0], name=f"E{i}") for i in range(over)] \
+            if rng.random() < 0.2 else [{"name": f"E{i}"} for i in range(over)]
     elif kind == 2:
-        g["emitters"][0]["particle_update"] = [{"module": "drag", "drag": 0.1}] * 400_000
+        g["emitters"][0]["particle_update"] = [{"module": "drag", "drag": 0.1}] * over
     elif kind == 3:
-        return json.dumps(g).replace('"emitters"', '"x": "' + "a" * 40_000_000 + '", "emitters"',
+        pad = MAX_FILE_BYTES + rng.choice([1, MAX_FILE_BYTES])
+        return json.dumps(g).replace('"emitters"', '"x": "' + "a" * pad + '", "emitters"',
                                      1).encode()
     elif kind == 4:
         g["emitters"][0]["particle_update"].insert(0, {"module": "drag", "drag": {
-            "curve": [[i * 1e-6, 0.1] for i in range(1_000_000)], "of": "Particles.Age"}})
+            "curve": [[i * 1e-6, 0.1] for i in range(over)], "of": "Particles.Age"}})
     else:
         g["emitters"][0]["particle_update"] = [{"module": "drag", "drag": 0.1}] * 9_000
     return json.dumps(g).encode()

@@ -196,6 +196,28 @@ def test_undecodable_files_are_one_problem_with_a_place(tmp_path, raw, line, mes
     assert message in p.message and p.line == line
 
 
+def test_places_in_a_large_file_escaped_keys_and_a_key_given_twice(tmp_path):
+    """A problem's line:column is where its value (or key) starts, whatever the file's
+    size (a 3 MB one: once past a pure-Python source map's 1 MiB, key paths only), through
+    escaped keys, and at the last of a key given twice (the one json.loads keeps)."""
+    g = load_asset("pbd_basic.json")
+    em = g["emitters"][0]
+    em["capacity"] = -5
+    em["particle_update"].insert(0, {"module": "drag", "dr\u00e4g": 1.0})
+    text = json.dumps(g, indent=1).replace('"capacity": -5',
+                                           '"capacity": 7,' + " " * 3_000_000 + '"capacity": -5')
+    assert text.count('"dr\\u00e4g"') == 1  # the key stays escaped in the file
+    problems = {p.path: p for p in _problems_of(tmp_path, text.encode())}
+    cap = problems["emitters[0].capacity"]
+    at = text.index('-5')
+    assert (cap.line, cap.column) == (text.count("\n", 0, at) + 1,
+                                      at - text.rfind("\n", 0, at))
+    (key,) = [p for k, p in problems.items() if k.startswith("emitters[0].particle_update[0]")]
+    at = text.index('"dr\\u00e4g"')
+    assert (key.line, key.column) == (text.count("\n", 0, at) + 1,
+                                      at - text.rfind("\n", 0, at)), key
+
+
 def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
     p = tmp_path / "g.json"
     p.write_bytes(b"\xef\xbb\xbf" + _text(load_asset("pbd_basic.json")).encode())
