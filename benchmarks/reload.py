@@ -3,11 +3,12 @@
     python benchmarks/reload.py
 
 What `takifx preview` does on a save, without the watcher: each edit is applied to the
-running simulation (which has been recording, so read-back kernels exist, as in the
-preview), and the first frame after it is timed (it includes any compile). Edits:
+running simulation (built with the preview's headroom, and recording, so read-back
+kernels exist), and the first frame after it is timed (it includes any compile). Edits:
 a value, stage kernels recompiled in place (friction leaving zero, and back), a new
-attribute (drag: a rebuild in a fresh program), capacity (a rebuild, no new kernel
-code). Goals (#15): a value edit <= 50 ms, a structural edit <= 500 ms.
+attribute (drag: its kernels in place), capacity within the headroom (in place, nothing
+compiled) and past it (a rebuild). Goals (#15): a value edit <= 50 ms, a structural
+edit <= 500 ms.
 """
 
 import copy
@@ -39,16 +40,21 @@ def main() -> None:
     def drag(h):
         h["emitters"][0]["particle_update"].insert(2, {"module": "drag", "drag": 0.1})
 
-    def capacity(h):
-        h["emitters"][0]["capacity"] = 65
+    def capacity(n):
+        def edit(h):
+            h["emitters"][0]["capacity"] = n
+        return edit
 
     edits = [("value (AttractionStrength)", value), ("friction 0 -> 0.5", friction(0.5)),
              ("friction 0.5 -> 0 (compiled before)", friction(0.0)),
              ("friction 0 -> 0.5 (compiled before)", friction(0.5)),
-             ("drag inserted (new attribute)", drag), ("capacity 64 -> 65", capacity),
-             ("back to the asset", lambda h: None)]
+             ("drag inserted (new attribute)", drag), ("back to the asset", lambda h: None),
+             ("capacity 64 -> 65 (within the headroom)", capacity(65)),
+             ("capacity 65 -> 20", capacity(20)),
+             ("capacity 20 -> 129 (past the headroom: rebuilt)", capacity(129)),
+             ("back to the asset (within the new headroom)", lambda h: None)]
     t = time.perf_counter()
-    sim = takifx.Simulation(compile_data(g))
+    sim = takifx.Simulation(compile_data(g), headroom=True)  # as preview builds it
     sim.step(3)
     sim.particles("Spheres")  # as the preview's recording does every frame
     print(f"pbd_basic built and 3 frames: {time.perf_counter() - t:.2f} s")
@@ -64,7 +70,9 @@ def main() -> None:
         sim.step()
         sim.particles("Spheres")
         t2 = time.perf_counter()
-        inplace = "; ".join(", ".join(v) for v in r.get("recompiled", {}).values()) or "-"
+        recompiled = r.get("recompiled", {})
+        inplace = "- (rebuilt)" if r["kind"] == "structural" and not recompiled else \
+            "; ".join(", ".join(v) or "nothing compiled" for v in recompiled.values()) or "-"
         print(f"| {what} | {r['kind']} | {inplace} | {(t1 - t) * 1e3:.0f} | "
               f"{(t2 - t1) * 1e3:.0f} | {(t2 - t) * 1e3:.0f} |")
         sim.step(2)

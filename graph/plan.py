@@ -115,7 +115,8 @@ def changed_kernels(a: EmitterPlan, b: EmitterPlan) -> list[int] | None:
     """The kernels of `b` to compile again for `a`, where nothing else differs: the same
     storage, data interfaces, events and parameter segments (each kernel's stays where
     it was), only some stage kernels' calls or iterations, the spawn scripts (host
-    code) and attributes added or removed (those common to both of one kind). A kernel
+    code), attributes added or removed (those common to both of one kind) and the
+    capacity (the caller checks that the storage holds it: Simulation._recompilable). A kernel
     whose calls are unchanged compiles again where the attributes it may touch
     (kernel_attributes: an optional read that now finds one, say) differ. None where
     more than that changed (the emitter is bound anew)."""
@@ -124,8 +125,8 @@ def changed_kernels(a: EmitterPlan, b: EmitterPlan) -> list[int] | None:
         kernels = tuple((k.name, k.stage) for k in em.kernels)
         events = [(n, v) for c in em.calls() for n, v in c.module.events().items()]
         segments = [segment_size(sum(len(v) for _, v in seg)) for seg in em.params]
-        return whole[:3], whole[6:], kernels, events, segments  # 3-5: attributes, scripts,
-        # kernels
+        return whole[:1], whole[2:3], whole[6:], kernels, events, segments  # 1: capacity,
+        # 3-5: attributes, scripts, kernels
 
     if len(a.kernels) != len(b.kernels) or rest(a) != rest(b) or any(
             b.attributes.get(n, k) != k for n, k in a.attributes.items()):

@@ -506,9 +506,13 @@ class Transfer:
 class ParticleFields:
     """An emitter's particle storage: one field per attribute, plus bookkeeping."""
 
-    def __init__(self, plan: EmitterPlan, system: SystemFields, shared: "Shared | None" = None):
+    def __init__(self, plan: EmitterPlan, system: SystemFields, shared: "Shared | None" = None,
+                 capacity: int | None = None):
         self.plan, self.system = plan, system
-        self.capacity = plan.spec.capacity
+        # the places stored: the plan's capacity, or more (headroom_capacity); the plan's
+        # is what spawning fills (Simulation._spawn), the kernels see only these
+        self.capacity = plan.spec.capacity if capacity is None else capacity
+        assert self.capacity >= plan.spec.capacity
         self.kinds = dict(plan.attributes)
         self.fields = {n: new_field(k, self.capacity) for n, k in self.kinds.items()}
         # every attribute field made, by (name, kind): an attribute stored again takes its own
@@ -951,9 +955,9 @@ class CompiledEmitter:
     plan.kernels) are left to the group's kernels and their pieces kept in `pieces`."""
 
     def __init__(self, plan: EmitterPlan, system: SystemFields, shared: Shared | None = None,
-                 shared_stages: frozenset[int] = frozenset()):
+                 shared_stages: frozenset[int] = frozenset(), capacity: int | None = None):
         self.plan, self._shared, self._stages = plan, shared, shared_stages
-        self.f = ParticleFields(plan, system, shared)
+        self.f = ParticleFields(plan, system, shared, capacity)
         system.particles[plan.name] = self.f
         self.kernels: list[tuple[KernelPlan, Any]] = []
         self.pieces: dict[int, list[Piece]] = {}
@@ -1049,6 +1053,16 @@ class CompiledEmitter:
                               for key, v in self._stats_of[s].items()}
 
 
+HEADROOM_MOST = 1 << 18  # places of headroom at most (2x up to 256k, then +256k)
+
+
+def headroom_capacity(capacity: int) -> int:
+    """The places stored for an emitter of `capacity` with headroom (live previews):
+    twice the capacity, at most HEADROOM_MOST more, so that an edit of the capacity up to
+    that (or any edit down) keeps every field and kernel (Simulation.reload)."""
+    return capacity + min(capacity, HEADROOM_MOST)
+
+
 def attribute_set(kinds: dict[str, str]) -> tuple:
     """An emitter's attributes and their kinds, whatever their order."""
     return tuple(sorted(kinds.items()))
@@ -1095,7 +1109,8 @@ class CompiledGroup:
     place of the members' own. Fields first; `compile` (once every group's fields
     exist) makes the kernels."""
 
-    def __init__(self, plan, group: tuple[int, ...], system: SystemFields):
+    def __init__(self, plan, group: tuple[int, ...], system: SystemFields,
+                 headroom: bool = False):
         eps = [plan.emitters[e] for e in group]
         sizes = {n: sum(c for _, c in members) for ep in eps for n, _, members in ep.shared}
         shared = Shared(plan.graph, sorted(sizes), sizes)
@@ -1107,7 +1122,10 @@ class CompiledGroup:
         self.stages = frozenset(s for s, k in enumerate(eps[0].kernels)
                                 if k.stage == "simulation_stage" and
                                 any(shared_stage(ep.kernels[s].calls, names) for ep in eps))
-        self.emitters = [CompiledEmitter(ep, system, shared, self.stages) for ep in eps]
+        alone = len(eps) == 1 and not eps[0].shared  # headroom only where nothing else
+        self.emitters = [CompiledEmitter(ep, system, shared, self.stages,  # sizes by its capacity
+                                         headroom_capacity(ep.spec.capacity)
+                                         if headroom and alone else None) for ep in eps]
         for ce in self.emitters:
             ce.grouped = len(eps) > 1
         self.kernels: dict[int, Any] = {}

@@ -103,14 +103,15 @@ def file_name(name: str) -> str:
     return safe[:100] or "takifx"
 
 
-def _simulation(plan, arch: str, seed):
+def _simulation(plan, arch: str, seed, headroom: bool = False):
     """The Simulation of a plan; a module that breaks the module contract (a plugin's bug)
-    is said in one line, naming its file, not as a traceback."""
+    is said in one line, naming its file, not as a traceback. `headroom`: room for a
+    capacity edit in place (preview)."""
     from takifx.runtime.bind import ModuleError
     from takifx.runtime.simulation import Simulation
 
     try:
-        return Simulation(plan, arch=getattr(arch, "value", arch), seed=seed)
+        return Simulation(plan, arch=getattr(arch, "value", arch), seed=seed, headroom=headroom)
     except ModuleError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(1) from None
@@ -287,7 +288,7 @@ def preview(
         raise typer.Exit(1)
     if rrd is None and connect is None and not spawn and not web:
         spawn, web = has_display(), not has_display()  # native viewer, else the web one
-    sim = _simulation(plan, arch, seed)
+    sim = _simulation(plan, arch, seed, headroom=True)
     viewer = _web_viewer(bind) if web else None
     rec = Recorder(sim, rrd=rrd, spawn=spawn, connect=connect, web=viewer)
     live = Live(graph, sim, rec, say=lambda t: typer.echo(t), allow_outside=allow_outside)

@@ -179,7 +179,8 @@ class Live:
         except Exception as e:
             self._reject([f"{self.path}: the new graph could not be built: {describe(e)}"])
             return
-        if result["kind"] == "structural":
+        in_place = result.get("recompiled") or {}
+        if result["kind"] == "structural" and (not in_place or any(in_place.values())):
             self._note(f"reload: recompiling {', '.join(result['restarted'])}… (frames pause "
                        "until it is done; saves meanwhile are all checked)")
         self._pending = (seen, result)
@@ -219,8 +220,8 @@ class Live:
             self.reloads.append(result)
             if result["kind"] == "values":
                 what = "values applied in place (no recompile, particles kept)"
-            elif result.get("recompiled"):
-                stages = "; ".join(f"{name}: {', '.join(labels)}"
+            elif result.get("recompiled"):  # no label: a capacity within the headroom
+                stages = "; ".join(f"{name}: {', '.join(labels) or 'no kernel'}"
                                    for name, labels in result["recompiled"].items())
                 what = (f"structural change: recompiled in place ({stages}; every other kernel "
                         f"kept) and restarted {', '.join(result['restarted'])}")

@@ -105,8 +105,11 @@ class Simulation:
     """A compiled system graph, ready to step. Build with from_file or from_dict."""
 
     def __init__(self, plan: Plan, arch: str = "cpu", seed: int | None = None,
-                 cpu_threads: int | None = None):
+                 cpu_threads: int | None = None, headroom: bool = False):
         self.plan = plan
+        # store each emitter alone in its group with room for twice its capacity (at most
+        # HEADROOM_MOST more): a capacity edit within it is taken in place (reload)
+        self.headroom = headroom
         self.graph = plan.graph
         self.arch = backend.init(arch, cpu_threads)
         self._generation = backend.generation()
@@ -151,7 +154,7 @@ class Simulation:
         self.system = SystemFields(plan.graph, self.seed)
         runs: dict[int, _EmitterRun] = {}
         self._groups: list[tuple[list[_EmitterRun], dict[int, Any]]] = []
-        groups = [(group, CompiledGroup(plan, group, self.system))  # every emitter's fields
+        groups = [(group, CompiledGroup(plan, group, self.system, self.headroom))  # fields first
                   for group in plan.groups or tuple((e,) for e in range(len(plan.emitters)))]
         for group, g in groups:  # then the kernels, which may read other emitters' fields
             g.compile()
@@ -229,8 +232,9 @@ class Simulation:
             if ep.name in keep:
                 continue
             stages = changed_kernels(ep, b.plan)
-            if stages is None or b.grouped or (attribute_set(ep.attributes) != attribute_set(
-                    b.f.kinds) and read_by_others(plan, ep.name)):
+            if stages is None or b.grouped or ep.spec.capacity > b.f.capacity or (
+                    attribute_set(ep.attributes) != attribute_set(b.f.kinds)
+                    and read_by_others(plan, ep.name)):
                 return None
             out[ep.name] = stages
             new += b.compiles(ep, stages)
@@ -297,13 +301,14 @@ class Simulation:
             self._restore(self._emitters[name], state)
 
     def _snapshot(self, e: _EmitterRun) -> dict[str, Any]:
-        return {"fields": e.b.f.transfer.read(e.b.f.capacity), "n": e.n,
+        return {"fields": e.b.f.transfer.read(e.n), "n": e.n,  # the places in use: a rebuild
+                # may store them in fewer (an emitter whose capacity shrank in place)
                 "next_id": e.next_id, "carry": list(e.carry), "t0": e.t0,
                 "frame_stats": dict(e.frame_stats),
                 "stats": {key: f[None] for key, (_, _, f) in e.b.f.stat_fields.items()}}
 
     def _restore(self, e: _EmitterRun, state: dict[str, Any]) -> None:
-        e.b.f.transfer.write(e.b.f.capacity, state["fields"])
+        e.b.f.transfer.write(state["n"], state["fields"])
         e.n, e.next_id, e.t0 = state["n"], state["next_id"], state["t0"]
         e.b.f.alive[None] = e.n
         e.carry, e.frame_stats = list(state["carry"]), dict(state["frame_stats"])
@@ -622,8 +627,8 @@ class Simulation:
         if unknown:
             raise KeyError(f"emitter {name!r} has no attribute(s) {', '.join(unknown)}")
         n = len(next(iter(full.values()))) if full else 0
-        if n > f.capacity:
-            raise ValueError(f"{n} particles exceed capacity {f.capacity}")
+        if n > e.b.plan.spec.capacity:
+            raise ValueError(f"{n} particles exceed capacity {e.b.plan.spec.capacity}")
         full.setdefault("Particles.UniqueID", np.arange(n))
         if n > 1 and np.any(np.diff(full["Particles.UniqueID"].astype(np.int64)) <= 0):
             raise ValueError("UniqueID must increase along the arrays (the store's order)")

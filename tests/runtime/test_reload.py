@@ -274,3 +274,63 @@ def test_an_attribute_edit_of_an_emitter_another_reads_rebuilds():
 
     assert sim.reload(edited(g, drag_and_friction))["recompiled"] == {
         "Spheres": ["Particle Collisions"]}
+
+
+def test_capacity_edits_within_the_headroom_keep_every_field_and_kernel():
+    """With headroom (as preview builds it) an emitter stores twice its capacity: an edit
+    of the capacity within that, up or down, keeps every field and kernel (nothing
+    compiles, the Taichi program stays) and restarts the emitter, which then spawns up to
+    the new capacity (the rest dropped and counted) and runs bitwise as a fresh build of
+    the edited graph without headroom; revert brings the particles back. Past the
+    headroom the emitter is rebuilt. Without headroom a capacity edit down is in place."""
+    from takifx.runtime import backend
+    from takifx.runtime.bind import headroom_capacity
+
+    g = load_asset("pbd_basic.json")
+    cap = g["emitters"][0]["capacity"]
+    burst = g["emitters"][0]["emitter_update"][0]["count"]
+
+    def capacity(n):
+        return edited(g, lambda h: h["emitters"][0].__setitem__("capacity", n))
+
+    def same_as_fresh(sim, n, frames):
+        fresh = takifx.Simulation(capacity(n))
+        fresh.step(frames)
+        p, q = sim.particles("Spheres"), fresh.particles("Spheres")
+        assert len(q["UniqueID"]) == min(n, burst)
+        for a in q:
+            assert np.array_equal(p[a], q[a]), (n, a)
+
+    sim = takifx.Simulation(compile_data(g), headroom=True)
+    sim.step(12)
+    generation, b = backend.generation(), sim._emitters["Spheres"].b
+    kernels, made = list(b.kernels), b.recompiled
+    assert b.f.capacity == headroom_capacity(cap) == 2 * cap
+    small = burst - 3
+    for n in (small, 2 * cap):  # down past the burst, then up to the headroom's end
+        r = sim.reload(capacity(n))
+        assert r["kind"] == "structural" and r["restarted"] == ["Spheres"]
+        assert r["recompiled"] == {"Spheres": []}
+        assert backend.generation() == generation and sim._emitters["Spheres"].b is b
+        assert b.kernels == kernels and b.recompiled == made and sim.alive("Spheres") == 0
+        sim.step(1)
+        assert sim.stats("Spheres")["spawn_dropped"] == max(burst - n, 0)
+        sim.step(19)
+        same_as_fresh(sim, n, 20)
+    last = sim.particles("Spheres")
+    assert sim.reload(capacity(small))["recompiled"] == {"Spheres": []}
+    assert sim.revert() and b.plan.spec.capacity == 2 * cap  # the particles before the edit
+    for a, v in sim.particles("Spheres").items():
+        assert np.array_equal(v, last[a]), a
+    sim.step(3)
+    same_as_fresh(sim, 2 * cap, 23)
+    r = sim.reload(capacity(2 * cap + 1))  # past the headroom: bound anew
+    assert r["recompiled"] == {} and backend.generation() > generation
+    assert sim._emitters["Spheres"].b.f.capacity == headroom_capacity(2 * cap + 1)
+    sim.step(10)
+    same_as_fresh(sim, 2 * cap + 1, 10)
+    # without headroom the store is the capacity: down is in place, up rebuilds
+    plain = takifx.Simulation(compile_data(g))
+    assert plain._emitters["Spheres"].b.f.capacity == cap
+    assert plain.reload(capacity(small))["recompiled"] == {"Spheres": []}
+    assert plain.reload(capacity(cap + 1))["recompiled"] == {}
