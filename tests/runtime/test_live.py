@@ -202,7 +202,7 @@ def test_structural_reloads_do_not_grow_memory(tmp_path, how):
     # two structures in turn, so that after the first two the kernels load from the cache
     for k in range(20):
         if how == "rebuilt":
-            g["emitters"][0]["capacity"] = 20_000 + (k + 1) % 2
+            g["emitters"][0]["substeps"] = 1 + (k + 1) % 2  # (a capacity edit is in place)
         else:
             g["emitters"][0]["particle_update"][0]["drag"] = {"expr": f"0.5 + {k % 2}.0 * 0.001"}
         save(live, g)
