@@ -273,6 +273,11 @@ def _quiet_fd2(quiet: bool):
         os.close(null)
 
 
+def on_cpu() -> bool:
+    """Does the current program run on the CPU (x64, arm64)?"""
+    return _state["arch"] in ("x64", "arm64")
+
+
 def generation() -> int:
     return _state["generation"]
 

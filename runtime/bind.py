@@ -732,6 +732,17 @@ def kernel_identifier(name: str) -> str:
 # adaptive block_dim, which overrides ti.loop_config): a spread block's loop runs 1024
 # iterations per real one, the rest empty, so that each real one is a task of its own
 TASK_STRIDE = 1024
+# On the CPU a parallel top-level loop hands its tasks to Taichi's thread pool and the
+# launching thread waits: ~50 us a loop on an idle machine (a sleeping core woken), ~12
+# with the other core busy, whatever the work (docs/NOTES.md). A block over at most
+# SERIAL_PARTICLES particles or SERIAL_ITERATIONS fixed iterations (cells, places), and
+# the fused particle loop of an emitter of at most SERIAL_BODY (Taichi's smallest task:
+# such a loop runs on one thread anyway), run on the launching thread instead: frames of
+# pbd_basic 0.75 -> 0.07 ms, the 2000-grain silo 0.89x, granular columns 0.92x, pbd_10k
+# 0.93x (docs/benchmarks.md); larger loops keep the threads. Not on a GPU (one thread).
+SERIAL_PARTICLES = 16384
+SERIAL_ITERATIONS = 1 << 16
+SERIAL_BODY = 512
 
 
 class _Run:
@@ -742,6 +753,11 @@ class _Run:
     def __init__(self, em: ParticleFields, bounded: bool, func: Callable | None = None,
                  extent: Any = None, pieces: list[Piece] | None = None, spread: bool = False):
         self.func, self.extent, self.spread = func, extent, spread
+        cpu = backend.on_cpu()
+        self.serial = cpu and func is not None and not spread and (
+            em.capacity <= SERIAL_PARTICLES if extent == "particles"
+            else isinstance(extent, int) and extent <= SERIAL_ITERATIONS)
+        self.serial_body = cpu and em.capacity <= SERIAL_BODY
         self.bodies = [p.body for p in pieces or () if p.body is not None]
         self.dead = em.dead
         orders = [p.order for p in pieces or () if p.order is not None]
@@ -805,6 +821,8 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
             id_base[None] = id0 - lo  # the newborn in slot i gets UniqueID id_base + i
         for r in ti.static(runs):
             if ti.static(len(r.bodies) > 0 or counts_dead):
+                if ti.static(r.serial_body):
+                    ti.loop_config(serialize=True)
                 for k in range(r.first(lo), r.end(hi)):
                     i = k
                     if ti.static(r.ordered):
@@ -817,6 +835,10 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
                     if ti.static(counts_dead):  # removed before or by this kernel
                         if r.dead[i] != 0:
                             ti.atomic_add(died[None], 1)
+            elif ti.static(r.extent == "particles" and r.serial):
+                ti.loop_config(serialize=True)
+                for i in range(r.first(lo), r.end(hi)):
+                    r.func(i)
             elif ti.static(r.extent == "particles"):
                 for i in range(r.first(lo), r.end(hi)):
                     r.func(i)
@@ -828,6 +850,10 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
                 for i in range(r.extent * TASK_STRIDE):
                     if i % TASK_STRIDE == 0:
                         r.func(i // TASK_STRIDE)
+            elif ti.static(r.serial):
+                ti.loop_config(serialize=True)
+                for i in range(r.extent):
+                    r.func(i)
             else:
                 for i in range(r.extent):
                     r.func(i)
