@@ -58,6 +58,9 @@ def test_preview_hot_reload(tmp_path):
         g["emitters"][0]["particle_update"].insert(1, {"module": "drag", "drag": 1.0})
         save_atomically(graph, json.dumps(g, indent=2))
         assert wait_for(proc, "reload: structural change", lines), "".join(lines)
+        g["emitters"][0]["capacity"] = 100  # within the preview's headroom (twice 64)
+        save_atomically(graph, json.dumps(g, indent=2))
+        assert wait_for(proc, "(Spheres: no kernel;", lines), "".join(lines)
         proc.wait(timeout=60)
     finally:
         proc.kill()
@@ -69,6 +72,8 @@ def test_preview_hot_reload(tmp_path):
     assert "malformed JSON" in text and "Traceback" not in text
     structural = next(ln for ln in lines if "structural change" in ln)
     assert "emitter builds so far: 2" in structural
+    capacity = next(ln for ln in lines if "(Spheres: no kernel;" in ln)
+    assert "recompiling" not in "".join(lines[lines.index(structural) + 1:lines.index(capacity)])
     logged = [t for c in chunks_of(out) if str(c.entity_path) == "/pbd_basic/log"
               for t in c.to_record_batch().column("TextLog:text").to_pylist()]
     assert any("malformed JSON" in str(t) and "live.json:" in str(t) for t in logged)
