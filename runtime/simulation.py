@@ -136,19 +136,22 @@ class Simulation:
     # ---- construction ---------------------------------------------------------------
     @classmethod
     def from_file(cls, path: str | Path, arch: str = "cpu", seed: int | None = None,
-                  cpu_threads: int | None = None) -> "Simulation":
+                  cpu_threads: int | None = None, headroom: bool = False) -> "Simulation":
         """Load, check and compile the graph file at `path` (raises GraphError with every
         problem). `arch`: "cpu", "gpu" or a Taichi backend; `seed` overrides the graph's;
-        `cpu_threads` fixes the thread count (results are bitwise the same for any)."""
-        return cls(compile_file(path), arch=arch, seed=seed, cpu_threads=cpu_threads)
+        `cpu_threads` fixes the thread count (results are bitwise the same for any);
+        `headroom` stores twice each capacity (at most 256k more), so that `reload` takes
+        a capacity edit within it without compiling (what preview builds)."""
+        return cls(compile_file(path), arch=arch, seed=seed, cpu_threads=cpu_threads,
+                   headroom=headroom)
 
     @classmethod
     def from_dict(cls, data: dict, arch: str = "cpu", seed: int | None = None,
-                  cpu_threads: int | None = None) -> "Simulation":
+                  cpu_threads: int | None = None, headroom: bool = False) -> "Simulation":
         """As from_file, from parsed JSON (files it names are relative to the working
         folder)."""
         return cls(compile_data(data, Locator(None, {})), arch=arch, seed=seed,
-                   cpu_threads=cpu_threads)
+                   cpu_threads=cpu_threads, headroom=headroom)
 
     def _bind_all(self, plan: Plan) -> None:
         self.system = SystemFields(plan.graph, self.seed)
