@@ -273,6 +273,13 @@ def _quiet_fd2(quiet: bool):
         os.close(null)
 
 
+def threads() -> int:
+    """The CPU threads the current program runs its parallel loops on."""
+    import taichi as ti
+
+    return ti.lang.impl.current_cfg().cpu_max_num_threads
+
+
 def on_cpu() -> bool:
     """Does the current program run on the CPU (x64, arm64)?"""
     return _state["arch"] in ("x64", "arm64")

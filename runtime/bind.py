@@ -743,6 +743,12 @@ TASK_STRIDE = 1024
 SERIAL_PARTICLES = 16384
 SERIAL_ITERATIONS = 1 << 16
 SERIAL_BODY = 512
+# A program of one CPU thread (a wedge's Ray task, --threads 1) has nothing to share
+# out: every block runs on the launching thread (Gauss-Seidel columns 0.74x, sand_column
+# 0.73x, pbd_10k 0.96x on one thread). Not the fused particle loops: serialized, LLVM
+# compiles them differently enough to round differently (the silo scene's particles
+# were not bitwise those of 2 threads), and a thread count must never change a result.
+SERIAL_ONE_THREAD = True
 
 
 class _Run:
@@ -754,10 +760,11 @@ class _Run:
                  extent: Any = None, pieces: list[Piece] | None = None, spread: bool = False):
         self.func, self.extent, self.spread = func, extent, spread
         cpu = backend.on_cpu()
-        self.serial = cpu and func is not None and not spread and (
+        one = cpu and SERIAL_ONE_THREAD and backend.threads() == 1  # nothing to share out
+        self.serial = one and func is not None or cpu and func is not None and not spread and (
             em.capacity <= SERIAL_PARTICLES if extent == "particles"
             else isinstance(extent, int) and extent <= SERIAL_ITERATIONS)
-        self.serial_body = cpu and em.capacity <= SERIAL_BODY
+        self.serial_body = cpu and em.capacity <= SERIAL_BODY  # the same for any threads
         self.bodies = [p.body for p in pieces or () if p.body is not None]
         self.dead = em.dead
         orders = [p.order for p in pieces or () if p.order is not None]
@@ -845,6 +852,10 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
             elif ti.static(r.extent == 1):  # on the launching thread: a parallel task of
                 ti.loop_config(serialize=True)  # one costs ~15 us of thread-pool dispatch
                 for i in range(1):
+                    r.func(i)
+            elif ti.static(r.spread and r.serial):  # one thread: its iterations in turn
+                ti.loop_config(serialize=True)
+                for i in range(r.extent):
                     r.func(i)
             elif ti.static(r.spread):  # one iteration in each task Taichi hands out
                 for i in range(r.extent * TASK_STRIDE):

@@ -94,3 +94,22 @@ def test_gauss_seidel_turning_grains_bitwise_across_thread_counts():
     """The Gauss-Seidel solve (slabs of cells swept in parallel, each contact writing
     both spheres) with rolling friction: sand_column's falling column of 2750 grains."""
     assert same_on_1_and_2_threads("sand_column.json", 40)
+
+
+def test_an_emitter_past_the_serial_thresholds_bitwise_across_thread_counts(tmp_path):
+    """Past bind.SERIAL_PARTICLES an emitter's blocks run in parallel on 2 threads, and
+    on the launching thread in a program of one (bind.SERIAL_ONE_THREAD): the same
+    particles and counters either way (pbd_10k at 20,000 spheres, with friction)."""
+    import json
+
+    from takifx.runtime.bind import SERIAL_PARTICLES
+
+    g = json.loads((ASSETS / "pbd_10k.json").read_text())
+    em = g["emitters"][0]
+    em["capacity"] = em["emitter_update"][0]["count"] = 20_000
+    assert em["capacity"] > SERIAL_PARTICLES
+    em["simulation_stages"][1]["modules"][0].update(static_friction=0.3, kinetic_friction=0.2)
+    path = tmp_path / "pbd_20k.json"
+    path.write_text(json.dumps(g))
+    one, two = digests(path, 12, 1, 2)
+    assert one == two
