@@ -751,6 +751,13 @@ SERIAL_BODY = 512
 SERIAL_ONE_THREAD = True
 
 
+def serial_class(capacity: int) -> tuple[bool, bool]:
+    """(the fused loop, the particle blocks) serialized for an emitter of `capacity`:
+    decided by the graph's capacity, so that a run and a preview (headroom) of a graph
+    compile alike; a capacity edit in place keeps it (Simulation._recompilable)."""
+    return capacity <= SERIAL_BODY, capacity <= SERIAL_PARTICLES
+
+
 class _Run:
     """One top-level loop of a stage kernel: a block (`func`, `extent`), or an emitter's
     fused particle loop (`bodies`, in `order`). Its particle range is the kernel's
@@ -761,10 +768,11 @@ class _Run:
         self.func, self.extent, self.spread = func, extent, spread
         cpu = backend.on_cpu()
         one = cpu and SERIAL_ONE_THREAD and backend.threads() == 1  # nothing to share out
+        body, particles = serial_class(em.plan.spec.capacity)  # not the store: a preview's
         self.serial = one and func is not None or cpu and func is not None and not spread and (
-            em.capacity <= SERIAL_PARTICLES if extent == "particles"
+            particles if extent == "particles"  # headroom must not change how it compiles
             else isinstance(extent, int) and extent <= SERIAL_ITERATIONS)
-        self.serial_body = cpu and em.capacity <= SERIAL_BODY  # the same for any threads
+        self.serial_body = cpu and body  # the same for any thread count
         self.bodies = [p.body for p in pieces or () if p.body is not None]
         self.dead = em.dead
         orders = [p.order for p in pieces or () if p.order is not None]

@@ -284,7 +284,7 @@ def test_capacity_edits_within_the_headroom_keep_every_field_and_kernel():
     the edited graph without headroom; revert brings the particles back. Past the
     headroom the emitter is rebuilt. Without headroom a capacity edit down is in place."""
     from takifx.runtime import backend
-    from takifx.runtime.bind import headroom_capacity
+    from takifx.runtime.bind import SERIAL_BODY, headroom_capacity, serial_class
 
     g = load_asset("pbd_basic.json")
     cap = g["emitters"][0]["capacity"]
@@ -334,3 +334,11 @@ def test_capacity_edits_within_the_headroom_keep_every_field_and_kernel():
     assert plain._emitters["Spheres"].b.f.capacity == cap
     assert plain.reload(capacity(small))["recompiled"] == {"Spheres": []}
     assert plain.reload(capacity(cap + 1))["recompiled"] == {}
+    # nor where the capacity decides how the kernels compile (bind.serial_class: as a
+    # fresh build of the new capacity would)
+    big = SERIAL_BODY + 1
+    plain.reload(capacity(big))
+    assert serial_class(big) != serial_class(big - 1)
+    assert plain.reload(capacity(big - 1))["recompiled"] == {}
+    plain.step(5)
+    same_as_fresh(plain, big - 1, 5)
