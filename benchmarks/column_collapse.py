@@ -87,7 +87,7 @@ def front(x: np.ndarray, slice_w: float = 2 * R, need: int = 3, step: float = 0.
 
 
 def collapse(a: float, L0: float = 20.0, W: float = 12.0, mu=(0.5, 0.4), floor_mu=(0.5, 0.4),
-             rr: float = 0.3, substeps: int = 16, iterations: int = 4, settle_s: float = 2.0,
+             rr: float = 0.4, substeps: int = 16, iterations: int = 4, settle_s: float = 2.0,
              run_s: float = 2.0, seed: int = 5, **solver) -> dict:
     import takifx
     from takifx.graph import compile_data
@@ -117,7 +117,7 @@ SETTINGS = (("jacobi", 16, 4), ("jacobi", 64, 4), ("gauss_seidel", 16, 4),
 
 
 def cost(a: float, L0: float, settings=SETTINGS, settle: int = 40, frames: int = 15,
-         mu=(0.4, 0.3), floor_mu=(0.8, 0.7), rr: float = 0.3) -> dict:
+         mu=(0.4, 0.3), floor_mu=(0.8, 0.7), rr: float = 0.4) -> dict:
     """ms per frame of each (solver, substeps, iterations) on the column while it settles
     (after `settle` frames), the settings' frames interleaved in one process (this
     machine drifts by tens of percent over minutes), medians."""
@@ -148,7 +148,7 @@ def main() -> None:
     ap.add_argument("--l0", type=float, default=20.0, help="column length, cm (d = 2 cm)")
     ap.add_argument("--mu", type=float, nargs=2, default=[0.5, 0.4], help="grains: static, kinetic")
     ap.add_argument("--floor-mu", type=float, nargs=2, default=[0.5, 0.4])
-    ap.add_argument("--rolling-resistance", type=float, default=0.3)
+    ap.add_argument("--rolling-resistance", type=float, default=0.4)
     ap.add_argument("--substeps", type=int, default=16)
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--settle", type=float, default=2.0, help="s before the gate opens")

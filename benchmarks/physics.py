@@ -372,7 +372,9 @@ def poured_bed() -> list[Row]:
                 "at rest: < 0.05", reported < 0.05)]
 
 
-COLUMN_FRICTION = dict(mu=(0.4, 0.3), floor_mu=(0.8, 0.7), rr=0.3)  # grains, floor, mu_r
+# grains, floor, mu_r: rolling resistance 0.4 (0.3 until 2026-12-24 put a ~ 2 at 1.23-1.29
+# of Lube over seeds, at the band's edge; docs/physics.md)
+COLUMN_FRICTION = dict(mu=(0.4, 0.3), floor_mu=(0.8, 0.7), rr=0.4)
 
 
 def collapse_rows(a: float, L0: float, substeps: int, iterations: int, law: str,
@@ -399,7 +401,7 @@ def column() -> list[Row]:
     grains across, solved to convergence by the Gauss-Seidel solve at 24 x 4 (the
     Jacobi solve needs 64 x 4: docs/physics.md)."""
     return collapse_rows(1.0, 40.0, 24, 4, ": 1.2 a",
-                         ", grains mu 0.4/0.3, floor 0.8/0.7, rolling_resistance 0.3",
+                         ", grains mu 0.4/0.3, floor 0.8/0.7, rolling_resistance 0.4",
                          "column collapse: grains", settle_s=1.0, run_s=1.0)
 
 
