@@ -280,6 +280,12 @@ def threads() -> int:
     return ti.lang.impl.current_cfg().cpu_max_num_threads
 
 
+# Taichi's offline cache evicts its least recently used quarter past 100 MB by default;
+# the test suite's kernels alone are ~90 MB (granular contacts are large), so every run
+# would compile some again
+OFFLINE_CACHE_BYTES = 1 << 30
+
+
 def on_cpu() -> bool:
     """Does the current program run on the CPU (x64, arm64)?"""
     return _state["arch"] in ("x64", "arm64")
@@ -367,7 +373,8 @@ def _init(arch: str, cpu_threads: int | None) -> str:
     # (fd 2): takifx says what happened in one line instead.
     with contextlib.redirect_stdout(io.StringIO()), _quiet_fd2(arch != "cpu"):
         ti.init(arch=want, offline_cache=True, default_fp=ti.f32, default_ip=ti.i32,
-                unrolling_limit=0, **kw)  # expressions unroll by design (modules/_expr.py)
+                unrolling_limit=0,  # expressions unroll by design (modules/_expr.py)
+                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, **kw)
     actual = ti.lang.impl.current_cfg().arch.name
     if arch not in ("cpu", "x64", "arm64") and actual in ("x64", "arm64"):
         what = "no GPU backend (CUDA, Vulkan, Metal) is" if arch == "gpu" else f"{arch} is not"
