@@ -90,9 +90,8 @@ class Locator:
             if found is not None:
                 key, value = found
                 spot = key if (at_key and key is not None) else value
-                line = self.text.count("\n", 0, spot) + 1
-                column = spot - (self.text.rfind("\n", 0, spot) + 1) + 1
-                return Problem(format_path(loc), message, line, column, self.file)
+                return Problem(format_path(loc), message, *_line_column(self.text, spot),
+                               self.file)
             if not parts:
                 return Problem(format_path(loc), message, None, None, self.file)
             parts.pop()
@@ -119,9 +118,13 @@ def _parse_int(literal: str) -> int:
     return int(literal)
 
 
+def _line_column(text: str, offset: int) -> tuple[int, int]:
+    """The 1-based line and column of `offset` in `text`."""
+    return text.count("\n", 0, offset) + 1, offset - (text.rfind("\n", 0, offset) + 1) + 1
+
+
 def _at(text: str, offset: int, message: str, file: str | None) -> Problem:
-    line = text.count("\n", 0, offset) + 1
-    return Problem("", message, line, offset - (text.rfind("\n", 0, offset) + 1) + 1, file)
+    return Problem("", message, *_line_column(text, offset), file)
 
 
 def read_json(text: str, file: str | None = None) -> tuple[Any, Locator]:

@@ -275,8 +275,6 @@ def _quiet_fd2(quiet: bool):
 
 def threads() -> int:
     """The CPU threads the current program runs its parallel loops on."""
-    import taichi as ti
-
     return ti.lang.impl.current_cfg().cpu_max_num_threads
 
 

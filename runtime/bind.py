@@ -767,11 +767,17 @@ class _Run:
                  extent: Any = None, pieces: list[Piece] | None = None, spread: bool = False):
         self.func, self.extent, self.spread = func, extent, spread
         cpu = backend.on_cpu()
-        one = cpu and SERIAL_ONE_THREAD and backend.threads() == 1  # nothing to share out
-        body, particles = serial_class(em.plan.spec.capacity)  # not the store: a preview's
-        self.serial = one and func is not None or cpu and func is not None and not spread and (
-            particles if extent == "particles"  # headroom must not change how it compiles
-            else isinstance(extent, int) and extent <= SERIAL_ITERATIONS)
+        # by the graph's capacity, not the store: a preview's headroom compiles alike
+        body, particles = serial_class(em.plan.spec.capacity)
+        # self.serial: a block on the launching thread (a fused loop: serial_body)
+        if func is None or extent == 1:  # a block of one: always
+            self.serial = extent == 1
+        elif cpu and SERIAL_ONE_THREAD and backend.threads() == 1:
+            self.serial = True  # one thread: nothing to share out
+        else:
+            self.serial = cpu and not spread and (
+                particles if extent == "particles"
+                else isinstance(extent, int) and extent <= SERIAL_ITERATIONS)
         self.serial_body = cpu and body  # the same for any thread count
         self.bodies = [p.body for p in pieces or () if p.body is not None]
         self.dead = em.dead
@@ -850,30 +856,18 @@ def make_kernel(name: str, members: list[tuple[list[Piece], ParticleFields]],
                     if ti.static(counts_dead):  # removed before or by this kernel
                         if r.dead[i] != 0:
                             ti.atomic_add(died[None], 1)
-            elif ti.static(r.extent == "particles" and r.serial):
-                ti.loop_config(serialize=True)
-                for i in range(r.first(lo), r.end(hi)):
-                    r.func(i)
             elif ti.static(r.extent == "particles"):
+                if ti.static(r.serial):
+                    ti.loop_config(serialize=True)
                 for i in range(r.first(lo), r.end(hi)):
                     r.func(i)
-            elif ti.static(r.extent == 1):  # on the launching thread: a parallel task of
-                ti.loop_config(serialize=True)  # one costs ~15 us of thread-pool dispatch
-                for i in range(1):
-                    r.func(i)
-            elif ti.static(r.spread and r.serial):  # one thread: its iterations in turn
-                ti.loop_config(serialize=True)
-                for i in range(r.extent):
-                    r.func(i)
-            elif ti.static(r.spread):  # one iteration in each task Taichi hands out
+            elif ti.static(r.spread and not r.serial):  # one iteration in each task
                 for i in range(r.extent * TASK_STRIDE):
                     if i % TASK_STRIDE == 0:
                         r.func(i // TASK_STRIDE)
-            elif ti.static(r.serial):
-                ti.loop_config(serialize=True)
-                for i in range(r.extent):
-                    r.func(i)
-            else:
+            else:  # serial: on the launching thread (a block of one always: a parallel
+                if ti.static(r.serial):  # task of one costs ~15 us of thread-pool dispatch)
+                    ti.loop_config(serialize=True)
                 for i in range(r.extent):
                     r.func(i)
 
@@ -1076,6 +1070,12 @@ class CompiledEmitter:
             self.kernels[s] = (k, kern)
         self._order_stats()
         return old
+
+    def holds(self, capacity: int) -> bool:
+        """Can this emitter take `capacity` in place: its store holds that many, and its
+        kernels compile for it as for its capacity now (serial_class)?"""
+        return capacity <= self.f.capacity and \
+            serial_class(capacity) == serial_class(self.plan.spec.capacity)
 
     def compiles(self, plan: EmitterPlan, stages: list[int]) -> int:
         """How many kernels `recompile(plan, stages)` would compile (not made before):

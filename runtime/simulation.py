@@ -31,7 +31,7 @@ from takifx.modules.emitter_motion import EmitterMotion
 
 from . import backend
 from .bind import (CompiledEmitter, CompiledGroup, SystemFields, attribute_set, param_block,
-                   serial_class, user_floats)
+                   user_floats)
 
 log = logging.getLogger("takifx")
 
@@ -235,8 +235,7 @@ class Simulation:
             if ep.name in keep:
                 continue
             stages = changed_kernels(ep, b.plan)
-            if stages is None or b.grouped or ep.spec.capacity > b.f.capacity or \
-                    serial_class(ep.spec.capacity) != serial_class(b.plan.spec.capacity) or (
+            if stages is None or b.grouped or not b.holds(ep.spec.capacity) or (
                     attribute_set(ep.attributes) != attribute_set(b.f.kinds)
                     and read_by_others(plan, ep.name)):
                 return None
