@@ -8,7 +8,7 @@
 It prints the measured normalised runout (L_inf - L0) / L0 beside Lube's 1.2 a
 (a < 2.3) or 1.9 a^(2/3) and the ratio, for the settings given. benchmarks/physics.py's
 column rows (asserted by the tests) are its a ~ 0.5, 1 and 2 at L0 = 20 d (a ~ 0.5:
-40 d), solver gauss_seidel 24 x 4 (the Jacobi solve converges at 64 x 4, ~1.7-1.9x the
+40 d), solver gauss_seidel 24 x 4 (the Jacobi solve converges at 64 x 4, ~2.4x the
 frame time: --cost); a ~ 4 (32 x 8) is its slow row. The scene
 (built here from real modules): grains of d = 2 cm filled by
 random_packing_location (phi 0.29) behind a gate at x = L0 in a channel W wide

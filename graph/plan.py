@@ -52,6 +52,8 @@ class EmitterPlan:
     # the neighbour grid whose cell order its particles are stored in (`cell_order`), or
     # None: UniqueID order
     cell_order: str | None = None
+    # its own neighbour grids numbered z fastest (`column_grids`)
+    columns: tuple[str, ...] = ()
 
     @property
     def name(self) -> str:
@@ -97,7 +99,7 @@ def structure(em: EmitterPlan) -> tuple:
             _calls(em.spawn_scripts),
             tuple(kernel_structure(k) for k in em.kernels),
             tuple((n, d.model_dump_json()) for n, d in em.spec.data_interfaces.items()),
-            em.shared, em.reads, em.read_by, em.cell_order,
+            em.shared, em.reads, em.read_by, em.cell_order, em.columns,
             tuple((h.source, h.event) for h in em.spec.event_handlers))
 
 
@@ -209,7 +211,8 @@ def plan(graph: SystemGraph, emitter_calls: list[dict[str, Any]], source: str | 
                         for n, members in shared.items() if e in members and n in readers)
         emitters.append(dataclasses.replace(ep, shared=grids(e, shared), reads=grids(e, readers),
                                             read_by=read_by,
-                                            cell_order=cell_order(graph, emitter_calls, e)))
+                                            cell_order=cell_order(graph, emitter_calls, e),
+                                            columns=column_grids(em, calls)))
     groups = tuple(tuple(g) for g in frame_order(graph, emitter_calls))
     return Plan(graph, tuple(emitters), source, allow_outside_paths, shared=shared,
                 readers=readers, groups=groups)
@@ -252,6 +255,22 @@ def cell_order(graph: SystemGraph, emitter_calls: list[dict[str, Any]], e: int) 
         if o != e and any(em.name in foreign_reads(c.module) for c in all_calls(calls_o)):
             return None
     return populated[0]
+
+
+def column_grids(em: Emitter, calls: dict[str, Any]) -> tuple[str, ...]:
+    """The emitter's own neighbour grids to number z fastest (neighbor_grid_3d's
+    docstring): those a call asks to walk by columns (Module.grid_layouts) and every
+    call naming them walks by columns or addresses cells through the grid's functions."""
+    from takifx.modules.data_interfaces.neighbor_grid_3d import NeighborGrid3D
+
+    asked: dict[str, set[str]] = {}
+    for c in all_calls(calls):
+        layouts = c.module.grid_layouts()
+        for n in c.module.interfaces().values():
+            asked.setdefault(n, set()).add(layouts.get(n, "rows"))
+    return tuple(sorted(n for n, ways in asked.items()
+                        if "columns" in ways and ways <= {"columns", "any"}
+                        and isinstance(em.data_interfaces.get(n), NeighborGrid3D)))
 
 
 def shared_names(p: Plan, e: int) -> set[str]:

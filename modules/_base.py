@@ -297,6 +297,14 @@ class Module:
         """input name -> data interface name, for inputs that name one (a grid)."""
         return {}
 
+    def grid_layouts(self) -> dict[str, str]:
+        """How it walks each neighbour grid that interfaces() names: "columns" where it
+        walks one stored z fastest faster, "any" where it addresses cells only through
+        the grid's `linear` / `unlinear`; a grid left out is read x fastest, the
+        documented numbering. An emitter's own grid is stored by columns where a call
+        asks for it and every other call naming it says "any" or "columns"."""
+        return {}
+
     def interface_problem(self, input: str, spec: Any) -> str | None:
         """A problem with the data interface (its model, as declared) that input `input`
         names, for this call (a search radius too wide for its cells); None if fine."""

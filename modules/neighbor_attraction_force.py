@@ -87,6 +87,9 @@ class NeighborAttractionForce(Module):
     def interfaces(self) -> dict[str, str]:
         return {"grid": self.inputs.grid}
 
+    def grid_layouts(self) -> dict[str, str]:
+        return {self.inputs.grid: "any"}  # cells through g.linear only
+
     def structure(self) -> tuple:
         return (self.inputs.radius, self.inputs.target, tuple(self.inputs.outputs.kinds()))
 

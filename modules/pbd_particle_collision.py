@@ -117,9 +117,13 @@ Inputs beyond Niagara, each off by default (the seed's result is unchanged):
   correction climbs its whole column in one sweep: a deep bed converges as the Jacobi
   solve's at ~3/8 of the substeps (24 against 64, docs/physics.md), and every contact
   keeps its pair's momentum. It takes the emitter's own grid (a system one is refused:
-  its contacts write both spheres) and not averaging "pair". Its iteration costs
-  1.3-1.7x a Jacobi one: the slabs are few tasks, and the neighbour lists are the
-  Jacobi solve's only.
+  its contacts write both spheres) and not averaging "pair". The grid is then stored
+  z fastest (columns, `grid_layouts`, where every other call on it allows): the half
+  shell is 5 runs of places (the later ones of its cell with the cell above's, then
+  z - 1 .. z + 1 of each of the 4 columns), the same contacts in the same order as 14
+  cells of a grid in rows, bitwise; a frame 0.70x the rows' (the a ~ 2 column collapse,
+  2026-12-24). Its iteration then costs about a Jacobi one (the a ~ 1 column, 16 x 4:
+  28.7 ms against 28.7); the neighbour lists are the Jacobi solve's only.
 On a grid shared by emitters (a system-level data interface) the snapshot holds every
 emitter's particles, each emitter gathering its own, and each particle collides with
 all of them by the formulas above: iteration k of every emitter reads the same
@@ -295,6 +299,11 @@ class PbdParticleCollision(TurningSpheres):
 
     def interfaces(self) -> dict[str, str]:
         return {"grid": self.inputs.grid}
+
+    def grid_layouts(self) -> dict[str, str]:
+        """The Gauss-Seidel sweep's half shell is 5 runs of places in a grid stored by
+        columns (14 cells otherwise: the module docstring); the Jacobi scan reads rows in x."""
+        return {self.inputs.grid: "columns"} if self.inputs.solver == "gauss_seidel" else {}
 
     def restitution_pass(self) -> bool:
         """Is the velocity pass compiled in? Not for a literal 0 (today's behaviour, and
@@ -944,10 +953,10 @@ class PbdParticleCollision(TurningSpheres):
                 for row9 in range(9):
                     z, y = cc[2] + row9 // 3 - 1, cc[1] + row9 % 3 - 1
                     if 0 <= z and z < nz and 0 <= y and y < ny:
-                        row = (z * ny + y) * nx
                         for x in range(x0, x1 + 1):
-                            s = g.start[row + x]
-                            for q in range(s, s + g.count[row + x]):
+                            cell = g.linear(ti.Vector([x, y, z]))
+                            s = g.start[cell]
+                            for q in range(s, s + g.count[cell]):
                                 dv, c = visit(k, q, dv, c)
                 return dv, c
             return walk
@@ -1127,6 +1136,7 @@ class PbdParticleCollision(TurningSpheres):
                 # task q takes slab q * hop mod n: Taichi hands a thread its tasks in one
                 # run, and a bed fills a run of neighbouring slabs (docs/NOTES.md)
                 n = slabs_of(a)
+                runs = g.columns and not capped  # a capped cell's places are not a run
                 hop = next(h for h in range(max(1, round(0.618 * n)), n + 1)
                            if math.gcd(h, n) == 1)
 
@@ -1135,16 +1145,33 @@ class PbdParticleCollision(TurningSpheres):
                     cx = a + 2 * ((q * hop) % n)
                     tally = ti.Vector([0.0, 0.0, 0.0])
                     for cy, cz in ti.ndrange(ny, nz):
-                        lo, hi = cell_range((cz * ny + cy) * nx + cx)
+                        lo, hi = cell_range(g.linear(ti.Vector([cx, cy, cz])))
                         for ka in range(lo, hi):
                             xi, previ = sx[ka], sprev[ka]
                             wi = ti.Vector([0.0, 0.0, 0.0])
                             if ti.static(rolling):
                                 wi = sw[ka]
                             h = dt(g.own(ka))
-                            for seg in range(14):
+                            for seg in range(ti.static(5 if runs else 14)):
                                 s0, s1 = ka + 1, hi  # seg 0: the later places of its cell
-                                if seg > 0:
+                                if ti.static(runs):  # and of the cell above; then a run
+                                    if seg == 0:  # of 3 cells (z - 1 .. z + 1) each
+                                        if cz + 1 < nz:
+                                            s1 = g.start[g.linear(ti.Vector([cx, cy, cz + 2]))]
+                                    else:
+                                        x, y = cx + 1, cy  # (x + 1, y), (x, y + 1),
+                                        if seg == 2:  # (x + 1, y + 1), (x + 1, y - 1)
+                                            x, y = cx, cy + 1
+                                        elif seg == 3:
+                                            y = cy + 1
+                                        elif seg == 4:
+                                            y = cy - 1
+                                        s0, s1 = 0, 0
+                                        if x < nx and 0 <= y and y < ny:
+                                            s0 = g.start[g.linear(ti.Vector([x, y, ti.max(cz - 1, 0)]))]
+                                            s1 = g.start[g.linear(
+                                                ti.Vector([x, y, ti.min(cz + 1, nz - 1)])) + 1]
+                                elif seg > 0:
                                     dx, dy, dz = 0, 0, 1  # seg 1: the cell above
                                     if seg > 1:  # then 4 cells at z - 1, z and z + 1 each
                                         grp = (seg - 2) // 3
@@ -1159,7 +1186,7 @@ class PbdParticleCollision(TurningSpheres):
                                     x, y, z = cx + dx, cy + dy, cz + dz
                                     s0, s1 = 0, 0
                                     if x < nx and 0 <= y and y < ny and 0 <= z and z < nz:
-                                        s0, s1 = cell_range((z * ny + y) * nx + x)
+                                        s0, s1 = cell_range(g.linear(ti.Vector([x, y, z])))
                                 for kb in range(s0, s1):
                                     xi, previ, wi, tally = gs_pair(ka, kb, xi, previ, wi, h, tally)
                             sx[ka], sprev[ka] = xi, previ

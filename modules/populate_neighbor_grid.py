@@ -39,6 +39,9 @@ class PopulateNeighborGrid(Module):
     def interfaces(self) -> dict[str, str]:
         return {"grid": self.inputs.grid}
 
+    def grid_layouts(self) -> dict[str, str]:
+        return {self.inputs.grid: "any"}  # cells through g.linear only
+
     def populates(self) -> set[str]:
         return {self.inputs.grid}
 

@@ -538,6 +538,8 @@ class ParticleFields:
         self.specs = dict(plan.spec.data_interfaces)
         self.interfaces = {name: spec.create(name, self.capacity)
                            for name, spec in self.specs.items()}
+        for name in plan.columns:  # before any module builds against it
+            self.interfaces[name].store_by_columns()
         for name, _, members in plan.shared:  # a view of the system's, at this emitter's base
             base = next(b for e, b, _ in system.grids[name][1] if e == plan.name)
             self.specs[name] = shared.specs[name]

@@ -654,19 +654,29 @@ class Simulation:
         """The cell lists of data interface `grid` as last populated: `cell` (per particle,
         -1 if none), `start`/`count` (per cell) and `sorted` (particle indices). On a grid
         shared by emitters, `sorted` holds global indices: emitter `name`'s particle i is
-        `base + i` (returned too; the bases follow emitter order, each its capacity)."""
+        `base + i` (returned too; the bases follow emitter order, each its capacity).
+        Cells are numbered x fastest ((z * ny + y) * nx + x) whatever the grid's storage
+        (one stored by columns: `sorted` is in its order, each cell's run at `start`)."""
         e = self._get(name)
         g, n = e.b.f.interfaces[grid], e.n
         start = g.start.to_numpy()
         cell, listed = g.cell.to_numpy()[g.base:g.base + n], g.sorted.to_numpy()[: start[-1]]
+        count = g.count.to_numpy()
+        if g.columns:  # to the documented numbering
+            stored = g.rows_order()
+            number = np.empty_like(stored)
+            number[stored] = np.arange(stored.size)
+            cell = np.where(cell >= 0, number[np.maximum(cell, 0)], -1)
+            start, count = start[:-1][stored], count[stored]
+        else:
+            start = start[:-1]
         order, rank = self._id_order(e), self._id_order(e, rank=True)
         if order is not None:  # store places -> places in UniqueID order, as particles()
             cell = cell[order]
             mine = (listed >= g.base) & (listed < g.base + n)
             listed = listed.copy()
             listed[mine] = g.base + rank[listed[mine] - g.base]
-        return {"cell": cell, "start": start[:-1], "count": g.count.to_numpy(),
-                "sorted": listed, "base": g.base}
+        return {"cell": cell, "start": start, "count": count, "sorted": listed, "base": g.base}
 
     def stats(self, name: str) -> dict[str, Any]:
         """Counters of the last frame for emitter `name` (see README, "Stats")."""

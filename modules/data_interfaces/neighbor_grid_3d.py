@@ -2,7 +2,11 @@
 
 The box of `world_bbox_size` centred on `center` is split into num_cells cells,
 x fastest (linear = (z * ny + y) * nx + x), so three cells adjacent in x are one
-contiguous run of the cell-sorted particle list. `populate_neighbor_grid` fills it by
+contiguous run of the cell-sorted particle list. A grid whose every reader asks for it
+(Module.grid_layouts: the Gauss-Seidel collision, whose half shell is runs in z) is
+stored z fastest instead, "columns" (linear = (x * ny + y) * nz + z); readers address
+cells through `linear` and `unlinear`, and `Simulation.grid_cells` numbers them x fastest
+either way. `populate_neighbor_grid` fills it by
 a counting sort; cell lists are ordered by particle index (= UniqueID order), which
 makes every sum over neighbours deterministic. A particle outside the box is in no
 cell (counted as grid_out_of_grid); with max_neighbors_per_cell, particles beyond it
@@ -76,6 +80,7 @@ class GridFields:
         size = tuple(float(s) for s in spec.world_bbox_size)
         self.cell_size = tuple(s / n for s, n in zip(size, self.dims))
         self.origin = tuple(c - s / 2 for c, s in zip(spec.center, size))
+        self.columns = False  # numbered z fastest (store_by_columns)
         self.count = ti.field(ti.i32, self.n_cells)      # particles kept per cell
         self.start = ti.field(ti.i32, self.n_cells + 1)  # exclusive prefix sum of the counts
         self.sorted = ti.field(ti.i32, capacity)         # particle indices in cell order
@@ -107,6 +112,32 @@ class GridFields:
 
         self.coord, self.inside, self.linear, self.unlinear = coord, inside, linear, unlinear
         self.own = _owner(self)
+
+    def store_by_columns(self) -> None:
+        """Number the cells z fastest (the module docstring): before any module builds
+        (the runtime does it where Module.grid_layouts asks)."""
+        nx, ny, nz = self.dims
+
+        @ti.func
+        def linear(c):
+            return (c[0] * ny + c[1]) * nz + c[2]
+
+        @ti.func
+        def unlinear(k):
+            return ti.Vector([k // (nz * ny), (k // nz) % ny, k % nz], dt=ti.i32)
+
+        self.columns, self.linear, self.unlinear = True, linear, unlinear
+
+    def rows_order(self):
+        """numpy: for each cell numbered x fastest, its number in this storage."""
+        import numpy as np
+
+        nx, ny, nz = self.dims
+        k = np.arange(self.n_cells)
+        if not self.columns:
+            return k
+        x, y, z = k % nx, (k // nx) % ny, k // (nx * ny)
+        return (x * ny + y) * nz + z
 
     def view(self, base: int, capacity: int) -> "GridFields":
         """The storage as one of the emitters sharing it sees it: its particle i is at

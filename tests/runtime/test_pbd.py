@@ -718,6 +718,67 @@ def test_gauss_seidel_solver_is_not_inert_and_converges_faster():
     assert left["gauss_seidel"] < 0.5 * left["jacobi"], left
 
 
+@pytest.mark.parametrize("cap", [None, 64], ids=["runs", "capped"])
+def test_gauss_seidel_by_columns_is_the_sweep_over_rows_bitwise(cap, monkeypatch):
+    """A Gauss-Seidel grid is stored z fastest (its half shell 5 runs of places, or 14
+    cells of a capped grid) and sweeps the contacts in the order of a grid stored x
+    fastest: turning spheres with friction, restitution and sleep, bitwise."""
+    from takifx.graph import plan
+
+    st = random_state(seed=12)
+    rng = np.random.default_rng(3)
+    st["AngularVelocity"] = rng.uniform(-20, 20, (len(st["Mass"]), 3))
+    st["RotationalInertia"] = 0.4 * st["Mass"] * st["CollisionRadius"] ** 2
+    out = []
+    for columns in (True, False):
+        g = pbd_graph(solver="gauss_seidel", static_friction=0.4, kinetic_friction=0.3,
+                      rolling=True, rolling_resistance=0.1, restitution=0.5, sleep_speed=5.0)
+        g["emitters"][0]["particle_spawn"][0]["values"].update(
+            {"Particles.AngularVelocity": [0, 0, 0], "Particles.RotationalInertia": 1.0})
+        if cap:
+            g["emitters"][0]["data_interfaces"]["G"]["max_neighbors_per_cell"] = cap
+        if not columns:
+            monkeypatch.setattr(plan, "column_grids", lambda em, calls: ())
+        sim = takifx.Simulation.from_dict(g)
+        assert sim._emitters["E"].b.f.interfaces["G"].columns is columns
+        sim.set_particles("E", st)
+        sim.step(1)
+        first = sim.stats("E")
+        sim.step(2)
+        out.append((sim.particles("E"), first, sim.grid_cells("E", "G")))
+    (a, sa, ca), (b, sb, cb) = out
+    sa.pop("ms"), sb.pop("ms")  # timings
+    assert sa["contacts"] > 20 and sa == sb
+    for k in ("Position", "Velocity", "AngularVelocity"):
+        assert np.array_equal(a[k], b[k]), k
+    # the cell lists read back in the documented numbering, each cell's run the same
+    assert np.array_equal(ca["cell"], cb["cell"]) and np.array_equal(ca["count"], cb["count"])
+    for c in np.flatnonzero(ca["count"]):
+        runs = [d["sorted"][d["start"][c]: d["start"][c] + d["count"][c]] for d in (ca, cb)]
+        assert np.array_equal(*runs)
+
+
+def test_a_grid_is_stored_by_columns_where_every_reader_walks_it_so():
+    """plan.column_grids: an emitter's own grid read by the Gauss-Seidel collision (and
+    calls that address cells through the grid) only; a Jacobi reader keeps it in rows."""
+    from takifx.graph import compile_data
+    from takifx.graph.load import Locator
+
+    def columns(g):
+        return compile_data(g, Locator(None, {})).emitters[0].columns
+
+    assert columns(pbd_graph(solver="gauss_seidel")) == ("G",)
+    assert columns(pbd_graph()) == ()
+    both = pbd_graph(solver="gauss_seidel")
+    stage = both["emitters"][0]["simulation_stages"][1]["modules"]
+    stage.append({"module": "pbd_particle_collision", "grid": "G"})  # Jacobi: rows in x
+    assert columns(both) == ()
+    attract = pbd_graph(solver="gauss_seidel")
+    attract["emitters"][0]["simulation_stages"].append({"name": "attract", "modules": [
+        {"module": "neighbor_attraction_force", "grid": "G", "radius": 5.0}]})
+    assert columns(attract) == ("G",)
+
+
 def test_gauss_seidel_on_a_capped_grid_is_the_uncapped_one_bitwise():
     """A grid with max_neighbors_per_cell walks each cell by its kept count: with a cap
     no cell reaches, the frame is the uncapped grid's, bitwise."""

@@ -126,6 +126,29 @@ def test_friction_from_zero_recompiles_its_stage_in_place_and_acts():
     assert not np.array_equal(p["Position"], frictionless.particles("Spheres")["Position"])
 
 
+def test_a_solver_edit_relays_the_grid_and_runs_as_a_fresh_build():
+    """Gauss-Seidel stores its grid by columns (plan.column_grids), which the populating
+    stage's kernel is compiled for: an edit of the solver rebinds the emitter, the grid
+    laid out anew, and runs bitwise as the edited graph does from the start."""
+    g = load_asset("pbd_basic.json")
+
+    def seidel(h):
+        h["emitters"][0]["simulation_stages"][1]["modules"][0]["solver"] = "gauss_seidel"
+    sim = takifx.Simulation.from_dict(g)
+    sim.step(5)
+    r = sim.reload(edited(g, seidel))
+    assert r["kind"] == "structural" and r["restarted"] == ["Spheres"]
+    assert "Spheres" not in r.get("recompiled", {})  # bound anew, not a stage in place
+    grid = next(iter(sim._emitters["Spheres"].b.f.interfaces.values()))
+    assert grid.columns
+    sim.step(30)
+    fresh = takifx.Simulation(edited(g, seidel))
+    fresh.step(30)
+    p, q = sim.particles("Spheres"), fresh.particles("Spheres")
+    for a in ("UniqueID", "Position", "Velocity"):
+        assert np.array_equal(p[a], q[a]), a
+
+
 def test_an_in_place_recompile_reverts_and_its_kernels_are_reused_and_bounded(monkeypatch):
     from takifx.runtime import simulation
 
