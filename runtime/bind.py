@@ -25,6 +25,7 @@ from takifx.graph.plan import (EmitterPlan, KernelPlan, kernel_attributes, kerne
                                segment_size)
 from takifx.runtime import backend
 from takifx.runtime.colors import SRGB8, SRGB_STEPS
+from takifx.modules._ti import scalar
 from takifx.modules.api import (
     ATTRIBUTES,
     BOOL,
@@ -203,7 +204,7 @@ class BindContext:
         decl = self.call.module.stats.get(name)
         if decl is None:
             self._fail(f"asks for stat {name!r}, which its `stats` does not declare")
-        f = ti.field(ti.i32 if decl.dtype == INT else ti.f32, ())
+        f = scalar(ti.i32 if decl.dtype == INT else ti.f32)
         self.em.stat_fields[f"{self.stat_key}/{name}"] = (name, decl, f)
         return f
 
@@ -213,7 +214,7 @@ class BindContext:
 
     def scalar(self, dtype) -> Any:
         """A 0-d field owned by the module (not reported in stats)."""
-        return ti.field(dtype, ())
+        return scalar(dtype)
 
     def table(self, values) -> Any:
         """A field the module owns holding a numpy array (read-only data a module loaded:
@@ -245,7 +246,7 @@ class BindContext:
 
     def shared_scalar(self, dtype) -> Any:
         """A 0-d field shared as `shared_scratch` is."""
-        return self._shared_field(lambda: ti.field(dtype, ()))
+        return self._shared_field(lambda: scalar(dtype))
 
     # values
     def kind_of(self, name: str) -> str | None:
@@ -341,7 +342,7 @@ class EventBuffer:
     def __init__(self, capacity: int, kinds: dict[str, str]):
         self.capacity, self.kinds = capacity, kinds
         self.fields = {n: new_field(k, capacity) for n, k in kinds.items()}
-        self.count = ti.field(ti.i32, ())
+        self.count = scalar(ti.i32)
 
 
 SELECTED_MAX = 6  # Transfer: at most this many attributes get a kernel of their own
@@ -418,9 +419,12 @@ class Transfer:
                         (channel(v[2]) << 8) | ti.cast(ti.cast(a * 255.0 + 0.5, ti.i32), ti.u32)
                     ib[start[c] + k] = ti.bit_cast(word, ti.i32)
 
+        dead = em.dead
+
         @ti.kernel
         def write(n: ti.i32, start: index, count: index, fb: buf, ib: ibuf):
             for i in range(n):
+                dead[i] = 0  # alive, all n (Taichi's fill would be a kernel of its own)
                 for c, f, w in ti.static(floats):
                     if not ti.static(every) or count[c]:
                         if ti.static(w == 1):
@@ -519,11 +523,11 @@ class ParticleFields:
         self._made_fields = {(n, self.kinds[n]): f for n, f in self.fields.items()}
         self.transfer = Transfer(self)
         self.dead = ti.field(ti.i32, self.capacity)
-        self.id_base = ti.field(ti.i32, ())
-        self.alive_after = ti.field(ti.i32, ())
-        self.died = ti.field(ti.i32, ())  # removed this frame: the end-of-frame kernel counts
-        self.iteration = ti.field(ti.i32, ())
-        self.alive = ti.field(ti.i32, ())  # particles alive, for lockstep kernels
+        self.id_base = scalar(ti.i32)
+        self.alive_after = scalar(ti.i32)
+        self.died = scalar(ti.i32)  # removed this frame: the end-of-frame kernel counts
+        self.iteration = scalar(ti.i32)
+        self.alive = scalar(ti.i32)  # particles alive, for lockstep kernels
         self._scalars: dict[int, tuple[Any, backend.Scalar]] = {}
         self.params = param_block(plan)
         self.stat_fields: dict[str, tuple[str, Any, Any]] = {}  # key -> (name, Stat, field)

@@ -73,8 +73,7 @@ class _EmitterRun:
     def restart(self, t0: float) -> None:
         """No particles, from simulation time t0 on, its stats at zero: as it starts when
         newly bound."""
-        self._start(t0)
-        self.b.f.dead.fill(0)
+        self._start(t0)  # (no particles: the spawn kernel clears a newborn's dead flag)
         self.b.f.alive[None] = 0
         for _, _, f in self.b.f.stat_fields.values():  # counters over frames (flux) too
             f[None] = 0
@@ -643,8 +642,7 @@ class Simulation:
             if arr.shape[0] != n:
                 raise ValueError(f"{attr}: {arr.shape[0]} values for {n} particles")
             arrays[attr] = arr
-        f.transfer.write(n, arrays)
-        f.dead.fill(0)
+        f.transfer.write(n, arrays)  # (and clears their dead flags)
         e.n = n
         e.id_order = None
         f.alive[None] = n
