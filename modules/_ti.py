@@ -50,57 +50,6 @@ class func:
         return self._get().func
 
 
-SCALAR_CHUNK = 256  # 0-d fields (scalar()) per chunk field
-
-
-class ScalarSlot:
-    """A 0-d field as slot `index` of a 1-D chunk field (`scalar`): `s[None]` in a kernel
-    is `chunk[index]` (read, written, atomics), and in Python scope reads and writes it.
-    Taichi compiles a host accessor kernel for each field read or written from Python,
-    once per program (~2.5 ms each, from the offline cache): 0-d fields of their own
-    made ~15-20 of them a Simulation (pbd_basic: 54 ms of its ~320 ms build and first
-    frames); in chunks, one reader and one writer a dtype."""
-
-    shape = ()
-
-    def __init__(self, chunk, index: int):
-        self.chunk, self.index, self.dtype = chunk, index, chunk.dtype
-
-    def __getitem__(self, key):
-        from taichi.lang import impl
-
-        if impl.inside_kernel():
-            return impl.subscript(None, self.chunk, self.index)
-        return self.chunk[self.index]
-
-    def __setitem__(self, key, value) -> None:
-        self.chunk[self.index] = value
-
-    def fill(self, value) -> None:
-        self.chunk[self.index] = value
-
-    def to_numpy(self):
-        import numpy as np
-
-        return np.array(self.chunk[self.index])
-
-
-def scalar(dtype) -> ScalarSlot:
-    """A 0-d field of `dtype` (zero), as a slot of this program's chunk field of it; a
-    chunk is made where the last is full, as any field is (deterministic: a new
-    program hands out the same slots in the same order, so kernels hit the offline
-    cache). Slots are not given back: a program's rebuilds leak a few dozen each."""
-    from taichi.lang import impl
-
-    rt = impl.get_runtime()  # a new one for each program (ti.init, ti.reset)
-    chunks = rt.__dict__.setdefault("_takifx_scalars", {})
-    chunk, used = chunks.get(str(dtype), (None, SCALAR_CHUNK))
-    if used == SCALAR_CHUNK:
-        chunk, used = ti.field(dtype, SCALAR_CHUNK), 0
-    chunks[str(dtype)] = (chunk, used + 1)
-    return ScalarSlot(chunk, used)
-
-
 def constant(kind: str, value: Any) -> Callable:
     """A ti.func(i) returning a compile-time constant of `kind` (defaults, absent reads)."""
     if kind in ("vec3", "vec4"):

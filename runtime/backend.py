@@ -232,18 +232,10 @@ class Scalar:
         """(read, write) through the host accessor, or None."""
         from taichi._lib import core
 
-        from takifx.modules._ti import ScalarSlot
-
-        field, index = self.field, 0
-        if isinstance(field, ScalarSlot):
-            field, index = field.chunk, field.index
-        elif field.shape != ():
-            return None
-        if not TAICHI_1_7:
+        if not TAICHI_1_7 or self.field.shape != ():
             return None
         try:
-            snode = field._snode.ptr
-            key = (index,) + (0,) * (core.get_max_num_indices() - 1)
+            snode, key = self.field._snode.ptr, (0,) * core.get_max_num_indices()
             dtype = snode.data_type()
         except Exception:
             return None

@@ -25,7 +25,6 @@ from takifx.graph.plan import (EmitterPlan, KernelPlan, kernel_attributes, kerne
                                segment_size)
 from takifx.runtime import backend
 from takifx.runtime.colors import SRGB8, SRGB_STEPS
-from takifx.modules._ti import scalar
 from takifx.modules.api import (
     ATTRIBUTES,
     BOOL,
@@ -204,7 +203,7 @@ class BindContext:
         decl = self.call.module.stats.get(name)
         if decl is None:
             self._fail(f"asks for stat {name!r}, which its `stats` does not declare")
-        f = scalar(ti.i32 if decl.dtype == INT else ti.f32)
+        f = ti.field(ti.i32 if decl.dtype == INT else ti.f32, ())
         self.em.stat_fields[f"{self.stat_key}/{name}"] = (name, decl, f)
         return f
 
@@ -214,7 +213,7 @@ class BindContext:
 
     def scalar(self, dtype) -> Any:
         """A 0-d field owned by the module (not reported in stats)."""
-        return scalar(dtype)
+        return ti.field(dtype, ())
 
     def table(self, values) -> Any:
         """A field the module owns holding a numpy array (read-only data a module loaded:
@@ -246,7 +245,7 @@ class BindContext:
 
     def shared_scalar(self, dtype) -> Any:
         """A 0-d field shared as `shared_scratch` is."""
-        return self._shared_field(lambda: scalar(dtype))
+        return self._shared_field(lambda: ti.field(dtype, ()))
 
     # values
     def kind_of(self, name: str) -> str | None:
@@ -342,7 +341,7 @@ class EventBuffer:
     def __init__(self, capacity: int, kinds: dict[str, str]):
         self.capacity, self.kinds = capacity, kinds
         self.fields = {n: new_field(k, capacity) for n, k in kinds.items()}
-        self.count = scalar(ti.i32)
+        self.count = ti.field(ti.i32, ())
 
 
 SELECTED_MAX = 6  # Transfer: at most this many attributes get a kernel of their own
@@ -523,11 +522,11 @@ class ParticleFields:
         self._made_fields = {(n, self.kinds[n]): f for n, f in self.fields.items()}
         self.transfer = Transfer(self)
         self.dead = ti.field(ti.i32, self.capacity)
-        self.id_base = scalar(ti.i32)
-        self.alive_after = scalar(ti.i32)
-        self.died = scalar(ti.i32)  # removed this frame: the end-of-frame kernel counts
-        self.iteration = scalar(ti.i32)
-        self.alive = scalar(ti.i32)  # particles alive, for lockstep kernels
+        self.id_base = ti.field(ti.i32, ())
+        self.alive_after = ti.field(ti.i32, ())
+        self.died = ti.field(ti.i32, ())  # removed this frame: the end-of-frame kernel counts
+        self.iteration = ti.field(ti.i32, ())
+        self.alive = ti.field(ti.i32, ())  # particles alive, for lockstep kernels
         self._scalars: dict[int, tuple[Any, backend.Scalar]] = {}
         self.params = param_block(plan)
         self.stat_fields: dict[str, tuple[str, Any, Any]] = {}  # key -> (name, Stat, field)

@@ -27,7 +27,7 @@ from typing import Annotated, ClassVar, Literal
 from pydantic import Field
 
 from .._base import INT, Stat
-from .._ti import scalar, ti
+from .._ti import ti
 from . import DataInterface
 
 PosInt = Annotated[int, Field(ge=1)]
@@ -86,9 +86,9 @@ class GridFields:
         self.sorted = ti.field(ti.i32, capacity)         # particle indices in cell order
         self.cell = ti.field(ti.i32, capacity)           # a particle's cell, -1 if none
         self.slot = ti.field(ti.i32, capacity)           # its place among its cell's, unsorted
-        self.cursor_out = scalar(ti.i32)                 # next slot after the cells
-        self.out_of_grid = scalar(ti.i32)
-        self.overflow = scalar(ti.i32)
+        self.cursor_out = ti.field(ti.i32, ())           # next slot after the cells
+        self.out_of_grid = ti.field(ti.i32, ())
+        self.overflow = ti.field(ti.i32, ())
 
         origin = ti.Vector(self.origin, dt=ti.f32)
         inv = ti.Vector([1.0 / c for c in self.cell_size], dt=ti.f32)
@@ -146,7 +146,7 @@ class GridFields:
         v = object.__new__(GridFields)
         v.__dict__.update(self.__dict__)
         v.base, v.capacity, v.shared = base, capacity, True
-        v.out_of_grid, v.overflow = scalar(ti.i32), scalar(ti.i32)
+        v.out_of_grid, v.overflow = ti.field(ti.i32, ()), ti.field(ti.i32, ())
         v.own = _owner(v)
         return v
 
