@@ -419,7 +419,7 @@ def column_wide() -> list[Row]:
 # The aspect ratio the suite has no room for, solved to convergence: a ~ 4, 80 grains
 # deep, needs 8 iterations and 32 substeps (docs/physics.md: the error grows with the
 # depth squared; at 24 x 8 it sat at 1.25-1.27 of Lube over seeds 5-7, at the band's
-# edge, at 32 x 8 1.20), ~2 minutes on 2 cores: `python benchmarks/physics.py --slow`,
+# edge, at 32 x 8 1.20), ~1.5 minutes on 2 cores (1:26, 2026-12-24): `python benchmarks/physics.py --slow`,
 # or the tests with TAKIFX_SLOW=1.
 TALL_COLUMNS = ((4.0, 40.0, 32, 8, 1.5),)  # a, L0 cm, substeps, iterations, settle = run s
 

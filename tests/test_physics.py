@@ -20,7 +20,7 @@ def test_validation_scene(scene):
 
 
 @pytest.mark.skipif(os.environ.get("TAKIFX_SLOW") != "1",
-                    reason="~2 minutes (the a ~ 4 column collapse): run with TAKIFX_SLOW=1")
+                    reason="~1.5 minutes (the a ~ 4 column collapse): run with TAKIFX_SLOW=1")
 @pytest.mark.parametrize("scene", physics.SCENES_SLOW, ids=lambda f: f.__name__)
 def test_slow_validation_scene(scene):
     test_validation_scene(scene)
