@@ -1031,9 +1031,11 @@ class PbdParticleCollision(TurningSpheres):
                 tally: its slab's touching pairs, deepest overlap and summed overlap."""
                 xj = sx[kb]
                 delta = xi - xj
-                d = delta.norm()
                 ri, rj = sr[ka], sr[kb]
-                o = ri + rj - d
+                d, o = 0.0, -1.0  # the sqrt for candidates within reach only: one past
+                if delta.norm_sqr() < (ri + rj) * (ri + rj) * 1.001:  # it (d > ri + rj by
+                    d = delta.norm()  # far more than rounding) fails the test anyway
+                    o = ri + rj - d
                 if d > 1e-5 and o > 1e-5:
                     n = delta / d
                     mi, mj, ui, uj = sm[ka], sm[kb], su[ka] != 0, su[kb] != 0
