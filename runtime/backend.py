@@ -294,11 +294,21 @@ def generation() -> int:
 
 
 def init(arch: str = "cpu", cpu_threads: int | None = None) -> str:
-    """Initialise Taichi (once per settings); returns the backend that actually runs."""
+    """Initialise Taichi (once per settings; again where `restart_at_next_init` asked);
+    returns the backend that actually runs."""
     key = (arch, cpu_threads)
     if _state["key"] == key:
+        if _state.get("pending"):
+            restart()
         return _state["arch"]
     return _init(arch, cpu_threads)
+
+
+def restart_at_next_init() -> None:
+    """restart() when the next Simulation initialises Taichi, not now (the test suite's
+    fresh program for each test that builds one: one that builds none, 44 of ~350,
+    pays no restart, ~0.12 s each)."""
+    _state["pending"] = True
 
 
 _users: "weakref.WeakSet" = weakref.WeakSet()
@@ -378,6 +388,7 @@ def _init(arch: str, cpu_threads: int | None) -> str:
         what = "no GPU backend (CUDA, Vulkan, Metal) is" if arch == "gpu" else f"{arch} is not"
         log.warning("takifx: %s available on this machine; running on the CPU (%s)", what,
                     actual)
-    _state.update(key=key, arch=actual, generation=_state["generation"] + 1, used=False)
+    _state.update(key=key, arch=actual, generation=_state["generation"] + 1, used=False,
+                  pending=False)
     _users.clear()
     return actual

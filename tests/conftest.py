@@ -44,14 +44,15 @@ def taichi_cpu():
 
 @pytest.fixture(autouse=True)
 def fresh_taichi():
-    """Each test starts a fresh Taichi program when the test before built a Simulation:
-    its fields then get the SNode tree ids a new process would give them, so kernels
-    compiled before (by another test of the same structure, or an earlier run) come
-    from the offline cache instead of compiling again (a new tree id misses it)."""
+    """Each test's first Simulation starts a fresh Taichi program when the test before
+    built one: its fields then get the SNode tree ids a new process would give them, so
+    kernels compiled before (by another test of the same structure, or an earlier run)
+    come from the offline cache instead of compiling again (a new tree id misses it). A
+    test that builds none pays no restart (backend.restart_at_next_init)."""
     from takifx.runtime import backend
 
     if os.environ.get("TAKIFX_TEST_RESTART", "1") == "1" and not backend.fresh():
-        backend.restart()
+        backend.restart_at_next_init()
     yield
 
 
