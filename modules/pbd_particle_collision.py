@@ -1158,8 +1158,8 @@ class PbdParticleCollision(TurningSpheres):
                                 s0, s1 = ka + 1, hi  # seg 0: the later places of its cell
                                 if ti.static(runs):  # and of the cell above; then a run
                                     if seg == 0:  # of 3 cells (z - 1 .. z + 1) each
-                                        if cz + 1 < nz:
-                                            s1 = g.start[g.linear(ti.Vector([cx, cy, cz + 2]))]
+                                        if cz + 1 < nz:  # (a cell ends where the next starts)
+                                            s1 = g.start[g.linear(ti.Vector([cx, cy, cz + 1])) + 1]
                                     else:
                                         x, y = cx + 1, cy  # (x + 1, y), (x, y + 1),
                                         if seg == 2:  # (x + 1, y + 1), (x + 1, y - 1)

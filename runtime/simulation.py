@@ -659,15 +659,7 @@ class Simulation:
         g, n = e.b.f.interfaces[grid], e.n
         start = g.start.to_numpy()
         cell, listed = g.cell.to_numpy()[g.base:g.base + n], g.sorted.to_numpy()[: start[-1]]
-        count = g.count.to_numpy()
-        if g.columns:  # to the documented numbering
-            stored = g.rows_order()
-            number = np.empty_like(stored)
-            number[stored] = np.arange(stored.size)
-            cell = np.where(cell >= 0, number[np.maximum(cell, 0)], -1)
-            start, count = start[:-1][stored], count[stored]
-        else:
-            start = start[:-1]
+        cell, start, count = g.in_rows(cell, start[:-1], g.count.to_numpy())
         order, rank = self._id_order(e), self._id_order(e, rank=True)
         if order is not None:  # store places -> places in UniqueID order, as particles()
             cell = cell[order]

@@ -128,16 +128,19 @@ class GridFields:
 
         self.columns, self.linear, self.unlinear = True, linear, unlinear
 
-    def rows_order(self):
-        """numpy: for each cell numbered x fastest, its number in this storage."""
+    def in_rows(self, cell, start, count):
+        """numpy: per-particle cells and per-cell starts and counts (as stored) with the
+        cells numbered x fastest, the documented numbering, whatever this grid's."""
+        if not self.columns:
+            return cell, start, count
         import numpy as np
 
         nx, ny, nz = self.dims
         k = np.arange(self.n_cells)
-        if not self.columns:
-            return k
-        x, y, z = k % nx, (k // nx) % ny, k // (nx * ny)
-        return (x * ny + y) * nz + z
+        stored = (k % nx * ny + k // nx % ny) * nz + k // (nx * ny)  # x fastest -> stored
+        number = np.empty_like(stored)
+        number[stored] = k
+        return np.where(cell >= 0, number[np.maximum(cell, 0)], -1), start[stored], count[stored]
 
     def view(self, base: int, capacity: int) -> "GridFields":
         """The storage as one of the emitters sharing it sees it: its particle i is at
