@@ -7,8 +7,9 @@ running simulation (built with the preview's headroom, and recording, so read-ba
 kernels exist), and the first frame after it is timed (it includes any compile). Edits:
 a value, stage kernels recompiled in place (friction leaving zero, and back), a new
 attribute (drag: its kernels in place), capacity within the headroom (in place, nothing
-compiled) and past it (a rebuild). Goals (#15): a value edit <= 50 ms, a structural
-edit <= 500 ms.
+compiled: the headroom is the capacity's serial class, bind.headroom_capacity) and past
+it (a rebuild, compiling every kernel for the new class). Goals (#15): a value edit
+<= 50 ms, a structural edit <= 500 ms.
 """
 
 import copy
@@ -51,8 +52,10 @@ def main() -> None:
              ("drag inserted (new attribute)", drag), ("back to the asset", lambda h: None),
              ("capacity 64 -> 65 (within the headroom)", capacity(65)),
              ("capacity 65 -> 20", capacity(20)),
-             ("capacity 20 -> 129 (past the headroom: rebuilt)", capacity(129)),
-             ("back to the asset (within the new headroom)", lambda h: None)]
+             ("capacity 20 -> 500 (within the headroom: its serial class)", capacity(500)),
+             ("capacity 500 -> 513 (past it, a new serial class: rebuilt)", capacity(513)),
+             ("capacity 513 -> 16000 (within the new headroom)", capacity(16000)),
+             ("back to the asset (a serial class again: rebuilt)", lambda h: None)]
     t = time.perf_counter()
     sim = takifx.Simulation(compile_data(g), headroom=True)  # as preview builds it
     sim.step(3)

@@ -1107,10 +1107,17 @@ HEADROOM_MOST = 1 << 18  # places of headroom at most (2x up to 256k, then +256k
 
 
 def headroom_capacity(capacity: int) -> int:
-    """The places stored for an emitter of `capacity` with headroom (live previews):
-    twice the capacity, at most HEADROOM_MOST more, so that an edit of the capacity up to
-    that (or any edit down) keeps every field and kernel (Simulation.reload)."""
-    return capacity + min(capacity, HEADROOM_MOST)
+    """The places stored for an emitter of `capacity` with headroom (live previews), so
+    that an edit of the capacity up to that (or any edit down) keeps every field and
+    kernel (Simulation.reload): the end of its serial class (serial_class: up to
+    SERIAL_BODY, then up to SERIAL_PARTICLES), where an edit past the store would have to
+    compile every kernel anyway, or twice the capacity where that is more, at most
+    HEADROOM_MOST more. So every capacity edit of a preview within its serial class is in
+    place: 64 -> 500 stores 512 places (~15 KB for pbd_basic's attributes), 600 -> 16,000
+    stores 16,384 (the kernels loop over the particles alive, not the places stored)."""
+    end = SERIAL_BODY if capacity <= SERIAL_BODY else \
+        SERIAL_PARTICLES if capacity <= SERIAL_PARTICLES else 0
+    return max(end, capacity + min(capacity, HEADROOM_MOST))
 
 
 def attribute_set(kinds: dict[str, str]) -> tuple:

@@ -139,8 +139,9 @@ class Simulation:
         """Load, check and compile the graph file at `path` (raises GraphError with every
         problem). `arch`: "cpu", "gpu" or a Taichi backend; `seed` overrides the graph's;
         `cpu_threads` fixes the thread count (results are bitwise the same for any);
-        `headroom` stores twice each capacity (at most 256k more), so that `reload` takes
-        a capacity edit within it without compiling (what preview builds)."""
+        `headroom` stores places to the end of each capacity's serial class or twice it
+        (bind.headroom_capacity), so that `reload` takes a capacity edit within it
+        without compiling (what preview builds)."""
         return cls(compile_file(path), arch=arch, seed=seed, cpu_threads=cpu_threads,
                    headroom=headroom)
 

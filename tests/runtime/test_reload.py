@@ -300,14 +300,21 @@ def test_an_attribute_edit_of_an_emitter_another_reads_rebuilds():
 
 
 def test_capacity_edits_within_the_headroom_keep_every_field_and_kernel():
-    """With headroom (as preview builds it) an emitter stores twice its capacity: an edit
-    of the capacity within that, up or down, keeps every field and kernel (nothing
-    compiles, the Taichi program stays) and restarts the emitter, which then spawns up to
-    the new capacity (the rest dropped and counted) and runs bitwise as a fresh build of
-    the edited graph without headroom; revert brings the particles back. Past the
-    headroom the emitter is rebuilt. Without headroom a capacity edit down is in place."""
+    """With headroom (as preview builds it) an emitter stores places to the end of its
+    serial class (bind.headroom_capacity; pbd_basic's 64: SERIAL_BODY): an edit of the
+    capacity within that, up or down, keeps every field and kernel (nothing compiles,
+    the Taichi program stays) and restarts the emitter, which then spawns up to the new
+    capacity (the rest dropped and counted) and runs bitwise as a fresh build of the
+    edited graph without headroom; revert brings the particles back. Past the headroom
+    the emitter is rebuilt. Without headroom a capacity edit down is in place."""
     from takifx.runtime import backend
-    from takifx.runtime.bind import SERIAL_BODY, headroom_capacity, serial_class
+    from takifx.runtime.bind import (HEADROOM_MOST, SERIAL_BODY, SERIAL_PARTICLES,
+                                     headroom_capacity, serial_class)
+
+    assert [headroom_capacity(n) for n in (1, 64, SERIAL_BODY, SERIAL_BODY + 1, 10_000,
+                                           SERIAL_PARTICLES, 1 << 20)] == \
+        [SERIAL_BODY, SERIAL_BODY, 2 * SERIAL_BODY, SERIAL_PARTICLES, 20_000,
+         2 * SERIAL_PARTICLES, (1 << 20) + HEADROOM_MOST]
 
     g = load_asset("pbd_basic.json")
     cap = g["emitters"][0]["capacity"]
@@ -328,9 +335,9 @@ def test_capacity_edits_within_the_headroom_keep_every_field_and_kernel():
     sim.step(12)
     generation, b = backend.generation(), sim._emitters["Spheres"].b
     kernels, made = list(b.kernels), b.recompiled
-    assert b.f.capacity == headroom_capacity(cap) == 2 * cap
-    small = burst - 3
-    for n in (small, 2 * cap):  # down past the burst, then up to the headroom's end
+    assert b.f.capacity == headroom_capacity(cap) == SERIAL_BODY
+    small, end = burst - 3, SERIAL_BODY
+    for n in (small, end):  # down past the burst, then up to the headroom's end
         r = sim.reload(capacity(n))
         assert r["kind"] == "structural" and r["restarted"] == ["Spheres"]
         assert r["recompiled"] == {"Spheres": []}
@@ -342,16 +349,16 @@ def test_capacity_edits_within_the_headroom_keep_every_field_and_kernel():
         same_as_fresh(sim, n, 20)
     last = sim.particles("Spheres")
     assert sim.reload(capacity(small))["recompiled"] == {"Spheres": []}
-    assert sim.revert() and b.plan.spec.capacity == 2 * cap  # the particles before the edit
+    assert sim.revert() and b.plan.spec.capacity == end  # the particles before the edit
     for a, v in sim.particles("Spheres").items():
         assert np.array_equal(v, last[a]), a
     sim.step(3)
-    same_as_fresh(sim, 2 * cap, 23)
-    r = sim.reload(capacity(2 * cap + 1))  # past the headroom: bound anew
+    same_as_fresh(sim, end, 23)
+    r = sim.reload(capacity(end + 1))  # past the headroom (and the serial class): bound anew
     assert r["recompiled"] == {} and backend.generation() > generation
-    assert sim._emitters["Spheres"].b.f.capacity == headroom_capacity(2 * cap + 1)
+    assert sim._emitters["Spheres"].b.f.capacity == headroom_capacity(end + 1) == SERIAL_PARTICLES
     sim.step(10)
-    same_as_fresh(sim, 2 * cap + 1, 10)
+    same_as_fresh(sim, end + 1, 10)
     # without headroom the store is the capacity: down is in place, up rebuilds
     plain = takifx.Simulation(compile_data(g))
     assert plain._emitters["Spheres"].b.f.capacity == cap
