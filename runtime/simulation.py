@@ -106,8 +106,8 @@ class Simulation:
     def __init__(self, plan: Plan, arch: str = "cpu", seed: int | None = None,
                  cpu_threads: int | None = None, headroom: bool = False):
         self.plan = plan
-        # store each emitter alone in its group with room for twice its capacity (at most
-        # HEADROOM_MOST more): a capacity edit within it is taken in place (reload)
+        # store each emitter alone in its group with headroom (bind.headroom_capacity): a
+        # capacity edit within it is taken in place (reload)
         self.headroom = headroom
         self.graph = plan.graph
         self.arch = backend.init(arch, cpu_threads)
