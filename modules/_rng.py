@@ -57,11 +57,15 @@ def lowbias32(x):
 
 @func
 def hash5(seed, uid, stream, draw, frame):
-    h = lowbias32(ti.cast(frame, ti.u32))
-    h = lowbias32(h ^ ti.cast(stream, ti.u32))
-    h = lowbias32(h ^ ti.cast(draw, ti.u32))
-    h = lowbias32(h ^ ti.cast(uid, ti.u32))
-    return lowbias32(h ^ ti.cast(seed, ti.u32))
+    """lowbias32 chained over frame, stream, draw, uid and seed (the first on 0 ^ frame).
+    A run-time loop over the five keys: Taichi's front end transforms an inlined
+    function again at each call (~1 ms for lowbias32), so five calls in a row cost a
+    kernel ~5 ms a draw; integer operations, the same bits (LLVM unrolls it)."""
+    keys = ti.Vector([frame, stream, draw, uid, seed], ti.u32)
+    h = ti.u32(0)
+    for k in range(5):
+        h = lowbias32(h ^ keys[k])
+    return h
 
 
 @func

@@ -128,6 +128,109 @@ def _lighter_fields() -> None:
 _lighter_fields()
 
 
+def _lighter_matrix_ops() -> None:
+    """Make Taichi 1.7's vector reductions cheap to trace: `v.norm()`, `norm_sqr`, `sum`,
+    `dot`, `cross`, `normalized`, `norm_inv`, `max` and `min` are `pyfunc`s, which in a
+    kernel the front end parses and transforms again at every call, nested (`norm` ->
+    `norm_sqr` -> `sum` -> `_reduce`): ~4 ms a `norm()`, ~90 ms of a granular scene's
+    ~300 ms front end. In a kernel each becomes the Python that builds the same
+    operations in the same order on the same copies of its arguments (the pyfunc's
+    body, traced once, without the call); the shipped assets step bitwise as before.
+    Taichi's own argument checks (`preconditions`) are kept; outside a kernel Taichi's
+    function runs.
+    Only where the Taichi internals are the ones this was measured on."""
+    from taichi.lang import impl, matrix_ops
+    from taichi.lang import matrix_ops_utils as mu
+    from taichi.lang import ops as ops_mod
+
+    names = ("sum", "norm_sqr", "norm", "norm_inv", "normalized", "dot", "cross", "max", "min")
+    if not TAICHI_1_7 or getattr(matrix_ops, "_takifx", False) \
+            or not all(callable(getattr(matrix_ops, n, None)) for n in names):
+        return
+
+    def at(mat, *index):  # mat[index] as the front end subscripts (an Expr has no [])
+        return impl.subscript(None, mat, *index)
+
+    def reduce(mat, fun):  # matrix_ops._reduce
+        shape = mat.get_shape()
+        if len(shape) == 1:
+            result = at(mat, 0)
+            for i in range(1, shape[0]):
+                result = fun(result, at(mat, i))
+            return result
+        result = at(mat, 0, 0)
+        for i in range(shape[0]):
+            for j in range(shape[1]):
+                if i != 0 or j != 0:
+                    result = fun(result, at(mat, i, j))
+        return result
+
+    def sum_(mat):
+        return reduce(mat, ops_mod.add)
+
+    def norm_sqr(mat):
+        return sum_(mat * mat)
+
+    def norm(mat, eps=0.0):
+        return ops_mod.sqrt(norm_sqr(mat) + eps)
+
+    def norm_inv(mat, eps=0.0):
+        return ops_mod.rsqrt(norm_sqr(mat) + eps)
+
+    def normalized(vec, eps=0.0):
+        invlen = 1 / (norm(vec) + eps)
+        return invlen * vec
+
+    def dot(vec_x, vec_y):
+        return sum_(vec_x * vec_y)
+
+    def cross(x, y):
+        n = x.get_shape()[0]
+        if n == 2:
+            return at(x, 0) * at(y, 1) - at(x, 1) * at(y, 0)
+        if n == 3:
+            return matrix_ops.Vector([at(x, 1) * at(y, 2) - at(x, 2) * at(y, 1),
+                                      at(x, 2) * at(y, 0) - at(x, 0) * at(y, 2),
+                                      at(x, 0) * at(y, 1) - at(x, 1) * at(y, 0)])
+        return None
+
+    checks = {  # taichi/lang/matrix_ops.py's preconditions of each
+        "sum": (mu.assert_tensor,), "norm_sqr": (mu.assert_tensor,),
+        "norm": (mu.arg_at(0, mu.assert_tensor),), "norm_inv": (mu.arg_at(0, mu.assert_tensor),),
+        "normalized": (mu.arg_at(0, mu.assert_vector()),),
+        "dot": (mu.arg_at(0, mu.assert_vector("lhs for dot is not a vector")),
+                mu.arg_at(1, mu.assert_vector("rhs for dot is not a vector"))),
+        "cross": (mu.arg_at(0, mu.assert_vector("lhs for cross is not a vector")),
+                  mu.arg_at(1, mu.assert_vector("rhs for cross is not a vector")),
+                  mu.same_shapes, mu.arg_at(0, mu.dim_lt(0, 4))),
+        "max": (mu.assert_tensor,), "min": (mu.assert_tensor,)}
+    fast = {"sum": sum_, "norm_sqr": norm_sqr, "norm": norm, "norm_inv": norm_inv,
+            "normalized": normalized, "dot": dot, "cross": cross,
+            "max": lambda mat: reduce(mat, ops_mod.max_impl),
+            "min": lambda mat: reduce(mat, ops_mod.min_impl)}
+
+    def traced(name):
+        taichis, mine = getattr(matrix_ops, name), fast[name]
+
+        @functools.wraps(taichis)
+        @mu.preconditions(*checks[name])
+        def either(*args, **kwargs):
+            if not impl.inside_kernel():
+                return taichis(*args, **kwargs)
+            # each argument copied to a local, as the front end passes a function's
+            # (ast_transformer.build_FunctionDef): evaluated once, read from there
+            return mine(*map(impl.expr_init_func, args),
+                        **{k: impl.expr_init_func(v) for k, v in kwargs.items()})
+        return either
+
+    for n in names:
+        setattr(matrix_ops, n, traced(n))
+    matrix_ops._takifx = True
+
+
+_lighter_matrix_ops()
+
+
 class Launcher:
     """`kernel(*args)` for a @ti.kernel whose arguments are all i32 or f32 scalars and
     which returns nothing, launched without Taichi 1.7's Python argument machinery after
