@@ -10,6 +10,7 @@ module-level helper is decorated `@func` (a `ti.func` applied on first use);
 from __future__ import annotations
 
 import functools
+import types
 from typing import Any, Callable
 
 
@@ -67,20 +68,66 @@ def constant(kind: str, value: Any) -> Callable:
     return scalar
 
 
+class traced:
+    """A kernel-side helper written as plain Python, which the front end calls as it is
+    (tracing the operations it builds), where a `ti.func` is parsed and transformed
+    again at every call (~0.15 ms even for a one-line body; a kernel reads hundreds of
+    parameters). Only for helpers without Taichi control flow (no `if`/`for` on values
+    of the kernel), building their values with `element` and `vector`, not `[]` and
+    `ti.Vector` (the front end's rewrites of those do not reach plain Python)."""
+
+    _is_taichi_function = True  # the front end then calls it without a warning
+    func = types.SimpleNamespace(has_print=False)  # and reads this of it (build_Call)
+
+    def __init__(self, fn: Callable):
+        self._fn = fn
+        functools.update_wrapper(self, fn)
+
+    def __call__(self, *args, **kwargs):
+        return self._fn(*args, **kwargs)
+
+
+def element(field: Any, *index: Any) -> Any:
+    """`field[index]` in a `traced` helper, as the front end subscripts it."""
+    from taichi.lang import impl
+
+    return impl.subscript(None, field, *index)
+
+
+def vector(values: list, dt: Any = None) -> Any:
+    """`ti.Vector(values, dt)` in a `traced` helper, as the front end builds it."""
+    from taichi.lang import matrix
+
+    return matrix.make_matrix(values, dt)
+
+
 _EXP = 0x7F800000
 
 
-@func
+def _u32(value: int) -> Any:
+    """`ti.u32(value)` of a constant, as the front end makes it."""
+    from taichi.lang import expr
+
+    return expr.Expr(value, dtype=ti.u32)
+
+
+@traced
 def nonfinite(x):
     """True for NaN or +-inf. Tests the exponent bits, which fast-math cannot fold away."""
-    return (ti.bit_cast(ti.cast(x, ti.f32), ti.u32) & ti.u32(_EXP)) == ti.u32(_EXP)
+    from taichi.lang import impl
+
+    x = impl.expr_init_func(x)  # the argument's copy, as a ti.func's
+    return (ti.bit_cast(ti.cast(x, ti.f32), ti.u32) & _u32(_EXP)) == _u32(_EXP)
 
 
-@func
+@traced
 def nonfinite_vec(v):
-    """nonfinite of any component, inlined here (not a call per component: Taichi's front
-    end transforms a function again for each call, ~0.3 ms each)."""
+    """nonfinite of any component, its test inlined for each (a guard tests every float
+    attribute: ~1 ms a vector as a ti.func)."""
+    from taichi.lang import impl
+
+    v = impl.expr_init_func(v)
     b = False
-    for k in ti.static(range(v.n)):
-        b = b | ((ti.bit_cast(ti.cast(v[k], ti.f32), ti.u32) & ti.u32(_EXP)) == ti.u32(_EXP))
+    for k in range(v.n):
+        b = b | ((ti.bit_cast(ti.cast(element(v, k), ti.f32), ti.u32) & _u32(_EXP)) == _u32(_EXP))
     return b

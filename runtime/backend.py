@@ -139,7 +139,7 @@ def _lighter_matrix_ops() -> None:
     Taichi's own argument checks (`preconditions`) are kept; outside a kernel Taichi's
     function runs.
     Only where the Taichi internals are the ones this was measured on."""
-    from taichi.lang import impl, matrix_ops
+    from taichi.lang import impl, matrix, matrix_ops
     from taichi.lang import matrix_ops_utils as mu
     from taichi.lang import ops as ops_mod
 
@@ -189,9 +189,9 @@ def _lighter_matrix_ops() -> None:
         if n == 2:
             return at(x, 0) * at(y, 1) - at(x, 1) * at(y, 0)
         if n == 3:
-            return matrix_ops.Vector([at(x, 1) * at(y, 2) - at(x, 2) * at(y, 1),
-                                      at(x, 2) * at(y, 0) - at(x, 0) * at(y, 2),
-                                      at(x, 0) * at(y, 1) - at(x, 1) * at(y, 0)])
+            return matrix.make_matrix([at(x, 1) * at(y, 2) - at(x, 2) * at(y, 1),  # Vector(...)
+                                       at(x, 2) * at(y, 0) - at(x, 0) * at(y, 2),
+                                       at(x, 0) * at(y, 1) - at(x, 1) * at(y, 0)])
         return None
 
     checks = {  # taichi/lang/matrix_ops.py's preconditions of each

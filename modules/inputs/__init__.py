@@ -24,7 +24,7 @@ from pydantic_core import PydanticCustomError
 
 from .._base import BOOL, FLOAT, INT, KINDS, VEC3, VEC4, WIDTH
 from .._registry import did_you_mean, registering
-from .._ti import ti
+from .._ti import element, ti, traced, vector
 
 KIND_WORDS = {FLOAT: "a number", VEC3: "a 3-vector [x, y, z]", VEC4: "a 4-vector [r, g, b, a]",
               BOOL: "true or false", INT: "a whole number"}
@@ -405,33 +405,20 @@ FEW_WRITES = 32  # ParamBlock.upload: above this many changed values, one from_n
 
 
 def vec_from(block: ParamBlock, base: int, n: int):
-    """A ti.func giving the n floats at block.field[base:base+n] (a scalar when n == 1)."""
+    """A kernel-side function giving the n floats at block.field[base:base+n] (a scalar
+    when n == 1): `traced`, not a ti.func, since a kernel reads hundreds of parameters."""
     if n == 1:
-        @ti.func
-        def s():
-            return block.field[base]
-        return s
-
-    @ti.func
-    def v():
-        return ti.Vector([block.field[base + k] for k in ti.static(range(n))], dt=ti.f32)
-    return v
+        return traced(lambda: element(block.field, base))
+    return traced(lambda: vector([element(block.field, base + k) for k in range(n)], ti.f32))
 
 
 def param_reader(block: ParamBlock, base: int, kind: str) -> Callable:
-    """A ti.func(i) giving the value of `kind` stored at block.field[base:] (a bool is
-    stored as 0/1)."""
+    """A kernel-side function (i) giving the value of `kind` stored at block.field[base:]
+    (a bool is stored as 0/1); `traced`, as vec_from's."""
     get = vec_from(block, base, WIDTH[kind])
     if kind == BOOL:
-        @ti.func
-        def as_bool(i):
-            return get() != 0.0
-        return as_bool
-
-    @ti.func
-    def value(i):
-        return get()
-    return value
+        return traced(lambda i: get() != 0.0)
+    return traced(lambda i: get())
 
 
 def shape_of(v: Any) -> Any:
