@@ -231,6 +231,36 @@ def _lighter_matrix_ops() -> None:
 _lighter_matrix_ops()
 
 
+def _lighter_func_decorator() -> None:
+    """Make Taichi 1.7's `ti.func` decorator cheaper: to tell whether a function is
+    defined in a class body (`data_oriented`), it read the source line of the
+    decorating frame with `inspect.getframeinfo` (~0.04 ms: it checks the file on disk
+    each time), 149 times a pbd_basic build (~6 ms). The same line comes from
+    `linecache` (~1 us), and the same patterns decide. Only where the Taichi internals are the ones this was
+    measured on."""
+    import linecache
+
+    from taichi.lang import kernel_impl
+
+    patterns = getattr(kernel_impl, "_KERNEL_CLASS_STACKFRAME_STMT_RES", None)
+    if not TAICHI_1_7 or patterns is None or getattr(kernel_impl._inside_class, "_takifx", False):
+        return
+
+    def inside_class(level_of_class_stackframe):
+        try:
+            frame = sys._getframe(level_of_class_stackframe)
+        except ValueError:
+            return False
+        line = linecache.getline(frame.f_code.co_filename, frame.f_lineno).strip()
+        return any(p.match(line) for p in patterns)
+
+    inside_class._takifx = True
+    kernel_impl._inside_class = inside_class
+
+
+_lighter_func_decorator()
+
+
 class Launcher:
     """`kernel(*args)` for a @ti.kernel whose arguments are all i32 or f32 scalars and
     which returns nothing, launched without Taichi 1.7's Python argument machinery after
