@@ -52,20 +52,14 @@ class func:
 
 
 def constant(kind: str, value: Any) -> Callable:
-    """A ti.func(i) returning a compile-time constant of `kind` (defaults, absent reads)."""
+    """A kernel-side function (i) returning a compile-time constant of `kind` (defaults,
+    absent reads); `traced`."""
     if kind in ("vec3", "vec4"):
         vals = tuple(float(x) for x in value)
 
-        @ti.func
-        def vec(i):
-            return ti.Vector(vals, dt=ti.f32)
-        return vec
+        return traced(lambda i: vector(vals, ti.f32))
     v = int(value) if kind in ("int", "bool") else float(value)
-
-    @ti.func
-    def scalar(i):
-        return v
-    return scalar
+    return traced(lambda i: v)
 
 
 class traced:

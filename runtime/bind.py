@@ -44,6 +44,7 @@ from takifx.modules.api import (
     split_foreign,
     uniform,
 )
+from takifx.modules._ti import element, traced
 
 
 def new_field(kind: str, n: int):
@@ -686,11 +687,7 @@ class ParticleFields:
     def reader(self, name: str, kind: str | None = None) -> Callable:
         if name == "Engine.Time" or name == "Engine.DeltaTime":
             ef, k = self.system.engine_f, 0 if name == "Engine.Time" else 1
-
-            @ti.func
-            def engine(i):
-                return ef[k]
-            return engine
+            return traced(lambda i: element(ef, k))
         if name.startswith("User."):
             base, _ = self.system.user.slots[name]
             return param_reader(self.system.user, base, self.system.user_kinds[name])
@@ -698,10 +695,7 @@ class ParticleFields:
         if f is None:  # an optional read nobody writes: its default
             a = ATTRIBUTES[name]
             return constant(a.kind, a.default)
-        @ti.func
-        def read(i):
-            return f[i]
-        return as_kind(read, self.kinds[name], kind)
+        return as_kind(traced(lambda i: element(f, i)), self.kinds[name], kind)
 
 
 def as_kind(read: Callable, have: str, kind: str | None) -> Callable:
@@ -709,11 +703,7 @@ def as_kind(read: Callable, have: str, kind: str | None) -> Callable:
     a float is cast."""
     if not (have == INT and kind == FLOAT):
         return read
-
-    @ti.func
-    def as_float(i):
-        return ti.cast(read(i), ti.f32)
-    return as_float
+    return traced(lambda i: ti.cast(read(i), ti.f32))
 
 
 def _pieces_for(k: KernelPlan, em: ParticleFields, store: dict | None = None) -> list[Piece]:

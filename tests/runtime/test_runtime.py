@@ -348,6 +348,66 @@ def test_a_field_left_unplaced_still_names_the_line_that_declared_it():
         backend.restart()  # the program holds the unplaced field
 
 
+def test_traced_vector_reductions_compute_what_taichis_pyfuncs_do_bitwise():
+    """runtime/backend.py traces v.norm(), dot, cross, normalized, sum, norm_sqr,
+    norm_inv, max and min in a kernel as plain Python instead of Taichi's pyfuncs: the
+    same numbers, bitwise, as Taichi's own on random vectors (fast-math included), and
+    Taichi's argument checks still refuse a scalar."""
+    import numpy as np
+    import taichi as ti
+    from taichi.lang import matrix_ops
+
+    from takifx.runtime import backend
+
+    backend.restart_at_next_init()  # this test's fields would shift the next one's ids
+    names = ("sum", "norm_sqr", "norm", "norm_inv", "normalized", "dot", "cross", "max", "min")
+    assert all(getattr(matrix_ops, n).__module__.startswith("taichi") for n in names)
+    rng = np.random.default_rng(3)
+    a_np = rng.normal(size=(64, 3)).astype(np.float32) * 10
+    b_np = rng.normal(size=(64, 3)).astype(np.float32)
+
+    def run() -> np.ndarray:
+        a, b = ti.Vector.field(3, ti.f32, 64), ti.Vector.field(3, ti.f32, 64)
+        out = ti.field(ti.f32, (64, 16))
+        a.from_numpy(a_np)
+        b.from_numpy(b_np)
+
+        @ti.kernel
+        def k():
+            for i in range(64):
+                x, y = a[i], b[i] * 2.0 + a[i]
+                c, n = x.cross(y), (x - y).normalized()
+                vals = [x.norm(), x.norm_sqr(), x.dot(y), x.sum(), (x * y).max(), y.min(),
+                        c[0], c[1], c[2], n[0], n[1], n[2], x.norm_inv(), x.norm(1e-3),
+                        ti.math.dot(c, n), (a[i] + b[i]).norm()]
+                for j in ti.static(range(16)):
+                    out[i, j] = vals[j]
+        k()
+        return out.to_numpy()
+
+    def refusal() -> str:
+        @ti.kernel
+        def scalar_dot() -> ti.f32:
+            v = ti.Vector([1.0, 2.0])
+            return matrix_ops.dot(v, 1.0)
+        with pytest.raises(Exception) as e:
+            scalar_dot()
+        return str(e.value).split("\n")[-1]
+
+    mine, mine_refused = run(), refusal()
+    saved = {n: getattr(matrix_ops, n) for n in names}
+    try:
+        for n in names:  # Taichi's own, under its checks
+            setattr(matrix_ops, n, saved[n].__wrapped__)
+        theirs, theirs_refused = run(), refusal()
+    finally:
+        for n in names:
+            setattr(matrix_ops, n, saved[n])
+    assert np.isfinite(mine).all()
+    assert mine.tobytes() == theirs.tobytes()
+    assert mine_refused == theirs_refused == "rhs for dot is not a vector"
+
+
 def test_the_direct_launch_is_the_kernel_call():
     """runtime/backend.py's Launcher launches a scalar-argument kernel without Taichi's
     Python argument path after its first call: the same results as the kernel's own
