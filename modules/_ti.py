@@ -4,7 +4,9 @@
 `ti` stands for the `taichi` package: every attribute access goes to the real one, so
 `ti.static`, `ti.Vector` and the rest resolve as Taichi expects inside kernels. A
 module-level helper is decorated `@func` (a `ti.func` applied on first use);
-`ti.func` closures made inside `build` need nothing special.
+`ti.func` closures made inside `build` need nothing special. A small helper without
+Taichi control flow, called many times a kernel, is `traced` instead (plain Python the
+front end runs as it is; docs/NOTES.md).
 """
 
 from __future__ import annotations
