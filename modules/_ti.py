@@ -90,7 +90,7 @@ def element(field: Any, *index: Any) -> Any:
     return impl.subscript(None, field, *index)
 
 
-def vector(values: list, dt: Any = None) -> Any:
+def vector(values: Any, dt: Any = None) -> Any:
     """`ti.Vector(values, dt)` in a `traced` helper, as the front end builds it."""
     from taichi.lang import matrix
 
@@ -118,12 +118,12 @@ def nonfinite(x):
 
 @traced
 def nonfinite_vec(v):
-    """nonfinite of any component, its test inlined for each (a guard tests every float
-    attribute: ~1 ms a vector as a ti.func)."""
+    """nonfinite of any component (a guard tests every float attribute: ~1 ms a vector
+    as a ti.func)."""
     from taichi.lang import impl
 
     v = impl.expr_init_func(v)
     b = False
     for k in range(v.n):
-        b = b | ((ti.bit_cast(ti.cast(element(v, k), ti.f32), ti.u32) & _u32(_EXP)) == _u32(_EXP))
+        b = b | nonfinite(element(v, k))
     return b

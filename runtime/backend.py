@@ -139,17 +139,17 @@ def _lighter_matrix_ops() -> None:
     Taichi's own argument checks (`preconditions`) are kept; outside a kernel Taichi's
     function runs.
     Only where the Taichi internals are the ones this was measured on."""
-    from taichi.lang import impl, matrix, matrix_ops
+    from taichi.lang import impl, matrix_ops
     from taichi.lang import matrix_ops_utils as mu
     from taichi.lang import ops as ops_mod
+
+    from takifx.modules._ti import element as at  # mat[index] as the front end subscripts
+    from takifx.modules._ti import vector
 
     names = ("sum", "norm_sqr", "norm", "norm_inv", "normalized", "dot", "cross", "max", "min")
     if not TAICHI_1_7 or getattr(matrix_ops, "_takifx", False) \
             or not all(callable(getattr(matrix_ops, n, None)) for n in names):
         return
-
-    def at(mat, *index):  # mat[index] as the front end subscripts (an Expr has no [])
-        return impl.subscript(None, mat, *index)
 
     def reduce(mat, fun):  # matrix_ops._reduce
         shape = mat.get_shape()
@@ -189,9 +189,9 @@ def _lighter_matrix_ops() -> None:
         if n == 2:
             return at(x, 0) * at(y, 1) - at(x, 1) * at(y, 0)
         if n == 3:
-            return matrix.make_matrix([at(x, 1) * at(y, 2) - at(x, 2) * at(y, 1),  # Vector(...)
-                                       at(x, 2) * at(y, 0) - at(x, 0) * at(y, 2),
-                                       at(x, 0) * at(y, 1) - at(x, 1) * at(y, 0)])
+            return vector([at(x, 1) * at(y, 2) - at(x, 2) * at(y, 1),
+                           at(x, 2) * at(y, 0) - at(x, 0) * at(y, 2),
+                           at(x, 0) * at(y, 1) - at(x, 1) * at(y, 0)])
         return None
 
     checks = {  # taichi/lang/matrix_ops.py's preconditions of each
@@ -209,7 +209,7 @@ def _lighter_matrix_ops() -> None:
             "max": lambda mat: reduce(mat, ops_mod.max_impl),
             "min": lambda mat: reduce(mat, ops_mod.min_impl)}
 
-    def traced(name):
+    def either_of(name):
         taichis, mine = getattr(matrix_ops, name), fast[name]
 
         @functools.wraps(taichis)
@@ -224,7 +224,7 @@ def _lighter_matrix_ops() -> None:
         return either
 
     for n in names:
-        setattr(matrix_ops, n, traced(n))
+        setattr(matrix_ops, n, either_of(n))
     matrix_ops._takifx = True
 
 
@@ -236,8 +236,8 @@ def _lighter_func_decorator() -> None:
     defined in a class body (`data_oriented`), it read the source line of the
     decorating frame with `inspect.getframeinfo` (~0.04 ms: it checks the file on disk
     each time), 149 times a pbd_basic build (~6 ms). The same line comes from
-    `linecache` (~1 us), and the same patterns decide. Only where the Taichi internals are the ones this was
-    measured on."""
+    `linecache` (~1 us), and the same patterns decide. Only where the Taichi internals
+    are the ones this was measured on."""
     import linecache
 
     from taichi.lang import kernel_impl
