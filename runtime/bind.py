@@ -941,7 +941,9 @@ def make_reorder(em: ParticleFields):
     g = em.interfaces[em.plan.cell_order]
     grids = list({id(v): v for v in em.interfaces.values()}.values())
     canon = {BOOL: INT}
-    temps = {k: new_field(k, cap) for k in {canon.get(k, k) for k in em.kinds.values()} | {INT}}
+    # in a fixed order: the fields' SNode ids are in the kernel's offline-cache key (a
+    # set's order changes with the process's hash seed: the kernel compiled every run)
+    temps = {k: new_field(k, cap) for k in sorted({canon.get(k, k) for k in em.kinds.values()} | {INT})}
     pairs = [(f, temps[canon.get(em.kinds[a], em.kinds[a])]) for a, f in em.fields.items()]
     cells = temps[INT]
     src, moved = ti.field(ti.i32, cap), ti.field(ti.i32, cap)

@@ -1,6 +1,7 @@
 import copy
 import os
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -84,3 +85,31 @@ def problems_after(graph: dict, edit) -> dict[str, str]:
     with pytest.raises(GraphError) as e:
         takifx.Simulation.from_dict(graph)
     return {p.path: p.message for p in e.value.problems}
+
+
+def kernel_cache(folder: Path) -> Path:
+    """A Taichi kernel cache of its own at `folder`, holding the kernels this machine has
+    compiled before (as a render node's warm cache would): each kernel file linked from
+    the default cache (they are written once, under their key) and its index copied
+    under Taichi's own lock (a file made with O_EXCL: taichi/util/lock.h), so that no
+    write of ours or of another process reaches the other cache. Empty where the default
+    cache is not there or stays locked (the kernels then compile: slower, not wrong)."""
+    folder.mkdir(parents=True)
+    src = Path(os.environ.get("TI_OFFLINE_CACHE_FILE_PATH") or Path.home() / ".cache" / "taichi" / "ticache")
+    index, lock = src / "ticache.tcb", src / "ticache.lock"
+    if not index.exists():
+        return folder
+    for _ in range(100):
+        try:
+            os.close(os.open(lock, os.O_CREAT | os.O_EXCL, 0o660))
+        except FileExistsError:
+            time.sleep(0.02)
+            continue
+        try:
+            for f in src.glob("*.tic"):
+                os.link(f, folder / f.name)
+            (folder / index.name).write_bytes(index.read_bytes())
+        finally:
+            lock.unlink()
+        break
+    return folder

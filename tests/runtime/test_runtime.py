@@ -178,9 +178,12 @@ def test_cli_arch_version_and_a_missing_backend(tmp_path):
 
     import os
 
-    # its own kernel cache: the shared one may be locked by another test's process at
-    # this one's exit, and Taichi then warns ("[W ...] Lock ... failed"), not takifx
-    env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=str(tmp_path / "kernels"))
+    from conftest import kernel_cache
+
+    # a kernel cache of its own (warm: conftest.kernel_cache): the shared one may be
+    # locked by another test's process at this one's exit, and Taichi then warns
+    # ("[W ...] Lock ... failed"), not takifx
+    env = dict(os.environ, TI_OFFLINE_CACHE_FILE_PATH=str(kernel_cache(tmp_path / "kernels")))
 
     def cli(*args):
         return subprocess.run([sys.executable, "-m", "takifx.runtime.cli", *args],
@@ -200,6 +203,46 @@ def test_cli_arch_version_and_a_missing_backend(tmp_path):
                         f"({'x64' if 'arch x64' in r.stdout else 'arm64'})"], r.stderr
         assert "[W " not in r.stderr
     assert "Simulation" in dir(takifx)
+
+
+CACHED = """
+from conftest import load_asset
+import takifx
+for name in ("pbd_10k.json", "sand_column.json"):
+    g = load_asset(name)
+    g["emitters"][0]["capacity"] = 32768  # graph.plan.CELL_ORDER_MIN_CAPACITY: in cell order
+    takifx.Simulation.from_dict(g).step(1)
+    takifx.runtime.backend.restart()
+"""
+
+
+def test_a_second_process_compiles_no_kernel_whatever_its_hash_seed(tmp_path):
+    """Taichi keys a compiled kernel by its code and its fields' SNode ids, so fields
+    made in a set's order (which follows the process's hash seed) gave the kernel another
+    key in each new process, and it compiled again (the reorder of an emitter stored in
+    cell order: ~0.5 s of every run at 32,768 particles and more). Emitters in cell
+    order, solved by Jacobi and by Gauss-Seidel by columns: a process of hash seed 1
+    (on the default kernel cache, so that the kernels compile once a machine), then one
+    of hash seed 2 on a copy of that cache (conftest.kernel_cache) adds no kernel to it."""
+    import os
+    import subprocess
+    import sys
+
+    from conftest import kernel_cache
+
+    def run(seed, **env):
+        env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=str(Path(__file__).parents[1]), **env)
+        r = subprocess.run([sys.executable, "-c", CACHED], capture_output=True, text=True, env=env)
+        assert r.returncode == 0, r.stderr
+        return r.stderr
+    for _ in range(3):  # Taichi writes no index where its cache's lock stays taken (it warns)
+        if "Lock" not in run("1"):
+            break
+    cache = kernel_cache(tmp_path / "kernels")
+    before = {f.name for f in cache.glob("*.tic")}
+    run("2", TI_OFFLINE_CACHE_FILE_PATH=str(cache))
+    again = {f.name for f in cache.glob("*.tic")} - before
+    assert not again, f"compiled again in a process of another hash seed: {len(again)} kernel(s)"
 
 
 def test_set_user_and_reset_act_without_recompiling():

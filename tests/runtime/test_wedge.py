@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import kernel_cache
 from rrd import last_positions
 
 from takifx.runtime.wedge import Axis, WedgeError, parse_axis, parse_path, parse_seeds, parse_values, variants
@@ -91,34 +92,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _kernel_cache(folder: Path) -> Path:
-    """A Taichi kernel cache of its own at `folder`, holding the kernels this machine has
-    compiled before (as a render node's warm cache would): each kernel file linked from
-    the default cache (they are written once, under their key) and its index copied
-    under Taichi's own lock (a file made with O_EXCL: taichi/util/lock.h), so that no
-    write of ours or of another process reaches the other cache. Empty where the default
-    cache is not there or stays locked (the kernels then compile: slower, not wrong)."""
-    folder.mkdir(parents=True)
-    src = Path(os.environ.get("TI_OFFLINE_CACHE_FILE_PATH") or Path.home() / ".cache" / "taichi" / "ticache")
-    index, lock = src / "ticache.tcb", src / "ticache.lock"
-    if not index.exists():
-        return folder
-    for _ in range(100):
-        try:
-            os.close(os.open(lock, os.O_CREAT | os.O_EXCL, 0o660))
-        except FileExistsError:
-            time.sleep(0.02)
-            continue
-        try:
-            for f in src.glob("*.tic"):
-                os.link(f, folder / f.name)
-            (folder / index.name).write_bytes(index.read_bytes())
-        finally:
-            lock.unlink()
-        break
-    return folder
-
-
 def _ray_start(args: list[str], cache: Path, token: Path) -> subprocess.Popen:
     """A Ray node with its own Taichi kernel cache, as a machine of its own has (and no
     other process locks it while its workers write it), and the cluster's token (Ray
@@ -145,10 +118,10 @@ def cluster(tmp_path):
     token.write_text(secrets.token_hex(32))
     token.chmod(0o600)
     nodes = [_ray_start(["--head", "--port", str(port), "--include-dashboard", "false"],
-                        _kernel_cache(tmp_path / "head-cache"), token)]
+                        kernel_cache(tmp_path / "head-cache"), token)]
     try:
         nodes.append(_ray_start(["--address", f"127.0.0.1:{port}"],
-                                _kernel_cache(tmp_path / "worker-cache"), token))
+                                kernel_cache(tmp_path / "worker-cache"), token))
         yield f"127.0.0.1:{port}", token
     finally:
         for p in reversed(nodes):
@@ -263,7 +236,7 @@ def test_a_killed_worker_fails_its_variant_and_ctrl_c_keeps_the_finished(tmp_pat
     log = tmp_path / "log"
     # its own kernel cache: a worker killed while it holds the cache's lock leaves the lock
     # file behind, and every later process on that cache would fail to write it
-    env = dict(ENV, TI_OFFLINE_CACHE_FILE_PATH=str(_kernel_cache(tmp_path / "kernels")))
+    env = dict(ENV, TI_OFFLINE_CACHE_FILE_PATH=str(kernel_cache(tmp_path / "kernels")))
     with open(log, "w") as err:
         p = subprocess.Popen([TAKIFX, "wedge", str(BASIC), "--set", "frames=20,1000000,1000000",
                               "--out", str(out), "--no-sheet"], env=env, stderr=err,
