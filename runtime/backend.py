@@ -454,10 +454,11 @@ def register(user: object) -> None:
 
 
 def fresh() -> bool:
-    """Has no Simulation been built since Taichi was (re-)initialised? Then the next
-    one's fields get the SNode tree ids a new process would give them, and its kernels
-    come from the offline cache when they were compiled before."""
-    return not _state.get("used")
+    """Has no field been made (by a Simulation or anyone) since Taichi was
+    (re-)initialised? Then the next Simulation's fields get the SNode ids a new process
+    would give them, and its kernels come from the offline cache when they were compiled
+    before. (A field made outside a Simulation, as a test's own, shifts the ids too.)"""
+    return not _state.get("used") and not (_state["key"] and ti.lang.impl.get_runtime().global_vars)
 
 
 def sole_user(user: object) -> bool:
