@@ -97,7 +97,11 @@ class ModuleContext(Protocol):
     stage: str
     """the stage being built: PARTICLE_SPAWN, PARTICLE_UPDATE or SIMULATION_STAGE"""
     capacity: int
-    """particles the emitter holds at most (the length of every per-particle field)"""
+    """places the emitter stores (the length of every per-particle field): its capacity,
+    or more in a live preview (headroom, so that a capacity edit is taken in place)"""
+    graph_capacity: int
+    """the emitter's capacity as its graph gives it: decide compile-time choices by this,
+    not by `capacity`, so that a run and a preview of one graph compile alike"""
     iteration: Any
     """0-d i32 field: the running iteration of the stage (0 .. iterations - 1)"""
     iterations: int

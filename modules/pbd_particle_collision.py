@@ -206,6 +206,16 @@ LIST_FAR_GROW = 256  # the next step's skin grows where more than 1/256 did
 _COMBINE = {"average": 0, "min": 1, "multiply": 2, "max": 3}
 
 
+def unrolled_scan(g, ctx) -> bool:
+    """Are the fast scan's 9 rows unrolled for grid `g`? Only for grids of at least
+    UNROLL_MIN_PARTICLES: unrolled the kernel compiles in 1.9 s instead of 0.4 (cached
+    0.36 / 0.12 s) and the frame is ~4% faster, which repays the compile only over long
+    runs of large scenes; the same bits either way. Counted by the graph's capacity (a
+    shared grid has no headroom: its places), so that a live preview, whose headroom
+    stores a small emitter in 16,384 places, compiles the scan its run does."""
+    return (g.total if g.shared else ctx.graph_capacity) >= UNROLL_MIN_PARTICLES
+
+
 def combiner(mode: str):
     """A ti.func(a, b): one coefficient for a pair from its two particles' (Unreal's
     combine modes)."""
@@ -822,11 +832,8 @@ class PbdParticleCollision(TurningSpheres):
                 if building != 0:
                     close_list(i, xi, listed_n)
             return offset, shift, spin, count, worst
-        # the fast scan's 9 rows unrolled only for grids of at least UNROLL_MIN_PARTICLES:
-        # unrolled the kernel compiles in 1.9 s instead of 0.4 (cached 0.36 / 0.12 s) and
-        # the frame is ~4% faster, which repays the compile only over long runs of large scenes
         contact_fast = make_contact(False)
-        scan_fast = make_scan(contact_fast, g.total >= UNROLL_MIN_PARTICLES, builds=listed)
+        scan_fast = make_scan(contact_fast, unrolled_scan(g, ctx), builds=listed)
 
         out = self.inputs.outputs
         o_hit = ctx.attr(out.collided) if out.collided else None

@@ -142,6 +142,10 @@ class BindContext:
         return self.em.capacity
 
     @property
+    def graph_capacity(self) -> int:
+        return self.em.plan.spec.capacity
+
+    @property
     def params(self) -> ParamBlock:
         return self.em.params
 

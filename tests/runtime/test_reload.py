@@ -372,3 +372,24 @@ def test_capacity_edits_within_the_headroom_keep_every_field_and_kernel():
     assert plain.reload(capacity(big - 1))["recompiled"] == {}
     plain.step(5)
     same_as_fresh(plain, big - 1, 5)
+
+
+def test_a_previews_headroom_compiles_the_pbd_scan_its_run_does(monkeypatch):
+    """A preview stores an emitter of 600 in 16,384 places (headroom): its PBD scan is
+    still the run-time loop a run of 600 compiles, not the unrolled one of 8,192 and more
+    (1.5 s more to compile; the same bits: test_pbd)."""
+    from takifx.modules import pbd_particle_collision as pbd
+    from takifx.runtime.bind import SERIAL_PARTICLES
+
+    seen = []
+    real = pbd.unrolled_scan
+    monkeypatch.setattr(pbd, "unrolled_scan", lambda g, ctx: seen.append(real(g, ctx)) or seen[-1])
+    g = load_asset("pbd_basic.json")
+    for n, headroom in ((600, True), (600, False), (pbd.UNROLL_MIN_PARTICLES, False)):
+        g["emitters"][0]["capacity"] = n
+        sim = takifx.Simulation(compile_data(g), headroom=headroom)
+        stored = sim._emitters["Spheres"].b.f.capacity
+        assert stored == (SERIAL_PARTICLES if headroom else n)
+        del sim
+    assert seen == [False, False, True]
+
