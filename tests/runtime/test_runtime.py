@@ -231,7 +231,8 @@ def test_a_second_process_compiles_no_kernel_whatever_its_hash_seed(tmp_path):
     from conftest import kernel_cache
 
     def run(seed, **env):
-        env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=str(Path(__file__).parents[1]), **env)
+        path = os.pathsep.join(filter(None, (str(Path(__file__).parents[1]), os.environ.get("PYTHONPATH"))))
+        env = dict(os.environ, PYTHONHASHSEED=seed, PYTHONPATH=path, **env)
         r = subprocess.run([sys.executable, "-c", CACHED], capture_output=True, text=True, env=env)
         assert r.returncode == 0, r.stderr
         return r.stderr
