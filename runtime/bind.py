@@ -1111,8 +1111,8 @@ def headroom_capacity(capacity: int) -> int:
     HEADROOM_MOST more. So every capacity edit of a preview within its serial class is in
     place: 64 -> 500 stores 512 places (~15 KB for pbd_basic's attributes), 600 -> 16,000
     stores 16,384 (the kernels loop over the particles alive, not the places stored)."""
-    end = SERIAL_BODY if capacity <= SERIAL_BODY else \
-        SERIAL_PARTICLES if capacity <= SERIAL_PARTICLES else 0
+    body, particles = serial_class(capacity)
+    end = SERIAL_BODY if body else SERIAL_PARTICLES if particles else 0
     return max(end, capacity + min(capacity, HEADROOM_MOST))
 
 

@@ -46,7 +46,8 @@ def taichi_cpu():
 @pytest.fixture(autouse=True)
 def fresh_taichi():
     """Each test's first Simulation starts a fresh Taichi program when the test before
-    built one: its fields then get the SNode tree ids a new process would give them, so
+    made any field (a Simulation's or its own: backend.fresh): its fields then get the
+    SNode ids a new process would give them, so
     kernels compiled before (by another test of the same structure, or an earlier run)
     come from the offline cache instead of compiling again (a new tree id misses it). A
     test that builds none pays no restart (backend.restart_at_next_init)."""

@@ -401,9 +401,6 @@ def test_traced_vector_reductions_compute_what_taichis_pyfuncs_do_bitwise():
     import taichi as ti
     from taichi.lang import matrix_ops
 
-    from takifx.runtime import backend
-
-    backend.restart_at_next_init()  # this test's fields would shift the next one's ids
     names = ("sum", "norm_sqr", "norm", "norm_inv", "normalized", "dot", "cross", "max", "min")
     assert all(getattr(matrix_ops, n).__module__.startswith("taichi") for n in names)
     rng = np.random.default_rng(3)
