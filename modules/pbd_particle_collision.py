@@ -1057,7 +1057,7 @@ class PbdParticleCollision(TurningSpheres):
                         oc = ti.min(o, ti.max(o - ti.max(before, 0.0), 0.0)
                                     + ti.min(scap[ka], scap[kb]))
                         previ += fa * (1.0 - w) * (o - oc) * n
-                        sprev[kb] -= fb * w * (o - oc) * n
+                        sprev[kb] = sprev[kb] - fb * w * (o - oc) * n
                         xi += fa * (1.0 - w) * (o - oc) * n
                         xj -= fb * w * (o - oc) * n
                     dxi, dxj = (1.0 - w) * oc * n, -w * oc * n
@@ -1113,9 +1113,12 @@ class PbdParticleCollision(TurningSpheres):
                     sx[kb] = xj + fb * (dxj + shift)
                     if ti.static(shifts):
                         previ += fa * shift
-                        sprev[kb] += fb * shift
-                    gcount[ka] += 1
-                    gcount[kb] += 1
+                        sprev[kb] = sprev[kb] + fb * shift
+                    # plain read-modify-writes, not atomics: no other thread writes these
+                    # places (the slabs' colours), and Mesa's lavapipe miscompiles an
+                    # atomic inside a loop of a task (docs/NOTES.md)
+                    gcount[ka] = gcount[ka] + 1
+                    gcount[kb] = gcount[kb] + 1
                     if ti.static(deepest):
                         gworst[ka] = ti.max(gworst[ka], o)
                         gworst[kb] = ti.max(gworst[kb], o)
@@ -1131,21 +1134,81 @@ class PbdParticleCollision(TurningSpheres):
                     hi = lo + g.count[c]
                 return lo, hi
 
+            runs = g.columns and not capped  # a capped cell's places are not a run
+
+            @ti.func
+            def cell_walk(cx, cy, cz, tally):
+                """Cell (cx, cy, cz): the contacts of each of its particles with the later
+                ones of its cell and of 13 cells around it (a half shell: the cell above,
+                and at z - 1 .. z + 1 the cells (x + 1, y), (x, y + 1), (x + 1, y + 1),
+                (x + 1, y - 1)), each resolved once. Writes the columns x .. x + 1,
+                y - 1 .. y + 1."""
+                lo, hi = cell_range(g.linear(ti.Vector([cx, cy, cz])))
+                for ka in range(lo, hi):
+                    xi, previ = sx[ka], sprev[ka]
+                    wi = ti.Vector([0.0, 0.0, 0.0])
+                    if ti.static(rolling):
+                        wi = sw[ka]
+                    h = dt(g.own(ka))
+                    for seg in range(ti.static(5 if runs else 14)):
+                        s0, s1 = ka + 1, hi  # seg 0: the later places of its cell
+                        if ti.static(runs):  # and of the cell above; then a run
+                            if seg == 0:  # of 3 cells (z - 1 .. z + 1) each
+                                if cz + 1 < nz:  # (a cell ends where the next starts)
+                                    s1 = g.start[g.linear(ti.Vector([cx, cy, cz + 1])) + 1]
+                            else:
+                                x, y = cx + 1, cy  # (x + 1, y), (x, y + 1),
+                                if seg == 2:  # (x + 1, y + 1), (x + 1, y - 1)
+                                    x, y = cx, cy + 1
+                                elif seg == 3:
+                                    y = cy + 1
+                                elif seg == 4:
+                                    y = cy - 1
+                                s0, s1 = 0, 0
+                                if x < nx and 0 <= y and y < ny:
+                                    s0 = g.start[g.linear(ti.Vector([x, y, ti.max(cz - 1, 0)]))]
+                                    s1 = g.start[g.linear(
+                                        ti.Vector([x, y, ti.min(cz + 1, nz - 1)])) + 1]
+                        elif seg > 0:
+                            dx, dy, dz = 0, 0, 1  # seg 1: the cell above
+                            if seg > 1:  # then 4 cells at z - 1, z and z + 1 each
+                                grp = (seg - 2) // 3
+                                dz = (seg - 2) % 3 - 1
+                                dx, dy = 1, 0
+                                if grp == 1:
+                                    dx, dy = 0, 1
+                                elif grp == 2:
+                                    dx, dy = 1, 1
+                                elif grp == 3:
+                                    dx, dy = 1, -1
+                            x, y, z = cx + dx, cy + dy, cz + dz
+                            s0, s1 = 0, 0
+                            if x < nx and 0 <= y and y < ny and 0 <= z and z < nz:
+                                s0, s1 = cell_range(g.linear(ti.Vector([x, y, z])))
+                        for kb in range(s0, s1):
+                            xi, previ, wi, tally = gs_pair(ka, kb, xi, previ, wi, h, tally)
+                    sx[ka], sprev[ka] = xi, previ
+                    if ti.static(rolling):
+                        sw[ka] = wi
+                return tally
+
+            @ti.func
+            def count_tally(tally):
+                if tally[0] > 0.0:  # a touching pair counts twice, as the Jacobi's
+                    ti.atomic_add(contacts[None], 2 * ti.cast(tally[0], ti.i32))
+                    ti.atomic_max(max_overlap[None], tally[1])
+                    ti.atomic_add(overlap_sum[None], 2 * ti.cast(tally[2] * 1e7, ti.i64))
+
             def slab_walk(a):
-                """ti.func(q): a slab of cells of one x = a mod 2 (task q takes the
-                (q hop mod n)-th), column by column (y), each bottom to top, resolves the
-                contacts of each of its particles with the later ones of its cell and of 13
-                cells around it (a half shell: the cell
-                above, and at z - 1 .. z + 1 the cells (x + 1, y), (x, y + 1),
-                (x + 1, y + 1), (x + 1, y - 1)): every contact once, a stack's from its
-                foot up. A slab writes slabs x and x + 1; those of one colour (x mod 2)
-                are 2 apart, so no two threads write one particle, whatever the thread
-                count."""
+                """ti.func(q), the CPU's sweep: a slab of cells of one x = a mod 2 (task q
+                takes the (q hop mod n)-th), column by column (y), each bottom to top, its
+                cells walked in turn (cell_walk): a stack's contacts from its foot up. A
+                slab writes slabs x and x + 1; those of one colour (x mod 2) are 2 apart,
+                so no two threads write one particle, whatever the thread count."""
 
                 # task q takes slab q * hop mod n: Taichi hands a thread its tasks in one
                 # run, and a bed fills a run of neighbouring slabs (docs/NOTES.md)
                 n = slabs_of(a)
-                runs = g.columns and not capped  # a capped cell's places are not a run
                 hop = next(h for h in range(max(1, round(0.618 * n)), n + 1)
                            if math.gcd(h, n) == 1)
 
@@ -1154,61 +1217,33 @@ class PbdParticleCollision(TurningSpheres):
                     cx = a + 2 * ((q * hop) % n)
                     tally = ti.Vector([0.0, 0.0, 0.0])
                     for cy, cz in ti.ndrange(ny, nz):
-                        lo, hi = cell_range(g.linear(ti.Vector([cx, cy, cz])))
-                        for ka in range(lo, hi):
-                            xi, previ = sx[ka], sprev[ka]
-                            wi = ti.Vector([0.0, 0.0, 0.0])
-                            if ti.static(rolling):
-                                wi = sw[ka]
-                            h = dt(g.own(ka))
-                            for seg in range(ti.static(5 if runs else 14)):
-                                s0, s1 = ka + 1, hi  # seg 0: the later places of its cell
-                                if ti.static(runs):  # and of the cell above; then a run
-                                    if seg == 0:  # of 3 cells (z - 1 .. z + 1) each
-                                        if cz + 1 < nz:  # (a cell ends where the next starts)
-                                            s1 = g.start[g.linear(ti.Vector([cx, cy, cz + 1])) + 1]
-                                    else:
-                                        x, y = cx + 1, cy  # (x + 1, y), (x, y + 1),
-                                        if seg == 2:  # (x + 1, y + 1), (x + 1, y - 1)
-                                            x, y = cx, cy + 1
-                                        elif seg == 3:
-                                            y = cy + 1
-                                        elif seg == 4:
-                                            y = cy - 1
-                                        s0, s1 = 0, 0
-                                        if x < nx and 0 <= y and y < ny:
-                                            s0 = g.start[g.linear(ti.Vector([x, y, ti.max(cz - 1, 0)]))]
-                                            s1 = g.start[g.linear(
-                                                ti.Vector([x, y, ti.min(cz + 1, nz - 1)])) + 1]
-                                elif seg > 0:
-                                    dx, dy, dz = 0, 0, 1  # seg 1: the cell above
-                                    if seg > 1:  # then 4 cells at z - 1, z and z + 1 each
-                                        grp = (seg - 2) // 3
-                                        dz = (seg - 2) % 3 - 1
-                                        dx, dy = 1, 0
-                                        if grp == 1:
-                                            dx, dy = 0, 1
-                                        elif grp == 2:
-                                            dx, dy = 1, 1
-                                        elif grp == 3:
-                                            dx, dy = 1, -1
-                                    x, y, z = cx + dx, cy + dy, cz + dz
-                                    s0, s1 = 0, 0
-                                    if x < nx and 0 <= y and y < ny and 0 <= z and z < nz:
-                                        s0, s1 = cell_range(g.linear(ti.Vector([x, y, z])))
-                                for kb in range(s0, s1):
-                                    xi, previ, wi, tally = gs_pair(ka, kb, xi, previ, wi, h, tally)
-                            sx[ka], sprev[ka] = xi, previ
-                            if ti.static(rolling):
-                                sw[ka] = wi
-                    if tally[0] > 0.0:  # a touching pair counts twice, as the Jacobi's
-                        ti.atomic_add(contacts[None], 2 * ti.cast(tally[0], ti.i32))
-                        ti.atomic_max(max_overlap[None], tally[1])
-                        ti.atomic_add(overlap_sum[None], 2 * ti.cast(tally[2] * 1e7, ti.i64))
+                        tally = cell_walk(cx, cy, cz, tally)
+                    count_tally(tally)
                 return walk
 
+            def column_walk(a, b):
+                """ti.func(q), a GPU backend's sweep: a column of cells (x, y), x = a mod 2
+                and y = b mod 3 (task q the q-th), bottom to top. A column writes columns
+                x .. x + 1, y - 1 .. y + 1; those of one colour are 2 apart in x or 3 in y,
+                so no two threads write one particle. Six colours, one launch each: a
+                thread's loops stay short (a GPU thread walks one column, not a slab,
+                and a software driver caps a thread's loop iterations: docs/NOTES.md)."""
+                n_y = columns_of(b, ny, 3)
+
+                @ti.func
+                def walk(q):
+                    cx, cy = a + 2 * (q // n_y), b + 3 * (q % n_y)
+                    tally = ti.Vector([0.0, 0.0, 0.0])
+                    for cz in range(nz):
+                        tally = cell_walk(cx, cy, cz, tally)
+                    count_tally(tally)
+                return walk
+
+            def columns_of(a, n, stride):
+                return (n - a + stride - 1) // stride
+
             def slabs_of(a):
-                return (nx - a + 1) // 2
+                return columns_of(a, nx, 2)
 
             @ti.func
             def gs_write(k):
@@ -1240,8 +1275,13 @@ class PbdParticleCollision(TurningSpheres):
                 else:  # in no cell (outside the grid, or dead): no contact
                     record(g.sorted[k] - base, 0, ti.Vector([0.0, 0.0]))
 
-            phases = [Block(slab_walk(a), slabs_of(a), spread=True) for a in range(2)
-                      if slabs_of(a) > 0]
+            if ctx.on_gpu:
+                phases = [Block(column_walk(a, b), slabs_of(a) * columns_of(b, ny, 3))
+                          for a in range(2) for b in range(3)
+                          if slabs_of(a) * columns_of(b, ny, 3) > 0]
+            else:
+                phases = [Block(slab_walk(a), slabs_of(a), spread=True) for a in range(2)
+                          if slabs_of(a) > 0]
             pre = [Block(reset, 1)] + ([Block(find_flags)] if flags else []) + \
                 [Block(gather, every)] + phases + [Block(gs_write, every)]
             return Piece(pre=pre, post=([Block(gather_velocity, every), Block(rebound, every)]

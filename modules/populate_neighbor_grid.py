@@ -86,7 +86,9 @@ class PopulateNeighborGrid(Module):
         # summed in parallel, the runs' offsets in one serial pass, then each run's
         # starts in parallel (integers: the same starts)
         runs = (n_cells + PREFIX_RUN - 1) // PREFIX_RUN
-        in_two = n_cells >= PREFIX_TWO_LEVEL_MIN
+        # (on a GPU from 2 runs: one thread summing every cell is slow there, and a
+        # software driver caps a thread's loop iterations at 65,535: docs/NOTES.md)
+        in_two = n_cells >= PREFIX_TWO_LEVEL_MIN or (ctx.on_gpu and runs > 1)
         run_sum = ti.field(ti.i32, runs + 1) if in_two else None
 
         @ti.func
@@ -99,8 +101,8 @@ class PopulateNeighborGrid(Module):
         @ti.func
         def offset_runs(_):
             run_sum[0] = 0
-            for r in range(runs):  # serial: inner loop of a one-thread block
-                run_sum[r + 1] += run_sum[r]
+            for r in range(runs):  # serial: inner loop of a one-thread block (no atomic
+                run_sum[r + 1] = run_sum[r + 1] + run_sum[r]  # in a loop: docs/NOTES.md)
             g.start[n_cells] = run_sum[runs]
 
         @ti.func
@@ -151,9 +153,11 @@ class PopulateNeighborGrid(Module):
                 n = hi - lo
                 if n > cap:
                     if ti.static(g.shared):  # each emitter counts its own left out
+                        mine = 0  # (one atomic after the loop, not one in it: docs/NOTES.md)
                         for a in range(lo + cap, hi):
                             if g.own(a) >= 0:
-                                ti.atomic_add(g.overflow[None], 1)
+                                mine += 1
+                        ti.atomic_add(g.overflow[None], mine)
                     else:
                         ti.atomic_add(g.overflow[None], n - cap)
                     g.count[c] = cap

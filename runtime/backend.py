@@ -387,23 +387,81 @@ _state: dict = {"key": None, "arch": None, "generation": 0}
 
 
 @contextlib.contextmanager
-def _quiet_fd2(quiet: bool):
-    """Send file descriptor 2 (where Taichi's C++ logger writes) to /dev/null."""
-    if not quiet:
-        yield
+def _captured_fd2(capture: bool):
+    """Send file descriptor 2 (where Taichi's C++ logger writes) to a temporary file;
+    yields a list that holds its text afterwards."""
+    text: list[str] = []
+    if not capture:
+        yield text
         return
-    import sys
+    import tempfile
 
     sys.stderr.flush()
     saved = os.dup(2)
-    null = os.open(os.devnull, os.O_WRONLY)
+    with tempfile.TemporaryFile() as sink:
+        try:
+            os.dup2(sink.fileno(), 2)
+            yield text
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            text.append(sink.read().decode("utf-8", "replace"))
+
+
+# Device names of software implementations of Vulkan/OpenGL (Mesa's lavapipe/llvmpipe,
+# softpipe; Google's SwiftShader): correct, and slower than Taichi's CPU backend
+SOFTWARE_DEVICES = ("llvmpipe", "lavapipe", "softpipe", "swiftshader")
+
+
+def device() -> str:
+    """The device the current program runs on, as its driver names it ("" where Taichi
+    did not say: the CPU backends, CUDA)."""
+    return _state.get("device", "")
+
+
+def software_device() -> bool:
+    """Is the current program's GPU backend a software driver (lavapipe, SwiftShader)?"""
+    return any(n in device().lower() for n in SOFTWARE_DEVICES)
+
+
+GPU_BACKENDS = ("cuda", "vulkan", "metal", "opengl")
+
+
+def probe(arch: str, timeout: float = 30.0) -> dict:
+    """What asking for `arch` gives on this machine, tried in a process of its own (a
+    missing backend may abort or hang the process that probes it): {"runs": the backend
+    that ran ("" if none), "device": its device name, "software": a software driver,
+    "problem": why not, ""}."""
+    import json
+    import subprocess
+
+    code = ("import json; from takifx.runtime import backend; a = backend.init(%r); "
+            "print(json.dumps({'runs': a, 'device': backend.device(), "
+            "'software': backend.software_device()}))" % arch)
     try:
-        os.dup2(null, 2)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(null)
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"runs": "", "device": "", "software": False,
+                "problem": f"no answer within {timeout:.0f} s"}
+    lines = r.stdout.strip().splitlines()
+    if r.returncode != 0 or not lines:
+        last = f"its probe crashed (signal {-r.returncode})" if r.returncode < 0 else \
+            (r.stderr.strip().splitlines() or [f"exit {r.returncode}"])[-1]
+        return {"runs": "", "device": "", "software": False, "problem": last[:200]}
+    got = json.loads(lines[-1])
+    wanted_gpu = arch not in ("cpu", "x64", "arm64")
+    if wanted_gpu and got["runs"] in ("x64", "arm64"):
+        return {**got, "runs": "", "problem": "not available (falls back to the CPU)"}
+    return {**got, "problem": ""}
+
+
+def _device_from_log(text: str) -> str:
+    import re
+
+    m = re.search(r'Vulkan Device "([^"]+)"', text) or re.search(r"Found Vulkan Device \d+ \((.+)\)", text)
+    return m.group(1) if m else ""
 
 
 def threads() -> int:
@@ -424,6 +482,12 @@ def on_cpu() -> bool:
 
 def generation() -> int:
     return _state["generation"]
+
+
+def default_arch() -> str:
+    """The arch a Simulation takes when given none: TAKIFX_ARCH, else "cpu" (the CLI's
+    --arch reads the same variable)."""
+    return os.environ.get("TAKIFX_ARCH") or "cpu"
 
 
 def init(arch: str = "cpu", cpu_threads: int | None = None) -> str:
@@ -513,16 +577,34 @@ def _init(arch: str, cpu_threads: int | None) -> str:
     kw = {"cpu_max_num_threads": cpu_threads} if cpu_threads else {}
     # ti.init prints its arch (stdout) and, where a backend is missing, raw C++ warnings
     # (fd 2): takifx says what happened in one line instead.
-    with contextlib.redirect_stdout(io.StringIO()), _quiet_fd2(arch != "cpu"):
-        ti.init(arch=want, offline_cache=True, default_fp=ti.f32, default_ip=ti.i32,
-                unrolling_limit=0,  # expressions unroll by design (modules/_expr.py)
-                offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, **kw)
+    # (where a GPU backend is asked for, Taichi's trace log during ti.init names the
+    # device it picked: read from the captured text, then its level back to warn)
+    gpu = arch not in ("cpu", "x64", "arm64")
+    if gpu:
+        kw["log_level"] = ti.TRACE
+    with contextlib.redirect_stdout(io.StringIO()), _captured_fd2(gpu) as log_text:
+        try:
+            ti.init(arch=want, offline_cache=True, default_fp=ti.f32, default_ip=ti.i32,
+                    unrolling_limit=0,  # expressions unroll by design (modules/_expr.py)
+                    offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES, **kw)
+        finally:
+            if gpu:
+                ti.set_logging_level(os.environ.get("TI_LOG_LEVEL", "warn"))
     actual = ti.lang.impl.current_cfg().arch.name
+    _state["device"] = _device_from_log("".join(log_text)) if actual not in ("x64", "arm64") else ""
     if arch not in ("cpu", "x64", "arm64") and actual in ("x64", "arm64"):
         what = "no GPU backend (CUDA, Vulkan, Metal) is" if arch == "gpu" else f"{arch} is not"
         log.warning("takifx: %s available on this machine; running on the CPU (%s)", what,
                     actual)
+    elif software_device() and actual not in _said_software:
+        _said_software.add(actual)
+        api = {"vulkan": "Vulkan", "opengl": "OpenGL", "gles": "OpenGL ES"}.get(actual, actual)
+        name = f"lavapipe: {device()}" if actual == "vulkan" and "llvmpipe" in device() else device()
+        log.warning("takifx: software %s (%s): slower than --arch cpu", api, name)
     _state.update(key=key, arch=actual, generation=_state["generation"] + 1, used=False,
                   pending=False)
     _users.clear()
     return actual
+
+
+_said_software: set = set()  # the backends whose software driver was named (once)

@@ -142,6 +142,13 @@ class BindContext:
         return self.em.capacity
 
     @property
+    def on_gpu(self) -> bool:
+        """Is the kernel compiled for a GPU backend (CUDA, Vulkan, Metal, OpenGL)? There an
+        outermost loop runs one iteration a thread, and a thread's own loops should stay
+        short: a module may choose another parallel design (pbd's Gauss-Seidel sweep)."""
+        return not backend.on_cpu()
+
+    @property
     def graph_capacity(self) -> int:
         return self.em.plan.spec.capacity
 
@@ -218,7 +225,7 @@ class BindContext:
 
     def scalar(self, dtype) -> Any:
         """A 0-d field owned by the module (not reported in stats)."""
-        return ti.field(dtype, ())
+        return backend.scalar_field(dtype)
 
     def table(self, values) -> Any:
         """A field the module owns holding a numpy array (read-only data a module loaded:
@@ -764,8 +771,9 @@ class _Run:
 
     def __init__(self, em: ParticleFields, bounded: bool, func: Callable | None = None,
                  extent: Any = None, pieces: list[Piece] | None = None, spread: bool = False):
-        self.func, self.extent, self.spread = func, extent, spread
         cpu = backend.on_cpu()
+        # spread: a CPU task per iteration (TASK_STRIDE); a GPU runs one a thread anyway
+        self.func, self.extent, self.spread = func, extent, spread and cpu
         # by the graph's capacity, not the store: a preview's headroom compiles alike
         body, particles = serial_class(em.plan.spec.capacity)
         # self.serial: a block on the launching thread (a fused loop: serial_body)

@@ -47,8 +47,9 @@ class Arch(str, enum.Enum):
         "cpu", "gpu", "cuda", "vulkan", "metal", "opengl", "x64", "arm64")
 
 
-ARCH = typer.Option(Arch.cpu, "--arch", case_sensitive=False,
-                    help="cpu, gpu (CUDA, Vulkan or Metal, whichever works) or a Taichi backend")
+ARCH = typer.Option(Arch.cpu, "--arch", case_sensitive=False, envvar="TAKIFX_ARCH",
+                    help="cpu, gpu (CUDA, Vulkan or Metal, whichever works) or a Taichi "
+                         "backend (`takifx doctor` lists this machine's)")
 BIND = typer.Option("127.0.0.1", "--bind", help="address the web viewer serves on")
 OUTSIDE = typer.Option(False, "--allow-outside-paths",
                        help="let the graph reference files outside its folder")
@@ -503,3 +504,28 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+@app.command()
+def doctor() -> None:
+    """The backends this machine has: which --arch values run, on what device, and what
+    --arch gpu picks (each tried in a process of its own)."""
+    import os
+
+    from takifx.runtime import backend
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    taichi = ".".join(map(str, backend.ti.__version__))
+    typer.echo(f"takifx {__import__('takifx').__version__}, Taichi {taichi}, "
+               f"{os.cpu_count()} CPU cores")
+    arches = ("cpu",) + backend.GPU_BACKENDS + ("gpu",)
+    with ThreadPoolExecutor(len(arches)) as pool:  # each probe is a process of its own
+        found = list(pool.map(lambda a: backend.probe(a, timeout=60.0), arches))
+    for arch, got in zip(arches, found):
+        if got["problem"]:
+            typer.echo(f"  --arch {arch:7s} no: {got['problem']}")
+            continue
+        where = f" on {got['device']}" if got["device"] else ""
+        note = " (a software driver: slower than --arch cpu)" if got["software"] else ""
+        typer.echo(f"  --arch {arch:7s} runs {got['runs']}{where}{note}")

@@ -103,14 +103,14 @@ def read_by_others(plan: Plan, name: str) -> bool:
 class Simulation:
     """A compiled system graph, ready to step. Build with from_file or from_dict."""
 
-    def __init__(self, plan: Plan, arch: str = "cpu", seed: int | None = None,
+    def __init__(self, plan: Plan, arch: str | None = None, seed: int | None = None,
                  cpu_threads: int | None = None, headroom: bool = False):
         self.plan = plan
         # store each emitter alone in its group with headroom (bind.headroom_capacity): a
         # capacity edit within it is taken in place (reload)
         self.headroom = headroom
         self.graph = plan.graph
-        self.arch = backend.init(arch, cpu_threads)
+        self.arch = backend.init(arch or backend.default_arch(), cpu_threads)
         self._generation = backend.generation()
         self._seed_override = None if seed is None else int(seed)
         self.seed = self.graph.seed if seed is None else int(seed)
@@ -134,10 +134,10 @@ class Simulation:
 
     # ---- construction ---------------------------------------------------------------
     @classmethod
-    def from_file(cls, path: str | Path, arch: str = "cpu", seed: int | None = None,
+    def from_file(cls, path: str | Path, arch: str | None = None, seed: int | None = None,
                   cpu_threads: int | None = None, headroom: bool = False) -> "Simulation":
         """Load, check and compile the graph file at `path` (raises GraphError with every
-        problem). `arch`: "cpu", "gpu" or a Taichi backend; `seed` overrides the graph's;
+        problem). `arch`: "cpu", "gpu" or a Taichi backend (default TAKIFX_ARCH, else cpu); `seed` overrides the graph's;
         `cpu_threads` fixes the thread count (results are bitwise the same for any);
         `headroom` stores places to the end of each capacity's serial class or twice it
         (bind.headroom_capacity), so that `reload` takes a capacity edit within it
@@ -146,7 +146,7 @@ class Simulation:
                    headroom=headroom)
 
     @classmethod
-    def from_dict(cls, data: dict, arch: str = "cpu", seed: int | None = None,
+    def from_dict(cls, data: dict, arch: str | None = None, seed: int | None = None,
                   cpu_threads: int | None = None, headroom: bool = False) -> "Simulation":
         """As from_file, from parsed JSON (files it names are relative to the working
         folder)."""
