@@ -464,6 +464,31 @@ def _device_from_log(text: str) -> str:
     return m.group(1) if m else ""
 
 
+# The SPIR-V backends (Taichi's gfx runtime)
+GFX_ARCHES = ("vulkan", "metal", "opengl", "gles")
+
+
+def on_gfx() -> bool:
+    """Does the current program run on a SPIR-V backend (Vulkan, Metal, OpenGL)?"""
+    return _state["arch"] in GFX_ARCHES
+
+
+def scalar_field(dtype) -> "ti.Field":
+    """A 0-d field of `dtype`. On the SPIR-V backends Taichi 1.7 packs root fields with no
+    alignment padding and finds an element from its byte offset with a right shift: a
+    64-bit field at an offset of 4 mod 8 is read and written one slot low, over the last
+    element of the field placed before it (taichi-dev/taichi#8803; seen here as a PBD
+    overlap sum written over a nan_count). There a 64-bit field gets a tree of its own,
+    at offset 0. Checked on Taichi 1.7.4."""
+    if on_gfx() and dtype in (ti.i64, ti.u64, ti.f64):
+        builder = ti.FieldsBuilder()
+        f = ti.field(dtype)
+        builder.place(f)
+        builder.finalize()
+        return f
+    return ti.field(dtype, ())
+
+
 def threads() -> int:
     """The CPU threads the current program runs its parallel loops on."""
     return ti.lang.impl.current_cfg().cpu_max_num_threads
