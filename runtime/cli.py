@@ -498,14 +498,6 @@ def _close(sinks) -> None:
             typer.echo(f"warning: closing {type(sink).__name__} failed: {e}", err=True)
 
 
-def main() -> None:
-    app()
-
-
-if __name__ == "__main__":
-    main()
-
-
 @app.command()
 def doctor() -> None:
     """The backends this machine has: which --arch values run, on what device, and what
@@ -529,3 +521,11 @@ def doctor() -> None:
         where = f" on {got['device']}" if got["device"] else ""
         note = " (a software driver: slower than --arch cpu)" if got["software"] else ""
         typer.echo(f"  --arch {arch:7s} runs {got['runs']}{where}{note}")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()
