@@ -23,6 +23,7 @@ from takifx.modules.api import (
 )
 
 from .errors import Problem, did_you_mean, format_path
+from .files import Outside, confine
 from .load import Locator
 from .model import STAGE_LISTS, SystemGraph
 
@@ -47,25 +48,26 @@ def all_calls(calls: dict[str, Any]) -> list:
     return out + list(calls.get("end_of_frame", ()))
 
 
-def check_path(rel: str, base: Path, allow_outside: bool, roots: tuple = ()) -> str | None:
+def check_path(rel: str, base: Path, allow_outside: bool, roots: tuple = (),
+               written: str | None = None) -> str | None:
     """A problem with a file a graph references, or None. Paths are relative to the graph
-    file and may not leave its folder unless allowed, or lead into one of `roots` (the
-    library folders, for a parent's mesh); symlinks are followed first, so a link inside
-    the folder to a file outside it is outside."""
+    file and confined to its folder or one of `roots` (the library folders, for a parent's
+    or a script's mesh), symlinks followed (graph/files.py), unless allowed. `written`:
+    the name as the file that holds it writes it (a parent's, rebased to the graph)."""
     try:
-        p = (base / rel).resolve()
-        if not allow_outside and not any(p.is_relative_to(Path(d).resolve())
-                                         for d in (base, *roots)):
-            return f"{rel!r} is outside the graph's folder (allow it with --allow-outside-paths)"
+        p = confine(rel, base, (base, *roots), allow_outside, written)
+        name = written or rel
         if p.is_dir():
-            return f"{rel!r} is a folder, not a file"
+            return f"{name!r} is a folder, not a file"
         if not p.is_file():
-            return f"no file {rel!r} (looked for {p})"
+            return f"no file {name!r} (looked for {p})"
         if not os.access(p, os.R_OK):
-            return f"{rel!r} cannot be read (permission denied)"
+            return f"{name!r} cannot be read (permission denied)"
+    except Outside as e:
+        return str(e)
     except (OSError, RuntimeError, ValueError) as e:  # NUL bytes, symlink loops, long names
         why = getattr(e, "strerror", None) or str(e)
-        return f"cannot use {rel!r} as a path: {why}"
+        return f"cannot use {written or rel!r} as a path: {why}"
     return None
 
 
@@ -673,7 +675,8 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
         named = call.module.files()
         bad = False
         for sub, rel in named:
-            problem = check_path(rel, base, allow_outside, getattr(where, "roots", ()))
+            problem = check_path(rel, base, allow_outside, getattr(where, "roots", ()),
+                                 getattr(where, "written", {}).get(call.loc + sub))
             if problem:
                 report(call.loc + sub, problem)
                 bad = True
@@ -699,7 +702,9 @@ def _check_emitter(e: int, em, calls, users, user_values, where: Locator, base: 
             elif kind_of(name) != want:
                 report(loc, f"{name} is a {kind_of(name)}, a {ren.type} renderer's {key} needs a {want}")
         for key, rel in ren.files():
-            problem = check_path(rel, base, allow_outside, getattr(where, "roots", ()))
+            loc = ("emitters", e, "renderers", r, key)
+            problem = check_path(rel, base, allow_outside, getattr(where, "roots", ()),
+                                 getattr(where, "written", {}).get(loc))
             if problem:
-                report(("emitters", e, "renderers", r, key), problem)
+                report(loc, problem)
     return out

@@ -42,9 +42,11 @@ expression text `Input.X` is the argument written as an expression (docs/reuse.m
 Where names are found: the folder of the file that uses them, its `library/` folder,
 then the library path (`--library DIR`, `TAKIFX_LIBRARY`, os.pathsep-separated), then
 folders that plugins ship (entry-point group `takifx.library`, each a folder path or a
-function returning one). A name found in two places is an error naming both. Files
-found by a relative path may not leave the graph's folder without
-`--allow-outside-paths`; library folders are trusted.
+function returning one). A name found in two places is an error naming both. Every
+file found, and every file a parent's or a script's calls name (rebased to the graph's
+folder from the file that writes the name), must resolve inside the graph's folder or a
+library folder, and no name may be absolute, without `--allow-outside-paths`
+(graph/files.py): checked before the file is opened.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ from typing import Any, Iterable
 
 from .check import graph_folder
 from .errors import Problem, did_you_mean
+from .files import Outside, confine, is_file
 from .load import Locator, decode, read_bytes, read_json
 from .paths import PathError, element, parse_path, place
 
@@ -93,6 +96,7 @@ class Composite(Locator):
         self.base = base
         self.origins: dict[tuple, Origin] = {}
         self.roots = roots
+        self.written: dict[tuple, str] = {}  # a file name rebased: as its file writes it
 
     def problem(self, loc: tuple, message: str, at_key: bool = False) -> Problem:
         loc = tuple(loc)
@@ -117,6 +121,7 @@ class _Ctx:
     value_origin: dict[tuple[int, Any], Origin] = field(default_factory=dict)
     keep: list = field(default_factory=list)  # containers whose ids are keys above
     roots: dict[int, Any] = field(default_factory=dict)  # id(locator) -> its file's JSON
+    written: dict[tuple[int, Any], str] = field(default_factory=dict)  # rebased: as written
 
     # ---- files ----------------------------------------------------------------------
     def read(self, path: Path) -> tuple[Any, Locator] | None:
@@ -184,16 +189,19 @@ class _Ctx:
     def find(self, rel: str, user: Origin, what: str, rest: tuple) -> tuple[Path | None, bool]:
         """(the file `rel` names from the file of `user` — relative to it, its library/
         folder, then the library path — or None, whether a problem was reported: found
-        twice, or outside the graph's folder)."""
-        hits, outside = [], []
+        twice, or refused: outside the graph's folder and the library folders, checked
+        before anything is opened, graph/files.py)."""
+        hits, refused = [], None
         for d in self.folders(user):
             try:
-                p = (d / rel).resolve()
+                p = confine(rel, d, (self.root, *self.library), self.allow_outside)
+            except Outside as e:
+                refused = refused or str(e)
+                continue
             except (OSError, RuntimeError, ValueError):
                 continue
-            if p.is_file():
-                trusted = d in self.library or self.allow_outside or p.is_relative_to(self.root)
-                (hits if trusted else outside).append(p)
+            if is_file(p):
+                hits.append(p)
         hits = list(dict.fromkeys(hits))
         if len(hits) > 1:
             self.problem(user, rest, f"{what} {rel!r} is found twice: {hits[0]} and {hits[1]}; "
@@ -201,10 +209,8 @@ class _Ctx:
             return None, True
         if hits:
             return hits[0], False
-        if outside:
-            self.problem(user, rest, f"{what} {rel!r} is outside the graph's folder ({outside[0]}; "
-                         "allow it with --allow-outside-paths, or put its folder on the library "
-                         "path)")
+        if refused:
+            self.problem(user, rest, f"{what} {refused}")
             return None, True
         return None, False
 
@@ -335,35 +341,39 @@ def expand(data: Any, where: Locator, allow_outside: bool = False,
         if isinstance(em, dict):
             for stack_holder, key in _stack_slots(em):
                 stack_holder[key] = _expand_stack(ctx, stack_holder[key], ())
+            _rebase_files(ctx, em)
         emitters.append(em)
     flat["emitters"] = emitters
     ctx.origin_of[id(flat)] = Origin(where, ())
     comp = Composite(where, tuple(str(d) for d in ctx.library))
-    _register(ctx, flat, (), comp.origins)
+    _register(ctx, flat, (), comp)
     return flat, comp, [str(p) for p in ctx.files], ctx.problems
 
 
 def _stack_slots(em: dict) -> list[tuple[Any, Any]]:
     """(holder, key) of each module stack of an emitter's JSON, simulation stages' too."""
     out = [(em, k) for k in STACKS if isinstance(em.get(k), list)]
-    for st in em.get("simulation_stages") or []:
+    stages = em.get("simulation_stages")
+    for st in stages if isinstance(stages, list) else []:
         if isinstance(st, dict) and isinstance(st.get("modules"), list):
             out.append((st, "modules"))
     return out
 
 
-def _register(ctx: _Ctx, node: Any, loc: tuple, out: dict) -> None:
+def _register(ctx: _Ctx, node: Any, loc: tuple, comp: Composite) -> None:
     todo = [(node, loc)]
     while todo:
         n, at = todo.pop()
         o = ctx.origin_of.get(id(n))
         if o is not None:
-            out[at] = o
+            comp.origins[at] = o
         items = n.items() if isinstance(n, dict) else enumerate(n)
         for k, v in items:
             vo = ctx.value_origin.get((id(n), k))
             if vo is not None:
-                out[at + (k,)] = vo
+                comp.origins[at + (k,)] = vo
+            if (id(n), k) in ctx.written:
+                comp.written[at + (k,)] = ctx.written[(id(n), k)]
             if isinstance(v, (dict, list)):
                 todo.append((v, at + (k,)))
 
@@ -401,7 +411,6 @@ def _flatten(ctx: _Ctx, raw: Any, chain: tuple) -> Any:
         em[k] = ctx.copy(v)
         if not isinstance(v, (dict, list)):
             ctx.value_origin[(id(em), k)] = Origin(origin.where, origin.loc + (k,), origin.via)
-    _rebase_files(ctx, em)
     _remove(ctx, em, raw.get("remove", []), origin)
     _insert(ctx, em, raw.get("insert", []), origin)
     _set(ctx, em, raw.get("set", {}), origin)
@@ -409,25 +418,57 @@ def _flatten(ctx: _Ctx, raw: Any, chain: tuple) -> Any:
 
 
 def _rebase_files(ctx: _Ctx, em: dict) -> None:
-    """Files a parent's renderers name (meshes) are relative to the parent's file: written
-    relative to the graph's folder, so that the rest of takifx finds them."""
-    from takifx.modules.api import RENDERERS
+    """Files that the renderers and calls of a parent or a script name (meshes, vector
+    fields) are relative to the file each name is written in (the caller's, for a
+    script's input; the child's, for a `set`): written relative to the graph's folder,
+    once the emitter is flat, so that the rest of takifx finds them."""
+    from takifx.modules.api import REGISTRY, RENDERERS
 
-    for r in em.get("renderers") or []:
-        o = ctx.origin_of.get(id(r))
-        cls = RENDERERS.get(r.get("type")) if isinstance(r, dict) else None
-        if o is None or cls is None or not o.where.file:
-            continue
-        folder = Path(o.where.file).resolve().parent
-        if folder == ctx.root:
-            continue
+    renderers = em.get("renderers")
+    for r in renderers if isinstance(renderers, list) else []:
+        kind = r.get("type") if isinstance(r, dict) else None
+        cls = RENDERERS.get(kind) if isinstance(kind, str) else None
         try:
-            files = cls.model_validate(r).files()
+            files = [(((key,), rel)) for key, rel in cls.model_validate(r).files()] if cls else []
         except Exception:  # the check reports a bad renderer with its place
             continue
-        for key, rel in files:
-            if isinstance(rel, str) and not Path(rel).is_absolute():
-                r[key] = os.path.relpath(folder / rel, ctx.root)
+        _rebase_all(ctx, r, files)
+    for holder, key in _stack_slots(em):
+        for call in holder[key]:
+            name = call.get("module") if isinstance(call, dict) else None
+            cls = REGISTRY.get(name) if isinstance(name, str) else None
+            if cls is None or cls.builtin:
+                continue
+            try:
+                inputs, errors = cls.parse({k: v for k, v in call.items() if k != "module"})
+                files = [] if errors else cls(inputs, "").files()
+            except Exception:  # a plugin's bug: the check says it with its place
+                continue
+            _rebase_all(ctx, call, files)
+
+
+def _rebase_all(ctx: _Ctx, node: Any, files: list[tuple[tuple, str]]) -> None:
+    for sub, _ in files:
+        holder = node
+        for part in sub[:-1]:
+            holder = holder[part]
+        _rebase(ctx, holder, sub[-1])
+
+
+def _rebase(ctx: _Ctx, holder: Any, key: Any) -> None:
+    """Rewrite the relative path at holder[key] from the folder of the file it is written
+    in to the graph's folder (where the check confines it and the runtime reads it)."""
+    rel = holder[key]
+    o = ctx.value_origin.get((id(holder), key)) or ctx.origin_of.get(id(holder))
+    if o is None or not o.where.file or not isinstance(rel, str) or Path(rel).is_absolute():
+        return
+    try:
+        folder = Path(o.where.file).resolve().parent
+        if folder != ctx.root:
+            holder[key] = os.path.relpath(folder / rel, ctx.root)  # (the check follows links)
+            ctx.written[(id(holder), key)] = rel
+    except (OSError, RuntimeError, ValueError):  # not a path: the check says so
+        return
 
 
 def _parent(ctx: _Ctx, raw: dict, ref: str, origin: Origin) -> tuple[dict, tuple] | None:
@@ -734,9 +775,10 @@ def _substitute(ctx: _Ctx, body: Any, values: dict, name: str) -> None:
             elif isinstance(v, dict) and set(v) == {"input"}:
                 x = v["input"]
                 o = ctx.origin_of.get(id(v))
-                if x not in values:
-                    ctx.problem(o, ("input",), f"module script {name} has no input {x!r}"
-                                f"{did_you_mean(str(x), values)}")
+                if not isinstance(x, str) or x not in values:
+                    hint = did_you_mean(x, values) if isinstance(x, str) else \
+                        f" (an input is named by a string: {', '.join(values) or 'none'})"
+                    ctx.problem(o, ("input",), f"module script {name} has no input {x!r}{hint}")
                     continue
                 value, vorigin = values[x]
                 new = ctx.copy(value) if isinstance(value, (dict, list)) else value

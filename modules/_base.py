@@ -316,8 +316,9 @@ class Module:
         return None
 
     def files(self) -> list[tuple[tuple, str]]:
-        """(input place, path) of each file the call reads: relative to the graph's file,
-        confined to its folder as a mesh renderer's; `read_files` reads them at load."""
+        """(input place, path) of each file the call reads: relative to the graph's file
+        (a parent's or a script's names are rebased to it), confined to its folder and the
+        library folders as a mesh renderer's; `read_files` reads them at load."""
         return []
 
     def read_files(self, paths: dict[str, Any]) -> str | None:

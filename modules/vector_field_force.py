@@ -50,12 +50,15 @@ def read_field(path: Path) -> np.ndarray:
         with data:
             names = list(data.files)
             if "field" in names:
-                arr = data["field"]
+                name = "field"
             elif len(names) == 1:
-                arr = data[names[0]]
+                name = names[0]
             else:
                 raise ValueError(f"an .npz with several arrays needs one named 'field' "
                                  f"(it has: {', '.join(names)})")
+            arr = data[name]
+        if not isinstance(arr, np.ndarray):  # numpy gives a member that is no .npy as bytes
+            raise ValueError(f"its member {name!r} is not an .npy array")
     else:
         arr = data
     if arr.ndim != 4 or arr.shape[3] != 3 or min(arr.shape[:3]) < 1:

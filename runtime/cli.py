@@ -51,7 +51,8 @@ ARCH = typer.Option(Arch.cpu, "--arch", case_sensitive=False,
                     help="cpu, gpu (CUDA, Vulkan or Metal, whichever works) or a Taichi backend")
 BIND = typer.Option("127.0.0.1", "--bind", help="address the web viewer serves on")
 OUTSIDE = typer.Option(False, "--allow-outside-paths",
-                       help="let the graph reference files outside its folder")
+                       help="let the graph name files outside its folder and the library "
+                            "folders, or by an absolute path")
 LIBRARY = typer.Option([], "--library", metavar="DIR",
                        help="a folder of parent emitters and module scripts (repeatable; "
                             "searched after the graph's folder, before TAKIFX_LIBRARY)")

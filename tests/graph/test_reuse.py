@@ -336,3 +336,45 @@ def test_files_a_parent_names_are_relative_to_the_parent(tmp_path):
     _write(g, {"name": "shot", "emitters": [{"parent": "../studio_lib/debris.json#Chunks"}]})
     problems, _ = _problems(g)
     assert "is outside the graph's folder" in problems[0]
+
+
+def test_malformed_reuse_and_files_are_one_line_each_not_a_traceback(tmp_path):
+    """Issue 41, class 4: names over 255 characters (a parent, a module, a dynamic input),
+    {"input": [...]} in a script, a script call with "simulation_stages": 1.5, a parent
+    whose renderer type is a list, an .npz member that is not an .npy."""
+    import zipfile
+
+    long = "x" * 300
+    set_color = {"module": "set_parameters", "values": {"Particles.Color": {long: {}}}}
+    _write(tmp_path / "s_list.json", {"module_script": "s_list", "inputs": {}, "modules": [
+        {"module": "initialize_particle", "mass": {"input": [1, 2]}}]})
+    _write(tmp_path / "s_ok.json", {"module_script": "s_ok", "inputs": {},
+                                    "modules": [{"module": "initialize_particle"}]})
+    _write(tmp_path / "par.json", _graph([], renderers=[{"type": ["sprite"]}]))
+    with zipfile.ZipFile(tmp_path / "bad.npz", "w") as z:
+        z.writestr("field.npy", b"not an array")
+    field = {"module": "vector_field_force", "file": "bad.npz"}
+    cases = {
+        "long_parent": ({"name": "g", "emitters": [{"parent": f"{long}.json"}]},
+                        "no parent file"),
+        "long_module": (_graph([{"module": long}]), "unknown module"),
+        "long_dynamic": (_graph([], particle_update=[set_color, {"module": "gravity_force"}]),
+                         "unknown dynamic input"),
+        "input_list": (_graph([{"module": "s_list"}]),
+                       "module script s_list has no input [1, 2] (an input is named by a string"),
+        "stages_number": (_graph([{"module": "s_ok"}], simulation_stages=1.5),
+                          "simulation_stages: expected a list"),
+        "renderer_list": ({"name": "g", "emitters": [{"parent": "par.json"}]},
+                          "renderers[0].type: unknown type"),
+        "npz_member": (_graph([], particle_update=[field, {"module": "solve_forces_and_velocity"}]),
+                       "'bad.npz': its member 'field' is not an .npy array"),
+    }
+    graphs = [_write(tmp_path / f"{name}.json", g) for name, (g, _) in cases.items()]
+    r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "validate",
+                        *map(str, graphs)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    blocks = r.stderr.split("nothing was run.\n")[:-1]
+    assert len(blocks) == len(cases), r.stderr
+    for (name, (_, want)), block in zip(cases.items(), blocks):
+        lines = block.splitlines()[:-1]  # (the last: "1 problem; ")
+        assert len(lines) == 1 and want in lines[0], f"{name}: {block}"
