@@ -14,7 +14,8 @@ from contextvars import ContextVar
 from importlib.metadata import entry_points
 from typing import Iterable, Iterator
 
-GROUPS = ("takifx.inputs", "takifx.renderers", "takifx.data_interfaces", "takifx.modules")
+GROUPS = ("takifx.inputs", "takifx.renderers", "takifx.data_interfaces", "takifx.colliders",
+          "takifx.modules")
 BUILTIN = "built-in"
 
 _loading: ContextVar[str] = ContextVar("takifx_loading", default=BUILTIN)

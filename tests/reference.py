@@ -423,3 +423,60 @@ def pbd_gauss_seidel_iteration(x, prev, r, m, u, dt, order, relax=1.0, upct=1.0,
     if rolling is not None:
         rolling["w"] = w_
     return x, new_v, prev, int(count.sum()), float(deepest.max(initial=0.0))
+
+
+def rotate(q, x):
+    """x turned by the unit quaternion q [x, y, z, w] (either may be a stack)."""
+    qv, w = q[..., :3], q[..., 3:]
+    t = 2.0 * np.cross(qv, x)
+    return x + w * t + np.cross(qv, t)
+
+
+def box_sdf(p, half):
+    """Signed distance and unit gradient of a box of half extents `half` at the origin."""
+    q = np.abs(p) - half
+    out = np.maximum(q, 0.0)
+    lo = np.linalg.norm(out)
+    sign = np.where(p >= 0, 1.0, -1.0)
+    if lo > 0:
+        return lo, sign * out / lo
+    a = int(np.argmax(q))
+    g = np.zeros(3)
+    g[a] = sign[a]
+    return q[a], g
+
+
+def cylinder_sdf(p, radius, half):
+    """Signed distance and unit gradient of a z-axis cylinder at the origin."""
+    rho = np.hypot(p[0], p[1])
+    radial = np.array([p[0] / rho, p[1] / rho, 0.0]) if rho > 1e-9 else np.array([1.0, 0, 0])
+    axial = np.array([0, 0, 1.0 if p[2] >= 0 else -1.0])
+    q0, q1 = rho - radius, abs(p[2]) - half
+    if q0 > 0 and q1 > 0:
+        s = np.hypot(q0, q1)
+        return s, (q0 * radial + q1 * axial) / s
+    return max(q0, q1), axial if q1 > q0 else radial
+
+
+def capsule_sdf(p, a, b, radius):
+    """Signed distance and unit gradient of the capsule a-b of `radius`."""
+    ab = b - a
+    t = np.clip((p - a) @ ab / (ab @ ab), 0, 1)
+    delta = p - (a + t * ab)
+    d = np.linalg.norm(delta)
+    return d - radius, delta / d
+
+
+def sheet_point(kind, p, shape):
+    """The point of a thin sheet (its frame) closest to p: "rectangles" (shape: half
+    sizes), "discs" (radius, hole), "funnels" (bottom radius, top radius, half height)."""
+    if kind == "rectangles":
+        return np.array([np.clip(p[0], -shape[0], shape[0]), np.clip(p[1], -shape[1], shape[1]), 0])
+    rho = np.hypot(p[0], p[1])
+    radial = np.array([p[0] / rho, p[1] / rho, 0.0])
+    if kind == "discs":
+        return np.clip(rho, shape[1], shape[0]) * radial
+    a, b = np.array([shape[0], -shape[2]]), np.array([shape[1], shape[2]])
+    t = np.clip((np.array([rho, p[2]]) - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+    m = a + t * (b - a)
+    return m[0] * radial + np.array([0, 0, m[1]])

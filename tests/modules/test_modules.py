@@ -532,12 +532,6 @@ def test_mesh_orientation_initialize_and_update_against_numpy():
     assert np.abs(p["MeshOrientation"] - _qmul(dq, np.array(q0))).max() < 1e-5
 
 
-def _rotate(q, x):
-    qv, w = q[..., :3], q[..., 3:]
-    t = 2.0 * np.cross(qv, x)
-    return x + w * t + np.cross(qv, t)
-
-
 def test_align_to_velocity_points_the_mesh_axis_along_velocity():
     st = state(n=40, seed=6)
     st["Velocity"][0] = [-50.0, 0.0, 0.0]  # exactly against the axis: a half turn
@@ -548,7 +542,7 @@ def test_align_to_velocity_points_the_mesh_axis_along_velocity():
     v = f64(st["Velocity"])
     moving = np.linalg.norm(v, axis=1) > 10.0
     assert moving.sum() > 30
-    fwd = _rotate(q, np.array([1.0, 0, 0]))
+    fwd = ref.rotate(q, np.array([1.0, 0, 0]))
     want = v[moving] / np.linalg.norm(v[moving], axis=1)[:, None]
     assert np.abs(fwd[moving] - want).max() < 1e-5
     assert np.allclose(q[1], [0, 0, 0, 1])
@@ -593,19 +587,6 @@ def test_collision_against_spheres(inside):
     assert ok[touched].all()
 
 
-def _box_sdf(p, half):
-    q = np.abs(p) - half
-    out = np.maximum(q, 0.0)
-    lo = np.linalg.norm(out)
-    sign = np.where(p >= 0, 1.0, -1.0)
-    if lo > 0:
-        return lo, sign * out / lo
-    a = int(np.argmax(q))
-    g = np.zeros(3)
-    g[a] = sign[a]
-    return q[a], g
-
-
 def _collider_matches_its_sdf(collider, st, sdf, inside, faces=None):
     """`collision` with `collider` moves each particle as the tangent plane of the shape
     at it would: sdf(x) -> (signed distance, unit world gradient) in numpy; a container
@@ -640,15 +621,15 @@ def test_collision_against_oriented_boxes(inside):
     inv = quat * [-1, -1, -1, 1]
 
     def sdf(x):
-        s, grad = _box_sdf(_rotate(inv, x - c), size / 2)
-        return s, _rotate(quat, grad)
+        s, grad = ref.box_sdf(ref.rotate(inv, x - c), size / 2)
+        return s, ref.rotate(quat, grad)
 
     def face(a):
         def at(x, r):
-            local = _rotate(inv, x - c)
+            local = ref.rotate(inv, x - c)
             g = np.zeros(3)
             g[a] = 1.0 if local[a] >= 0 else -1.0
-            return abs(local[a]) - size[a] / 2 + r, -_rotate(quat, g)
+            return abs(local[a]) - size[a] / 2 + r, -ref.rotate(quat, g)
         return at
 
     # a container: each face a plane, x, y, z (several per particle in the corners)
@@ -656,25 +637,6 @@ def test_collision_against_oriented_boxes(inside):
     _collider_matches_its_sdf({"boxes": [{"center": list(c), "size": list(size),
                                           "orientation": list(quat), "inside": inside}]},
                               st, sdf, inside, faces)
-
-
-def _cylinder_sdf(p, radius, half):
-    rho = np.hypot(p[0], p[1])
-    radial = np.array([p[0] / rho, p[1] / rho, 0.0]) if rho > 1e-9 else np.array([1.0, 0, 0])
-    axial = np.array([0, 0, 1.0 if p[2] >= 0 else -1.0])
-    q0, q1 = rho - radius, abs(p[2]) - half
-    if q0 > 0 and q1 > 0:
-        s = np.hypot(q0, q1)
-        return s, (q0 * radial + q1 * axial) / s
-    return max(q0, q1), axial if q1 > q0 else radial
-
-
-def _capsule_sdf(p, a, b, radius):
-    ab = b - a
-    t = np.clip((p - a) @ ab / (ab @ ab), 0, 1)
-    delta = p - (a + t * ab)
-    d = np.linalg.norm(delta)
-    return d - radius, delta / d
 
 
 @pytest.mark.parametrize("shape", ["capsule", "cylinder"])
@@ -700,36 +662,22 @@ def test_collision_against_capsules_and_cylinders(shape, inside):
 
     def sdf(x):
         if shape == "capsule":
-            return _capsule_sdf(x, a, b, big)
-        s, grad = _cylinder_sdf(_rotate(inv, x - c), big, height / 2)
-        return s, _rotate(quat, grad)
+            return ref.capsule_sdf(x, a, b, big)
+        s, grad = ref.cylinder_sdf(ref.rotate(inv, x - c), big, height / 2)
+        return s, ref.rotate(quat, grad)
 
     def side(x, r):
-        local = _rotate(inv, x - c)
+        local = ref.rotate(inv, x - c)
         rho = np.hypot(local[0], local[1])
-        return rho - big + r, -_rotate(quat, np.array([local[0] / rho, local[1] / rho, 0.0]))
+        return rho - big + r, -ref.rotate(quat, np.array([local[0] / rho, local[1] / rho, 0.0]))
 
     def cap(x, r):
-        local = _rotate(inv, x - c)
-        return abs(local[2]) - height / 2 + r, -_rotate(quat, np.array([0, 0, np.sign(local[2]) or 1.0]))
+        local = ref.rotate(inv, x - c)
+        return abs(local[2]) - height / 2 + r, -ref.rotate(quat, np.array([0, 0, np.sign(local[2]) or 1.0]))
 
     # a cylinder container: its side, then its cap, each a plane
     faces = [side, cap] if inside and shape == "cylinder" else None
     _collider_matches_its_sdf(collider, st, sdf, inside, faces)
-
-
-def _sheet_point(kind, p, shape):
-    """numpy: the point of a thin sheet (its frame) closest to p."""
-    if kind == "rectangles":
-        return np.array([np.clip(p[0], -shape[0], shape[0]), np.clip(p[1], -shape[1], shape[1]), 0])
-    rho = np.hypot(p[0], p[1])
-    radial = np.array([p[0] / rho, p[1] / rho, 0.0])
-    if kind == "discs":
-        return np.clip(rho, shape[1], shape[0]) * radial
-    a, b = np.array([shape[0], -shape[2]]), np.array([shape[1], shape[2]])
-    t = np.clip((np.array([rho, p[2]]) - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
-    m = a + t * (b - a)
-    return m[0] * radial + np.array([0, 0, m[1]])
 
 
 SHEETS = {"rectangles": ({"size": [60.0, 30.0]}, (30.0, 15.0, 0.0), [40.0, 25.0, 8.0]),
@@ -754,15 +702,15 @@ def test_collision_against_thin_sheets(kind):
         local[:, 0], local[:, 1] = rho * np.cos(phi), rho * np.sin(phi)
     else:
         local[:, 2] = rng.uniform(-4, 4, n)
-    st = {"Position": c + _rotate(quat, local), "Velocity": rng.uniform(-200, 200, (n, 3)),
+    st = {"Position": c + ref.rotate(quat, local), "Velocity": rng.uniform(-200, 200, (n, 3)),
           "CollisionRadius": rng.uniform(1, 3, n)}
     inv = quat * [-1, -1, -1, 1]
 
     def sdf(x):
-        p = _rotate(inv, x - c)
-        delta = p - _sheet_point(kind, p, shape)
+        p = ref.rotate(inv, x - c)
+        delta = p - ref.sheet_point(kind, p, shape)
         d = np.linalg.norm(delta)
-        return d, _rotate(quat, delta / d)
+        return d, ref.rotate(quat, delta / d)
 
     _collider_matches_its_sdf({kind: [{"center": list(c), "orientation": list(quat), **inputs}]},
                               st, sdf, False)

@@ -60,10 +60,11 @@ class Oscillate(Helper):
 '''
 
 
-def wind_source() -> str:
-    """The wind module exactly as docs/modules.md prints it."""
+def docs_example(heading: str = "") -> str:
+    """The first example of docs/modules.md (the wind module), or of its section
+    `heading`, exactly as printed."""
     text = (ROOT / "docs" / "modules.md").read_text()
-    return re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    return re.search(r"```python\n(.*?)```", text[text.index(heading):], re.S).group(1)
 
 
 def install(tmp: Path, dist: str, files: dict[str, str], entry_points: dict[str, dict]) -> Path:
@@ -132,7 +133,7 @@ GRAPH = {
 
 
 def test_module_and_input_kind_from_a_distribution(tmp_path):
-    target = install(tmp_path, "takifx-wind", {"gust_force.py": wind_source(),
+    target = install(tmp_path, "takifx-wind", {"gust_force.py": docs_example(),
                                                "oscillate.py": OSCILLATE},
                      {"takifx.modules": {"gust_force": "takifx_wind.gust_force:GustForce"},
                       "takifx.inputs": {"oscillate": "takifx_wind.oscillate:Oscillate"}})
@@ -182,7 +183,7 @@ def test_module_and_input_kind_from_a_distribution(tmp_path):
 
 
 def test_broken_and_clashing_plugins_are_reported_and_harmless(tmp_path):
-    clash = wind_source().replace('name = "gust_force"', 'name = "drag"')
+    clash = docs_example().replace('name = "gust_force"', 'name = "drag"')
     target = install(tmp_path, "takifx-bad", {
         "broken.py": "raise ImportError('this plugin needs numpy 99')\n", "clash.py": clash},
         {"takifx.modules": {"broken": "takifx_bad.broken:Broken",
@@ -203,7 +204,7 @@ def test_broken_and_clashing_plugins_are_reported_and_harmless(tmp_path):
 
 @pytest.mark.parametrize("where", ["attr", "reader"])
 def test_undeclared_attribute_is_refused_naming_the_file(tmp_path, where):
-    src = wind_source().replace('velocity = ctx.reader("Particles.Velocity")',
+    src = docs_example().replace('velocity = ctx.reader("Particles.Velocity")',
                                 f'velocity = ctx.{where}("Particles.Mass")')
     if where == "attr":
         src = src.replace("velocity(i))", "velocity[i])")
@@ -295,14 +296,18 @@ class CountParticles(Module):
 
 
 def test_renderer_and_data_interface_from_a_distribution(tmp_path):
-    target = install(tmp_path, "takifx-extras", {"arrows.py": ARROWS, "tally.py": TALLY},
+    poles = docs_example("## Adding a collider shape")
+    target = install(tmp_path, "takifx-extras", {"arrows.py": ARROWS, "tally.py": TALLY,
+                                                 "poles.py": poles},
                      {"takifx.renderers": {"arrows": "takifx_extras.arrows:ArrowRenderer"},
                       "takifx.data_interfaces": {"tally": "takifx_extras.tally:Tally"},
+                      "takifx.colliders": {"poles": "takifx_extras.poles:Pole"},
                       "takifx.modules": {"count_particles": "takifx_extras.tally:CountParticles"}})
     g = json.loads(json.dumps(GRAPH))
     em = g["emitters"][0]
     em["particle_update"] = [{"module": "count_particles", "tally": "Count"},
-                             {"module": "solve_forces_and_velocity"}]
+                             {"module": "solve_forces_and_velocity"},
+                             {"module": "collision", "planes": [], "poles": [{"x": 1e4}]}]
     em["particle_spawn"].append({"module": "add_velocity", "velocity": [10, 0, 0]})
     em["data_interfaces"] = {"Count": {"type": "tally"}}
     em["renderers"] = [{"type": "arrows", "scale": 0.5}]

@@ -57,12 +57,6 @@ def mesh_graph(folder, collider, n=64):
     return folder / "g.json"
 
 
-def _rotate(q, x):
-    u, w = np.asarray(q[:3]), q[3]
-    t = 2 * np.cross(u, x)
-    return x + w * t + np.cross(u, t)
-
-
 @pytest.mark.parametrize("inside", [False, True])
 def test_response_follows_the_trilinear_field(tmp_path, inside):
     """Each particle is moved as by the plane through its contact along the field's
@@ -83,7 +77,7 @@ def test_response_follows_the_trilinear_field(tmp_path, inside):
     rr = 1.2 + rng.uniform(-0.5, 0.5, n)
     local = np.stack([(3 + rr * np.cos(theta)) * np.cos(phi), (3 + rr * np.cos(theta)) * np.sin(phi),
                       rr * np.sin(theta)], 1)
-    st = {"Position": offset + np.array([_rotate(quat, x) for x in local * scale]),
+    st = {"Position": offset + np.array([ref.rotate(quat, x) for x in local * scale]),
           "Velocity": rng.uniform(-200, 200, (n, 3)), "CollisionRadius": rng.uniform(1, 3, n)}
     path = mesh_graph(tmp_path, {"file": "torus.stl", "offset": list(offset), "scale": scale,
                                  "orientation": list(quat), "inside": inside,
@@ -99,8 +93,8 @@ def test_response_follows_the_trilinear_field(tmp_path, inside):
     x0, v0, r = f64(st["Position"]), f64(st["Velocity"]), f64(st["CollisionRadius"])
 
     def sdf(x):
-        s, g = ref.trilinear(values, origin, h, _rotate(inv, x - offset) / scale)
-        return s * scale, _rotate(quat, g)
+        s, g = ref.trilinear(values, origin, h, ref.rotate(inv, x - offset) / scale)
+        return s * scale, ref.rotate(quat, g)
     xs, vs = ref.collision_at_sdf(x0, v0, r, sdf, inside, 0.4, 0.3, 0.2)
     touched = np.abs(xs - x0).max(axis=1) > 1e-6
     assert 5 < touched.sum() < n
