@@ -62,6 +62,9 @@ def test_cli_arch_gpu_falls_back_to_cpu_with_one_warning(tmp_path):
     assert r.returncode == 0, r.stderr
     if "arch x64" in r.stdout or "arch arm64" in r.stdout:  # no GPU here
         assert r.stderr.count("takifx: no GPU backend (CUDA, Vulkan, Metal) is available") == 1
+    else:  # a GPU backend ran (lavapipe where .ci/run installed it): a software one is named once
+        software = any(n in r.stderr for n in ("llvmpipe", "lavapipe", "SwiftShader"))
+        assert r.stderr.count("slower than --arch cpu") == (1 if software else 0), r.stderr
 
 
 def test_blueprint_and_dataflow_graph_are_recorded(tmp_path):
