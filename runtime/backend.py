@@ -27,8 +27,11 @@ import taichi as ti  # noqa: E402
 
 log = logging.getLogger("takifx")
 # the Taichi whose internals the patches and fast paths below were written against and
-# measured on; any other takes Taichi's own paths
+# measured on (1.7.4; pyproject pins <1.8); any other takes Taichi's own paths
 TAICHI_1_7 = tuple(ti.__version__[:2]) == (1, 7)
+# TAKIFX_TAICHI_PATCHES=0 turns every patch and fast path below off (Taichi's own paths):
+# they change speed, never results (tests/runtime/test_taichi_patches.py holds that)
+PATCHED = TAICHI_1_7 and os.environ.get("TAKIFX_TAICHI_PATCHES", "1") != "0"
 
 
 def _lighter_frontend() -> None:
@@ -50,7 +53,7 @@ def _lighter_frontend() -> None:
     from taichi.lang.ast import ast_transformer_utils as atu
 
     context = getattr(atu, "ASTTransformerContext", None)
-    if not TAICHI_1_7 or context is None or getattr(context, "_takifx", False) \
+    if not PATCHED or context is None or getattr(context, "_takifx", False) \
             or not callable(getattr(kernel_impl, "getsourcelines", None)):
         return
     getsourcelines, sources = kernel_impl.getsourcelines, {}
@@ -100,7 +103,7 @@ def _lighter_fields() -> None:
     from taichi.lang import _ndarray, impl, matrix, snode, util
 
     users = (impl, snode, matrix, _ndarray)
-    if not TAICHI_1_7 or getattr(util.get_traceback, "_takifx", False) \
+    if not PATCHED or getattr(util.get_traceback, "_takifx", False) \
             or not all(getattr(m, "get_traceback", None) is util.get_traceback for m in users):
         return
 
@@ -147,7 +150,7 @@ def _lighter_matrix_ops() -> None:
     from takifx.modules._ti import vector
 
     names = ("sum", "norm_sqr", "norm", "norm_inv", "normalized", "dot", "cross", "max", "min")
-    if not TAICHI_1_7 or getattr(matrix_ops, "_takifx", False) \
+    if not PATCHED or getattr(matrix_ops, "_takifx", False) \
             or not all(callable(getattr(matrix_ops, n, None)) for n in names):
         return
 
@@ -243,7 +246,7 @@ def _lighter_func_decorator() -> None:
     from taichi.lang import kernel_impl
 
     patterns = getattr(kernel_impl, "_KERNEL_CLASS_STACKFRAME_STMT_RES", None)
-    if not TAICHI_1_7 or patterns is None or getattr(kernel_impl._inside_class, "_takifx", False):
+    if not PATCHED or patterns is None or getattr(kernel_impl._inside_class, "_takifx", False):
         return
 
     def inside_class(level_of_class_stackframe):
@@ -299,7 +302,7 @@ def _fast_launch(kernel, args) -> "Callable | None":
     from taichi.types import primitive_types
 
     prim = getattr(kernel, "_primal", None)
-    if not TAICHI_1_7 or prim is None or prim.return_type is not None \
+    if not PATCHED or prim is None or prim.return_type is not None \
             or getattr(prim, "has_print", True) or prim.runtime.target_tape is not None:
         return None
     setters = []
@@ -365,7 +368,7 @@ class Scalar:
         """(read, write) through the host accessor, or None."""
         from taichi._lib import core
 
-        if not TAICHI_1_7 or self.field.shape != ():
+        if not PATCHED or self.field.shape != ():
             return None
         try:
             snode, key = self.field._snode.ptr, (0,) * core.get_max_num_indices()
