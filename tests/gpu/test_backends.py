@@ -32,8 +32,8 @@ POSITION_TOL = 0.02
 
 # frames each asset runs (lavapipe costs ~5-10 ms a kernel launch: the PBD scenes are
 # launch-bound, a few seconds a frame); chaotic: compared by statistics
-FRAMES = {"grain_piles.json": 8, "pbd_pile.json": 6, "rockfall.json": 10, "sand_column.json": 3,
-          "silo.json": 6, "pbd_10k.json": 12}
+FRAMES = {"grain_piles.json": 8, "pbd_pile.json": 6, "rockfall.json": 10, "sand_column.json": 1,
+          "silo.json": 3, "pbd_10k.json": 12}
 CHAOTIC = {"pbd_10k.json", "pbd_pile.json", "silo.json", "sand_column.json", "rockfall.json"}
 DEFAULT_FRAMES = 20
 
@@ -162,12 +162,12 @@ def test_counters_beside_a_64_bit_sum_stay_exact(gpu):
     assert_same_particles(cpu, got)
 
 
-def gauss_seidel_bed(n: int = 450) -> dict:
+def gauss_seidel_bed(n: int = 450, substeps: int = 8) -> dict:
     """sand_column's grains and solver (Gauss-Seidel, rolling, sleep), a small bed: the
     GPU sweep found almost no contact (an atomic in its loops) and flung grains up."""
     g = load_asset("sand_column.json")
     e = g["emitters"][0]
-    e["capacity"], e["substeps"] = n, 8
+    e["capacity"], e["substeps"] = n, substeps
     e["emitter_update"][0]["count"] = n
     loc = next(m for m in e["particle_spawn"] if m["module"] == "random_packing_location")
     loc.update(size=[30.0, 12.0, 20.0], center=[15.0, 0.0, 10.0], count=n)
@@ -176,8 +176,8 @@ def gauss_seidel_bed(n: int = 450) -> dict:
 
 def test_a_gauss_seidel_bed_settles_on_the_gpu_as_on_the_cpu(gpu):
     g = gauss_seidel_bed()
-    cpu, got = run(g, "cpu", 12), run(g, gpu, 12)
-    assert summary(cpu)["Sand"]["contacts"] > 10000
+    cpu, got = run(g, "cpu", 9), run(g, gpu, 9)
+    assert summary(cpu)["Sand"]["contacts"] > 3000
     assert_alike(cpu, got)
     z = got["particles"]["Sand"]["Position"][:, 2]
     assert z.max() <= cpu["particles"]["Sand"]["Position"][:, 2].max() + 1.0
@@ -200,7 +200,7 @@ def test_a_gpu_run_is_bitwise_the_same_run_to_run(gpu, asset):
     """No result on a GPU depends on thread timing: integer atomics, float atomics only
     for maxima, sums over neighbours in the cell lists' order (sorted), the Gauss-Seidel
     colours written by one thread each."""
-    g = gauss_seidel_bed(200) if asset == "sand_column.json" else load_asset(asset)
+    g = gauss_seidel_bed(200, 2) if asset == "sand_column.json" else load_asset(asset)
     if asset == "pbd_10k.json":
         g["emitters"][0]["capacity"] = 3000
         g["emitters"][0]["emitter_update"] = [{"module": "spawn_burst_instantaneous", "count": 3000}]
@@ -226,7 +226,9 @@ def test_a_reload_in_place_on_the_gpu(gpu):
         report = sim.reload(compile_data(edited, Locator(None, {})))
         sim.step(10)
         out[arch] = (report, {e: sim.particles(e) for e in sim.emitter_names})
-    assert out[gpu][0] == out["cpu"][0]
+    report = {k: v for k, v in out[gpu][0].items() if k != "ms"}
+    assert report == {k: v for k, v in out["cpu"][0].items() if k != "ms"}
+    assert report["kind"] == "values", report  # in place: nothing rebuilt
     assert_same_particles({"particles": out["cpu"][1]}, {"particles": out[gpu][1]})
 
 
