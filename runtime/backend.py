@@ -624,11 +624,8 @@ def _init(arch: str, cpu_threads: int | None) -> str:
         what = "no GPU backend (CUDA, Vulkan, Metal) is" if arch == "gpu" else f"{arch} is not"
         log.warning("takifx: %s available on this machine; running on the CPU (%s)", what,
                     actual)
-    elif software_device() and actual not in _said_software:
-        _said_software.add(actual)
-        api = {"vulkan": "Vulkan", "opengl": "OpenGL", "gles": "OpenGL ES"}.get(actual, actual)
-        name = f"lavapipe: {device()}" if actual == "vulkan" and "llvmpipe" in device() else device()
-        log.warning("takifx: software %s (%s): slower than --arch cpu", api, name)
+    elif software_device():
+        say_software(actual, device())
     _state.update(key=key, arch=actual, generation=_state["generation"] + 1, used=False,
                   pending=False)
     _users.clear()
@@ -636,3 +633,14 @@ def _init(arch: str, cpu_threads: int | None) -> str:
 
 
 _said_software: set = set()  # the backends whose software driver was named (once)
+
+
+def say_software(arch: str, name: str) -> None:
+    """Warn, once a process per backend, that `arch` runs on a software driver."""
+    if arch in _said_software:
+        return
+    _said_software.add(arch)
+    api = {"vulkan": "Vulkan", "opengl": "OpenGL", "gles": "OpenGL ES"}.get(arch, arch)
+    if arch == "vulkan" and "llvmpipe" in name:
+        name = f"lavapipe: {name}"
+    log.warning("takifx: software %s (%s): slower than --arch cpu", api, name)

@@ -660,8 +660,17 @@ def _run_on_ray(todo: list[Variant], path: Path, arch: str, threads: int, usd: b
             raise WedgeError([f"--threads {threads}: no Ray node has that many CPUs "
                               f"(the largest has {most:g})"])
         gpu = arch not in ("cpu", "x64", "arm64")
-        task = ray.remote(run_variant).options(num_cpus=threads, num_gpus=1 if gpu else 0,
-                                               max_retries=1)
+        if gpu:  # the workers' backend, named here once (their logs stay with them)
+            from takifx.runtime import backend
+
+            got = backend.probe(arch)
+            if got["software"]:
+                backend.say_software(got["runs"], got["device"])
+        # a task asks Ray for a GPU only where the cluster has one Ray counts (CUDA's): a
+        # Vulkan or Metal device (lavapipe, AMD, Intel, Apple) is none to Ray, and a task
+        # that asked for one would wait forever
+        gpus = 1 if gpu and ray.cluster_resources().get("GPU", 0) >= 1 else 0
+        task = ray.remote(run_variant).options(num_cpus=threads, num_gpus=gpus, max_retries=1)
         refs = {}
         for v in todo:
             job = {"text": json.dumps(v.data), "file": path.name,

@@ -259,3 +259,22 @@ def test_doctor_lists_the_backends_that_run(gpu):
     line = next(x for x in r.stdout.splitlines() if x.strip().startswith(f"--arch {gpu} "))
     assert f"runs {gpu}" in line, line
     assert "--arch cpu     runs " in r.stdout
+
+
+def test_a_wedge_runs_on_the_gpu_backend(gpu, tmp_path):
+    """`takifx wedge --arch vulkan` ends (Ray counts no Vulkan device as a GPU: a task
+    that asked for one would wait forever), names a software driver once and writes
+    each variant's particles as a run of its graph on that backend gives them."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("ray")
+    out = tmp_path / "w"
+    r = subprocess.run([sys.executable, "-m", "takifx.runtime.cli", "wedge",
+                        str(ASSETS / "fountain.json"), "--seeds", "1-2", "--frames", "5",
+                        "--arch", gpu, "--out", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "2 variant(s): 2 ok" in r.stdout, r.stdout + r.stderr
+    said = [line for line in (r.stdout + r.stderr).splitlines() if "slower than --arch cpu" in line]
+    assert len(said) == (1 if _probed[gpu]["software"] else 0), said
