@@ -13,9 +13,11 @@ functions of FUNCS. Kinds: float, bool, vec3, vec4 (int attributes read as float
 from __future__ import annotations
 
 import difflib
+import math
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
 from lark import Lark, Token, Tree
 from lark.exceptions import UnexpectedInput
 
@@ -86,7 +88,167 @@ def parse(src: str) -> Tree:
                             f"numbers (the limit; split it with attributes or user "
                             f"parameters)", col)
         stack.extend(c for c in t.children if isinstance(c, Tree))
+    check_constants(tree, src)
     return tree
+
+
+# ---- constants: Taichi compiles with fast math, which assumes no float is inf or NaN ----
+# A constant that is not finite, or constant factors (terms) that LLVM may reassociate
+# into one that is not (`x * 1e30 * 1e30` is `x * 1e60`), is then undefined behaviour:
+# the finite guard's test folds away and a kernel's loop may never end (issue 41).
+# Refused at parse, with the column. Values are folded as float32, as the kernel would.
+
+_LOG_MAX = math.log10(FLOAT32_MAX)
+_NP_FUNCS: dict[str, Callable] = {
+    "sin": np.sin, "cos": np.cos, "tan": np.tan, "sqrt": np.sqrt, "abs": np.abs,
+    "exp": np.exp, "log": np.log, "floor": np.floor, "min": np.minimum, "max": np.maximum,
+    "clamp": lambda x, lo, hi: np.minimum(np.maximum(x, lo), hi),
+    "lerp": lambda a, b, t: a + (b - a) * t,
+    "length": lambda v: np.sqrt(np.sum(v * v, dtype=np.float32)),
+    "normalize": lambda v: v / np.sqrt(np.sum(v * v, dtype=np.float32) + np.float32(1e-12)),
+    "dot": lambda a, b: np.sum(a * b, dtype=np.float32),
+    "cross": lambda a, b: np.cross(a, b).astype(np.float32),
+    "vec3": lambda *a: np.array(a, np.float32), "vec4": lambda *a: np.array(a, np.float32),
+    "select": lambda c, a, b: a if c else b,
+}
+_NP_BIN = {"+": np.add, "-": np.subtract, "*": np.multiply, "/": np.divide}
+
+
+def _column(t: Tree) -> int | None:
+    """The column of a subtree's leftmost token."""
+    stack: list = [t]
+    while stack:
+        n = stack.pop()
+        if isinstance(n, Token):
+            return n.column
+        stack.extend(reversed(n.children))
+    return None
+
+
+def _text(t: Tree, src: str) -> str:
+    """The source text of a subtree (its first token to its last, brackets aside)."""
+    first = _column(t)
+    stack: list = [t]
+    last = None
+    while stack:
+        n = stack.pop()
+        if isinstance(n, Token):
+            last = n.end_column
+            break
+        stack.extend(n.children)
+    if first is None or last is None:
+        return src
+    end = last - 1
+    while src.count("(", first - 1, end) > src.count(")", first - 1, end):
+        close = src.find(")", end)  # a call's brackets are no tokens of the tree
+        if close < 0:
+            return src
+        end = close + 1
+    return src[first - 1:end]
+
+
+def _magnitude(v) -> float:
+    """log10 of a constant's largest component (-inf for 0)."""
+    m = float(np.max(np.abs(np.asarray(v, np.float64))))
+    return math.log10(m) if m > 0 else -math.inf
+
+
+def check_constants(tree: Tree, src: str) -> None:
+    """Raise ExprError where a constant (sub)expression is not finite in float32, where a
+    constant divides by zero, or where a chain of products (sums) holds constant factors
+    (terms) that would overflow if folded together."""
+    value: dict[int, object] = {}  # id(subtree) -> its float32 value, or None: not constant
+    # id -> (log10 of the |factors| > 1 of its * / chain, of the |factors| < 1): a divisor's
+    # swap places; for a + - chain, the summed |terms|
+    grows: dict[int, tuple[float, float]] = {}
+    sums: dict[int, float] = {}
+    for t, subs in _post_order(tree):
+        vals = [value.get(id(c)) for c in subs]
+        v = _fold(t, subs, vals)
+        if v is not None and not isinstance(v, bool) and not np.all(np.isfinite(v)):
+            raise ExprError(f"{_text(t, src)!r} is {_shown(v)} in float32 (column "
+                            f"{_column(t)}); a constant that is not finite cannot be "
+                            f"compiled", _column(t))
+        value[id(t)] = v
+        if t.data == "binop":
+            _chain(t, subs, vals, grows, sums, src)
+    return None
+
+
+def _shown(v) -> str:
+    a = np.atleast_1d(np.asarray(v, np.float32))
+    return str(a[0]) if a.size == 1 else "(" + ", ".join(str(x) for x in a) + ")"
+
+
+def _fold(t: Tree, subs: list[Tree], vals: list):
+    d = t.data
+    if d == "number":  # one beyond float32 is the type check's to report
+        v = float(t.children[0])
+        return np.float32(v) if v <= FLOAT32_MAX else None
+    if d in ("true", "false"):
+        return d == "true"
+    if d == "name":
+        return np.float32(math.pi) if str(t.children[0]) == "pi" else None
+    if any(x is None for x in vals):
+        return None
+    with np.errstate(all="ignore"):
+        if d == "neg":
+            return -vals[0] if not isinstance(vals[0], bool) else None
+        if d == "member":
+            k = _COMPONENTS[str(t.children[1])]
+            a = np.atleast_1d(vals[0])
+            return np.float32(a[k]) if a.size > k else None
+        if d == "binop":
+            a, b = vals
+            if isinstance(a, bool) or isinstance(b, bool):
+                return None
+            return np.asarray(_NP_BIN[str(t.children[1])](a, b), np.float32)
+        if d == "call" and str(t.children[0]) in _NP_FUNCS:
+            try:
+                out = _NP_FUNCS[str(t.children[0])](*vals)
+            except (TypeError, ValueError):
+                return None  # the type check says what is wrong
+            return out if isinstance(out, bool) else np.asarray(out, np.float32)
+    return None  # comparisons, logic and selects: not numbers that could overflow
+
+
+def _chain(t: Tree, subs, vals, grows, sums, src: str) -> None:
+    op = str(t.children[1])
+    if op in "*/":
+        up = down = 0.0
+        for side, (c, v) in enumerate(zip(subs, vals)):
+            if v is not None and not isinstance(v, bool):
+                m = _magnitude(v)
+                if side == 1 and op == "/" and m == -math.inf:
+                    raise ExprError(f"division by the constant 0 (column {_column(c)})",
+                                    _column(c))
+                m = -m if side == 1 and op == "/" else m
+                u, w = (max(m, 0.0), min(m, 0.0))
+            elif c.data == "binop" and id(c) in grows:
+                u, w = grows[id(c)]
+                if side == 1 and op == "/":
+                    u, w = -w, -u
+            else:
+                continue
+            up, down = up + u, down + w
+        grows[id(t)] = (up, down)
+        if up > _LOG_MAX:
+            raise ExprError(f"{_text(t, src)!r}: its constant factors multiply to about "
+                            f"1e{up:.0f}, beyond "
+                            f"float32 (fast math may fold them together: write one "
+                            f"constant, or use a user parameter)", _column(t))
+    else:
+        total = 0.0
+        for c, v in zip(subs, vals):
+            if v is not None and not isinstance(v, bool):
+                total += 10 ** _magnitude(v) if _magnitude(v) > -math.inf else 0.0
+            elif c.data == "binop" and id(c) in sums:
+                total += sums[id(c)]
+        sums[id(t)] = total
+        if total > FLOAT32_MAX:
+            raise ExprError(f"{_text(t, src)!r}: its constant terms add up to {total:.3g}, "
+                            f"beyond float32 (fast "
+                            f"math may fold them together)", _column(t))
 
 
 # ---- ti.func building blocks ------------------------------------------------------
@@ -397,15 +559,10 @@ def _subtrees(t: Tree) -> list[Tree]:
     return [c for c in t.children if isinstance(c, Tree)]
 
 
-def compile_tree(tree: Tree, resolve: Resolver, build: bool = True) -> Compiled:
-    """Type-check `tree` and (with `build`) compile it to one ti.func(i). Iterative: no
-    Python recursion, whatever the expression's depth."""
-    names: set[str] = set()
-    prog = _Program(build)
-    done: dict[int, tuple[str, int | None]] = {}  # id(subtree) -> (kind, step)
-    stack: list[tuple[Tree, bool]] = [(tree, False)] if isinstance(tree, Tree) else []
-    if not stack:
-        raise ExprError(f"unexpected {tree!s}")
+def _post_order(tree: Tree):
+    """(subtree, its subtrees), each after its subtrees; iterative: no Python recursion,
+    whatever the expression's depth."""
+    stack: list[tuple[Tree, bool]] = [(tree, False)]
     while stack:
         t, children_done = stack.pop()
         subs = _subtrees(t)
@@ -413,6 +570,18 @@ def compile_tree(tree: Tree, resolve: Resolver, build: bool = True) -> Compiled:
             stack.append((t, True))
             stack.extend((c, False) for c in reversed(subs))
             continue
+        yield t, subs
+
+
+def compile_tree(tree: Tree, resolve: Resolver, build: bool = True) -> Compiled:
+    """Type-check `tree` and (with `build`) compile it to one ti.func(i). Iterative: no
+    Python recursion, whatever the expression's depth."""
+    names: set[str] = set()
+    prog = _Program(build)
+    done: dict[int, tuple[str, int | None]] = {}  # id(subtree) -> (kind, step)
+    if not isinstance(tree, Tree):
+        raise ExprError(f"unexpected {tree!s}")
+    for t, subs in _post_order(tree):
         done[id(t)] = _node(t, [done.pop(id(c)) for c in subs], prog, resolve, names)
     kind, out = done[id(tree)]
     return Compiled(kind, prog.func(out) if build else None, names)

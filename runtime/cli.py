@@ -429,18 +429,24 @@ def interrupts(between_frames: bool = False):
     """Ctrl-C (SIGINT) and SIGTERM end a run the same way, closing its sinks; yields a
     dict whose "signal" names the one that came. `between_frames`: the first signal is
     noted and honoured at the next frame boundary (check_interrupt), so every sink
-    holds the same frames; a second one interrupts at once."""
+    holds the same frames; a second one interrupts at once. Either way a signal that
+    is not answered within watchdog.GRACE seconds (a long kernel holds the interpreter)
+    ends the process (runtime/watchdog.py)."""
+    from takifx.runtime import watchdog
+
     got = {"signal": None}
 
     def on_signal(signum, frame):
         first = got["signal"] is None
         got["signal"] = signal.Signals(signum).name
         if not (between_frames and first):
+            watchdog.leaving()  # answered: the clean-up may take its time
             raise KeyboardInterrupt
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield got
+        with watchdog.watching():  # ends the process if a long kernel keeps the handler out
+            yield got
     except KeyboardInterrupt:
         got["signal"] = got["signal"] or "SIGINT"
     finally:
@@ -459,11 +465,15 @@ def _loop(sim, sinks, frames: int, done: list[int], got: dict) -> None:
     and every 10% or 10 s."""
     import time
 
+    from takifx.runtime import watchdog
+
     def frame():
+        watchdog.frame(done[0] + 1)
         sim.step()
         for sink in sinks:
             sink.log_frame()
         done[0] += 1
+        watchdog.frame(None)
         check_interrupt(got)
 
     if sys.stderr.isatty():

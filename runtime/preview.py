@@ -36,6 +36,7 @@ from typing import Callable
 
 from takifx.graph import GraphError, compile_bytes
 from takifx.graph.check import file_problems
+from takifx.runtime import watchdog
 
 Event = tuple[float, Path, "bytes | None"]  # (time seen, path, the graph's bytes then)
 
@@ -203,10 +204,13 @@ class Live:
         if self.halted and self._pending is None:
             return False
         try:
+            watchdog.frame(self.sim.frame + 1)
             self.sim.step()
         except Exception as e:
             self._frame_failed(e)
             return False
+        finally:
+            watchdog.frame(None)
         self.halted = False
         try:
             self.rec.log_frame()
