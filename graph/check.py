@@ -387,13 +387,12 @@ def memory_budget(graph: SystemGraph) -> tuple[int, str]:
         return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"), "the machine's memory"
 
 
-def memory_problems(plan, where: Locator) -> list[Problem]:
-    """The memory a plan needs at least (attributes and bookkeeping per particle, each
-    data interface's storage) against memory_budget: refused before Taichi allocates."""
+def memory_needed(plan) -> list[tuple[int, int, int]]:
+    """(bytes, emitter index, values per particle) of each emitter: the memory it needs at
+    least (attributes and bookkeeping per particle, each data interface's storage)."""
     from takifx.modules.api import WIDTH
 
-    budget, source = memory_budget(plan.graph)
-    need = []  # (bytes, emitter index, values per particle)
+    need = []
     for e, em in enumerate(plan.emitters):
         values = sum(WIDTH[k] for k in em.attributes.values())
         n = em.spec.capacity * (values + 1) * 4 + sum(  # + 1: the dead flag
@@ -407,6 +406,13 @@ def memory_problems(plan, where: Locator) -> list[Problem]:
         n, e, values = need[members[0]]
         need[e] = (n + di.memory_bytes(sum(plan.emitters[m].spec.capacity for m in members)),
                    e, values)
+    return need
+
+
+def memory_problems(plan, where: Locator) -> list[Problem]:
+    """memory_needed against memory_budget: refused before Taichi allocates."""
+    budget, source = memory_budget(plan.graph)
+    need = memory_needed(plan)
     total = sum(n for n, _, _ in need)
     if total <= budget:
         return []

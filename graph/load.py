@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import struct
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,7 +12,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from takifx.modules.api import FLOAT32_MAX
+from takifx.modules.api import FLOAT32_MAX, FLOAT32_TINY
 
 from .errors import GraphError, Problem, did_you_mean, format_path
 from .model import SystemGraph
@@ -177,10 +178,23 @@ def decode(raw: bytes, file: str | None = None) -> str:
                                   line, col, file)]) from None
 
 
+_TINY_BITS = struct.unpack("<Q", struct.pack("<d", FLOAT32_TINY))[0]
+
+
+def _below_float32(v: float) -> bool:
+    """0 < |v| < float32's smallest normal number, tested on the bits: a float compare
+    would read a float64 denormal as 0 once Taichi has run in the process (it sets the
+    CPU's flush-to-zero and denormals-are-zero flags), so validation would depend on
+    what the process ran before."""
+    bits = struct.unpack("<Q", struct.pack("<d", v))[0] & ~(1 << 63)
+    return 0 < bits < _TINY_BITS
+
+
 def scan(data: Any, where: Locator) -> list[Problem]:
     """Problems no schema can see, one per place, found without recursion: NaN and
     ±Infinity (JSON has neither; Python's reader accepts both, and 1e999 overflows to
-    infinity) and numbers beyond float32 (every value is simulated as one); strings
+    infinity), numbers beyond float32 (every value is simulated as one) and nonzero ones
+    below its normal range (_below_float32); strings
     holding a lone UTF-16 surrogate (JSON allows "\\ud800"; no file, terminal or
     recording can hold it); nesting deeper than MAX_DEPTH; lists and objects longer than
     MAX_ITEMS."""
@@ -192,6 +206,11 @@ def scan(data: Any, where: Locator) -> list[Problem]:
             what = "NaN" if v != v else "infinite" if abs(v) == float("inf") else f"{v:g}"
             problems.append(where.problem(loc, f"{what} is not a number takifx can simulate "
                                           f"(finite, at most {FLOAT32_MAX:.4g} in size)"))
+        elif isinstance(v, float) and _below_float32(v):
+            problems.append(where.problem(loc, f"{v!r} is below float32's smallest normal "
+                                          f"number ({FLOAT32_TINY:.4g}): the simulation "
+                                          "would read it as 0 or a denormal; write 0 or a "
+                                          "larger number"))
         elif isinstance(v, str) and _surrogate(v):
             problems.append(where.problem(loc, f"{v!r} holds a lone UTF-16 surrogate, which "
                                           "no file or terminal can hold"))

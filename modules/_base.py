@@ -16,6 +16,7 @@ FLOAT, VEC3, VEC4, BOOL, INT = "float", "vec3", "vec4", "bool", "int"
 KINDS = (FLOAT, VEC3, VEC4, BOOL, INT)
 WIDTH = {FLOAT: 1, VEC3: 3, VEC4: 4, BOOL: 1, INT: 1}
 FLOAT32_MAX = 3.4028234663852886e38  # every value is simulated as a float32
+FLOAT32_TINY = 1.1754943508222875e-38  # its smallest normal number (Taichi flushes below)
 
 # Niagara stage names as they appear in the JSON.
 EMITTER_UPDATE = "emitter_update"

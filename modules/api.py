@@ -35,6 +35,7 @@ from ._base import (
     ENGINE,
     FLOAT,
     FLOAT32_MAX,
+    FLOAT32_TINY,
     HOST_TIMES,
     INT,
     KINDS,
@@ -218,7 +219,8 @@ class HostContext(Protocol):
 
 __all__ = [
     "ATTRIBUTES", "Attribute", "BOOL", "Block", "Bool", "DATA_INTERFACES", "DataInterface",
-    "EMITTER_UPDATE", "END_OF_FRAME", "ENGINE", "FLOAT", "FLOAT32_MAX", "FileModule", "Float",
+    "EMITTER_UPDATE", "END_OF_FRAME", "ENGINE", "FLOAT", "FLOAT32_MAX", "FLOAT32_TINY",
+    "FileModule", "Float",
     "HOST_TIMES", "Helper", "HostContext",
     "INPUT_KINDS", "INT", "InputKind", "Int", "KINDS", "KIND_WORDS", "Lit", "Module",
     "ModuleContext", "ModuleInputs", "PARTICLE_SPAWN", "PARTICLE_STAGES", "PARTICLE_UPDATE",

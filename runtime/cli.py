@@ -116,6 +116,25 @@ def _simulation(plan, arch: str, seed, headroom: bool = False):
     except ModuleError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(1) from None
+    except (RuntimeError, MemoryError) as e:  # Taichi's allocation at raised limits
+        if not isinstance(e, MemoryError) and "alloc" not in str(e).lower():
+            raise
+        typer.echo(f"error: {allocation_failed(plan, e)}", err=True)
+        raise typer.Exit(1) from None
+
+
+def allocation_failed(plan, e: Exception) -> str:
+    """One line for a failed allocation: the size asked for and the graph's need."""
+    import re
+
+    from takifx.graph.check import memory_needed
+
+    asked = re.search(r"\((\d+) B\)", str(e))
+    need = sum(n for n, _, _ in memory_needed(plan))
+    return (f"could not allocate the simulation's fields"
+            + (f": {int(asked.group(1)) / 1e9:.1f} GB asked for" if asked else "")
+            + f" (the graph needs at least {need / 1e9:.1f} GB); lower a capacity or run "
+              f"where more memory is free")
 
 
 @app.command()

@@ -24,9 +24,10 @@ from __future__ import annotations
 
 from typing import Annotated, ClassVar, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
+from pydantic_core import PydanticCustomError
 
-from .._base import INT, Stat
+from .._base import FLOAT32_TINY, INT, Stat
 from .._ti import ti
 from . import DataInterface
 
@@ -51,6 +52,17 @@ class NeighborGrid3D(DataInterface):
         "grid_overflow": Stat(INT, "sum", "particles left out of full cells",
                               loss="grid cells over max_neighbors_per_cell left particles out"),
     }
+
+    @field_validator("world_bbox_size")
+    @classmethod
+    def _cells_fit_float32(cls, size, info):
+        """A cell below float32's normal range is 0 to the kernels (1 / cell: inf)."""
+        for k, (s, n) in enumerate(zip(size, info.data.get("num_cells") or (1, 1, 1))):
+            if not s >= n * FLOAT32_TINY:  # both sides normal numbers: no flush to zero
+                raise PydanticCustomError("cell_size", (
+                    f"{s!r} cm over {n:,} cells (axis {k}) makes cells below float32's "
+                    f"smallest normal number ({FLOAT32_TINY:.4g} cm)"))
+        return size
 
     def cell_count(self) -> int:
         nx, ny, nz = self.num_cells
