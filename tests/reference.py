@@ -299,13 +299,14 @@ def collision_at_sdf(x0, v0, r, sdf, inside, e, mus, muk):
     return collision_in_faces(x0, v0, r, [face], e, mus, muk)
 
 
-def gauss_seidel_order(x, cells, dims):
+def gauss_seidel_order(x, cells, dims, gpu: bool = False):
     """The contacts' order of pbd_particle_collision's Gauss-Seidel solve (its docstring):
     pairs (i, j) of particles in the grid, colours x mod 2, in a colour its slabs of cells
     at one x (any order: they share no particle), each column by column (y), each bottom
     to top, a cell's particles by index, each with the later ones of its cell, then those
     of the cell above, then of (x + 1, y), (x, y + 1), (x + 1, y + 1), (x + 1, y - 1) at
-    z - 1, z and z + 1."""
+    z - 1, z and z + 1. `gpu`: a GPU backend's sweep, six colours (x mod 2, y mod 3), in
+    a colour its columns (any order), each bottom to top (docs/design.md)."""
     nx, ny, nz = dims
     by_cell = {}
     for i in np.flatnonzero(cells >= 0):
@@ -313,9 +314,10 @@ def gauss_seidel_order(x, cells, dims):
     shell = [(0, 0, 1)] + [(dx, dy, dz) for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1))
                            for dz in (-1, 0, 1)]
     out = []
-    for a in range(2):
+    colours = [(a, b, 3) for a in range(2) for b in range(3)] if gpu else [(a, 0, 1) for a in range(2)]
+    for a, b, step in colours:
         for cx in range(a, nx, 2):
-            for cy in range(ny):
+            for cy in range(b, ny, step):
                 for cz in range(nz):
                     mine = by_cell.get((cz * ny + cy) * nx + cx, [])
                     for n, i in enumerate(mine):

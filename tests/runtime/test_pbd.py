@@ -6,6 +6,7 @@ import reference as ref
 from conftest import load_asset, system
 
 import takifx
+from takifx.runtime import backend
 
 DT = 1.0 / 60.0
 GRID = {"type": "neighbor_grid_3d", "num_cells": [10, 10, 10], "world_bbox_size": [200, 200, 200],
@@ -47,7 +48,8 @@ def reference_frame(st, iterations=4, relax=1.0, upct=1.0, mus=0.0, muk=0.0, sim
     prev, v, x = ref.solve_forces(x0, v0, np.zeros_like(x0), m, np.zeros(len(m)), DT)
     cells = ref.grid_cells(x, GRID["num_cells"], GRID["world_bbox_size"], GRID["center"])
     in_grid = cells >= 0
-    order = ref.gauss_seidel_order(x, cells, GRID["num_cells"]) if solver == "gauss_seidel" else None
+    order = ref.gauss_seidel_order(x, cells, GRID["num_cells"], gpu=not backend.on_cpu()) \
+        if solver == "gauss_seidel" else None
     v_before = v.copy()
     for _ in range(iterations):
         per = {}
@@ -508,7 +510,7 @@ def test_per_particle_outputs_match_the_reference_and_later_stages_read_them(sol
     r, m, u = f32(st["CollisionRadius"]), f32(st["Mass"]), st["Unyielding"]
     prev, v, x = ref.solve_forces(x0, v0, np.zeros_like(x0), m, np.zeros(len(m)), DT)
     cells = ref.grid_cells(x, GRID["num_cells"], GRID["world_bbox_size"], GRID["center"])
-    order = ref.gauss_seidel_order(x, cells, GRID["num_cells"])
+    order = ref.gauss_seidel_order(x, cells, GRID["num_cells"], gpu=not backend.on_cpu())
     hit, deepest = np.zeros(len(m), bool), np.zeros(len(m))
     for _ in range(3):
         per = {}
