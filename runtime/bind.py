@@ -897,7 +897,9 @@ def make_compaction(em: ParticleFields):
     some (em.died, which the end-of-frame kernel counts; UniqueID order is kept). The
     shared grids it populates that other emitters read (after this one's frame) are
     renumbered: a survivor's place follows it, a removed one's becomes -1 (readers skip
-    it)."""
+    it). On the CPU one thread walks the places; on a GPU, make_parallel_compaction."""
+    if not backend.on_cpu():
+        return make_parallel_compaction(em)
     dead, out = em.dead, em.alive_after
     fields = list(em.fields.values())
     grids = [em.interfaces[name] for name, _ in em.plan.read_by]
@@ -927,6 +929,57 @@ def make_compaction(em: ParticleFields):
     return backend.Launcher(compact)
 
 
+# places a thread of the GPU compaction counts and moves (a GPU thread's loops stay
+# short: a software driver caps them at 65,535 iterations, docs/NOTES.md)
+COMPACT_RUN = 1 << 12
+
+
+def make_parallel_compaction(em: ParticleFields):
+    """compact(n) for a GPU backend, the same result as the CPU's walk: each run of
+    COMPACT_RUN places counts its survivors (in parallel), one thread turns the counts
+    into the runs' first new places, each run then numbers its survivors in place order
+    (in parallel), and every attribute is permuted through a buffer of its kind."""
+    dead, out, cap = em.dead, em.alive_after, em.capacity
+    canon = {BOOL: INT}
+    temps = {k: new_field(k, cap) for k in sorted({canon.get(k, k) for k in em.kinds.values()})}
+    pairs = [(f, temps[canon.get(em.kinds[a], em.kinds[a])]) for a, f in em.fields.items()]
+    grids = [em.interfaces[name] for name, _ in em.plan.read_by]
+    runs = (cap + COMPACT_RUN - 1) // COMPACT_RUN
+    first, src, moved = ti.field(ti.i32, runs + 1), ti.field(ti.i32, cap), ti.field(ti.i32, cap)
+
+    @ti.kernel
+    def compact(n: ti.i32):
+        used = (n + COMPACT_RUN - 1) // COMPACT_RUN
+        for r in range(used):
+            c = 0
+            for i in range(r * COMPACT_RUN, ti.min((r + 1) * COMPACT_RUN, n)):
+                c += ti.cast(dead[i] == 0, ti.i32)
+            first[r + 1] = c
+        for _ in range(1):
+            first[0] = 0
+            for r in range(used):
+                first[r + 1] = first[r + 1] + first[r]
+            out[None] = first[used]
+        for r in range(used):
+            k = first[r]
+            for i in range(r * COMPACT_RUN, ti.min((r + 1) * COMPACT_RUN, n)):
+                moved[i] = -1
+                if dead[i] == 0:
+                    src[k], moved[i] = i, k
+                    k += 1
+        for f, t in ti.static(pairs):  # through the buffer of its kind
+            for k in range(out[None]):
+                t[k] = f[src[k]]
+            for k in range(out[None]):
+                f[k] = t[k]
+        for i in range(n):
+            dead[i] = 0
+        for g in ti.static(grids):
+            renumber_grid(g, moved, n)
+
+    return backend.Launcher(compact)
+
+
 @ti.func
 def renumber_grid(g: ti.template(), moved: ti.template(), n):
     """The entries of g's cell lists (and of the places after them) that are an
@@ -938,6 +991,13 @@ def renumber_grid(g: ti.template(), moved: ti.template(), n):
             g.sorted[a] = -1
             if moved[j] >= 0:
                 g.sorted[a] = g.base + moved[j]
+
+
+def cell_order(plan: EmitterPlan) -> bool:
+    """Is the emitter stored in its grid's cell order (plan.cell_order) here? On the CPU
+    only: the reorder walks the grid on one thread, and a GPU's threads read memory
+    apart anyway (the store stays in UniqueID order, which nothing else depends on)."""
+    return bool(plan.cell_order) and backend.on_cpu()
 
 
 def make_reorder(em: ParticleFields):
@@ -1037,7 +1097,7 @@ class CompiledEmitter:
         p.field = ti.field(ti.f32, max(1, len(p.values)))
         p.upload()
         self.compact = make_compaction(self.f)
-        self.reorder = make_reorder(self.f) if self.plan.cell_order else None
+        self.reorder = make_reorder(self.f) if cell_order(self.plan) else None
         # each attribute set's storage and the kernels that move all of it (`recompile`)
         self._kept = {attribute_set(self.f.kinds): (self.f.storage(), self.compact, self.reorder)}
         handlers = self.plan.spec.event_handlers
@@ -1062,7 +1122,7 @@ class CompiledEmitter:
             if kept is None:
                 f.take_attributes(plan.attributes)
                 kept = self._kept[key] = (f.storage(), make_compaction(f),
-                                          make_reorder(f) if plan.cell_order else None)
+                                          make_reorder(f) if cell_order(plan) else None)
                 self.recompiled += ATTRIBUTE_KERNELS
             else:
                 f.restore_storage(kept[0])

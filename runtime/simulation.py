@@ -610,7 +610,7 @@ class Simulation:
         store place's index in that order, the inverse), or None where the store is in
         that order; kept until the store moves (a spawn, a compaction, a reorder;
         set_particles, a restore, a reset)."""
-        if not e.b.plan.cell_order or e.n < 2:
+        if e.b.reorder is None or e.n < 2:  # stored in UniqueID order (bind.cell_order)
             return None
         if e.id_order is None:
             ids = e.b.f.transfer.read(e.n, ["Particles.UniqueID"])["Particles.UniqueID"]

@@ -19,7 +19,7 @@ import os
 
 import numpy as np
 import pytest
-from conftest import ASSETS, load_asset
+from conftest import ASSETS, load_asset, system
 
 import takifx
 from takifx.runtime import backend
@@ -278,3 +278,27 @@ def test_a_wedge_runs_on_the_gpu_backend(gpu, tmp_path):
     assert "2 variant(s): 2 ok" in r.stdout, r.stdout + r.stderr
     said = [line for line in (r.stdout + r.stderr).splitlines() if "slower than --arch cpu" in line]
     assert len(said) == (1 if _probed[gpu]["software"] else 0), said
+
+
+def test_more_particles_than_a_thread_loops_over_compact_as_on_the_cpu(gpu):
+    """70,000 particles, a third dying each frame: the end-of-frame compaction (one CPU
+    thread's walk over the places) runs on a GPU in runs of places, and an emitter the
+    CPU stores in cell order (32,768 or more, populating a grid) stays in UniqueID order
+    there; the survivors, their order and their attributes are the CPU's."""
+    g = system({"capacity": 70000,
+                "emitter_update": [{"module": "spawn_burst_instantaneous", "count": 70000}],
+                "particle_spawn": [{"module": "initialize_particle", "mass": 1.0,
+                                    "lifetime": {"random_range": [0.01, 0.06]}},
+                                   {"module": "box_location", "size": [100.0, 100.0, 100.0]}],
+                "particle_update": [{"module": "gravity_force"},
+                                    {"module": "solve_forces_and_velocity"}],
+                "simulation_stages": [{"name": "Grid", "modules": [
+                    {"module": "populate_neighbor_grid", "grid": "G"}]}],
+                "data_interfaces": {"G": {"type": "neighbor_grid_3d", "num_cells": [8, 8, 8],
+                                          "world_bbox_size": [200.0, 200.0, 200.0]}}})
+    cpu, got = run(g, "cpu", 3), run(g, gpu, 3)
+    died = [s["E"]["died"] for s in cpu["stats"]]
+    assert all(d > 1000 for d in died[1:]), died
+    for a, b in zip(cpu["stats"], got["stats"]):
+        assert integer_stats(a) == integer_stats(b)
+    assert_same_particles(cpu, got)
