@@ -55,6 +55,10 @@ went NaN/inf and were removed. The others: "failed" (invalid graph, an exception
 worker died twice) and "cancelled" (Ctrl-C)."""
 
 
+MAX_VARIANTS = 10_000  # each is a run, compiled and stored: past this, split the wedge
+SEED_MIN, SEED_MAX = -2**63, 2**63 - 1
+
+
 class WedgeError(ValueError):
     """The wedge itself is wrong (an axis names no place of the graph, a bad value list):
     nothing was run. `problems` holds one line per problem."""
@@ -113,6 +117,9 @@ def _range(a: str, b: str, n: str, where: str) -> list:
         raise WedgeError([f"{where}: {a}:{b}:{n} is not a range a:b:n of numbers"]) from None
     if count < 1 or not (math.isfinite(lo) and math.isfinite(hi)):
         raise WedgeError([f"{where}: {a}:{b}:{n} needs finite ends and n ≥ 1"])
+    if count > MAX_VARIANTS:
+        raise WedgeError([f"{where}: {a}:{b}:{n} is {count:,} values; a wedge runs at most "
+                          f"{MAX_VARIANTS:,} variants"])
     if count == 1:
         vals = [lo]
     else:
@@ -122,18 +129,33 @@ def _range(a: str, b: str, n: str, where: str) -> list:
 
 
 def parse_seeds(text: str) -> list[int]:
-    """"1-8" (ends included), "1,5,9", or both ("1-4,10")."""
-    out: list[int] = []
+    """"1-8" (ends included), "1,5,9", or both ("1-4,10"); counted before they are
+    listed (at most MAX_VARIANTS), each within int64 (the table's seed column)."""
+    ranges: list[range] = []
     for item in text.split(","):
-        m = re.fullmatch(r"\s*(-?\d+)\s*(?:-\s*(-?\d+)\s*)?", item)
+        m = re.fullmatch(r"\s*(-?\d{1,30})\s*(?:-\s*(-?\d{1,30})\s*)?", item)
         if not m:
             raise WedgeError([f"--seeds {text!r}: expected integers and ranges such as 1-8,20"])
         lo = int(m.group(1))
         hi = int(m.group(2)) if m.group(2) is not None else lo
         if hi < lo:
             raise WedgeError([f"--seeds {text!r}: the range {item.strip()} runs backwards"])
-        out += range(lo, hi + 1)
+        ranges.append(range(lo, hi + 1))
+    count = sum(len(r) for r in ranges)
+    if count > MAX_VARIANTS:
+        raise WedgeError([f"--seeds {text!r}: {count:,} seeds; a wedge runs at most "
+                          f"{MAX_VARIANTS:,} variants (split it)"])
+    out = [s for r in ranges for s in r]
+    _check_seeds(out, "--seeds")
     return out
+
+
+def _check_seeds(seeds: Iterable, where: str) -> None:
+    bad = [s for s in seeds if not (isinstance(s, int) and not isinstance(s, bool)
+                                    and SEED_MIN <= s <= SEED_MAX)]
+    if bad:
+        raise WedgeError([f"{where}: the seed {bad[0]!r} is not an integer within int64 "
+                          f"({SEED_MIN} to {SEED_MAX}), which the table stores"])
 
 
 def parse_frames(text: str) -> list[int]:
@@ -217,6 +239,18 @@ def variants(data: dict, axes: Sequence[Axis], seeds: Sequence[int] | None, fram
     if problems:
         raise WedgeError(problems)
     seeds = [None] if seed_axis else list(seeds) if seeds else [int(data.get("seed", 0))]
+    for a in axes:
+        if a.path == "seed":
+            _check_seeds(a.values, "--set seed")
+    if not seed_axis:
+        _check_seeds(seeds, "--seeds" if seeds else "the graph's seed")
+    count = (min(len(a.values) for a in axes) if zip_axes and axes
+             else math.prod(len(a.values) for a in axes)) * len(seeds)
+    if count > MAX_VARIANTS:  # counted before any is built
+        raise WedgeError([f"{count:,} variants ("
+                          + " × ".join([f"{a.path}: {len(a.values):,}" for a in axes]
+                                       + ([f"seeds: {len(seeds):,}"] if len(seeds) > 1 else []))
+                          + f"); a wedge runs at most {MAX_VARIANTS:,} (split it)"])
     combos = zip(*(a.values for a in axes)) if zip_axes else itertools.product(
         *(a.values for a in axes))
     out = []
@@ -473,6 +507,7 @@ def wedge(graph: str | Path, axes: Sequence[str | Axis] | dict | None = None,
     if threads < 1:
         raise WedgeError([f"threads: at least 1; got {threads}"])
     vs = variants(data, axes, seeds, frames, zip_axes)
+    out = writable_folder(Path(out))
     for v in vs:
         v.sheet_frames = sorted({f for f in (sheet_frames or [v.frames]) if 0 <= f <= v.frames})
         v.key = _key(v, arch, usd, v.sheet_frames)
@@ -483,8 +518,6 @@ def wedge(graph: str | Path, axes: Sequence[str | Axis] | dict | None = None,
     if all(v.problems for v in vs):
         raise WedgeError([f"every variant's graph is invalid; the first ({vs[0].label({})}):",
                           *vs[0].problems])
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     short = _short_names(vs[0].params)
     rows: dict[int, dict] = {}
     done_before = _finished(out)
@@ -524,6 +557,20 @@ def wedge(graph: str | Path, axes: Sequence[str | Axis] | dict | None = None,
     if sheet:
         contact_sheet(out, vs, short, sheet_frames)
     return table
+
+
+def writable_folder(out: Path) -> Path:
+    """`out`, made if it is missing, once a file can be written in it; else WedgeError."""
+    if out.exists() and not out.is_dir():
+        raise WedgeError([f"--out {out}: it is not a folder"])
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".takifx-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise WedgeError([f"--out {out}: cannot write there ({e.strerror or e})"]) from None
+    return out
 
 
 def _axes(axes) -> list[Axis]:
