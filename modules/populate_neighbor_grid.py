@@ -8,8 +8,11 @@ may be in cell order, EmitterPlan.cell_order: then that is the previous frame's 
 order). With the grid's `max_neighbors_per_cell`, only the first that many in UniqueID
 order stay in a cell (a grid of one emitter sorts such cells by UniqueID; a shared one,
 whose emitters are stored in UniqueID order, by index), as in Niagara; the rest are
-counted as grid_overflow. A particle outside the box, or not finite, is in no cell and
-is counted as grid_out_of_grid.
+counted as grid_overflow. A particle outside the box is in no cell and is counted as
+grid_out_of_grid. One whose position, CollisionRadius or Mass is not finite (written by a
+simulation stage before this one: the finite guard sees it only at the end of the frame)
+is in no cell either, so no neighbour reads its infinite overlap or weight; the end of
+the frame removes and counts it.
 
 On a grid shared by emitters each emitter bins its own particles (at global index
 base + i); the blocks of all of them run interleaved in one lockstep kernel (every
@@ -20,7 +23,18 @@ the clearing and the prefix sum; the sort visits the places, not the cells (most
 of a large grid are empty: at 1M particles the grid stage 34 -> 23 ms, docs/benchmarks.md).
 """
 
-from .api import SIMULATION_STAGE, VEC3, Block, Module, ModuleInputs, Piece, nonfinite_vec, ti
+from .api import (
+    FLOAT,
+    SIMULATION_STAGE,
+    VEC3,
+    Block,
+    Module,
+    ModuleInputs,
+    Piece,
+    nonfinite,
+    nonfinite_vec,
+    ti,
+)
 
 PREFIX_TWO_LEVEL_MIN = 1 << 17  # cells from which the prefix sum runs in two levels
 PREFIX_RUN = 1 << 12  # cells a run of the two-level prefix sum
@@ -31,6 +45,7 @@ class PopulateNeighborGrid(Module):
     stages = frozenset({SIMULATION_STAGE})
     summary = "build the cell lists of a neighbor_grid_3d"
     reads = {"Particles.Position": VEC3}
+    optional_reads = {"Particles.CollisionRadius": FLOAT, "Particles.Mass": FLOAT}  # finite?
 
     class Inputs(ModuleInputs):
         grid: str
@@ -48,6 +63,7 @@ class PopulateNeighborGrid(Module):
     def build(self, ctx) -> Piece:
         g = ctx.grid(self.inputs.grid)
         P = ctx.attr("Particles.Position")
+        scalars = [ctx.attr(n) for n in self.optional_reads if ctx.has(n)]
         n_cells, cap, base = g.n_cells, g.max_per_cell, g.base
 
         @ti.func
@@ -67,8 +83,11 @@ class PopulateNeighborGrid(Module):
         def bin_particle(i):
             p = P[i]
             c = g.coord(p)
-            if nonfinite_vec(p):
-                pass  # the runtime counts and kills it
+            bad = nonfinite_vec(p)
+            for s in ti.static(range(len(scalars))):
+                bad = bad | nonfinite(scalars[s][i])
+            if bad:
+                pass  # the end of the frame's finite guard counts and kills it
             elif g.inside(c):
                 k = g.linear(c)
                 g.cell[base + i] = k
