@@ -797,21 +797,50 @@ _INPUT_NAME = re.compile(r"\bInput\.([A-Za-z_][A-Za-z0-9_]*)")
 
 def _expr_text(ctx: _Ctx, text: str, values: dict, name: str, origin: Origin | None) -> str:
     """`Input.X` in an expression, replaced by X's value written as an expression: a
-    number, a vector (vec3/vec4), a user parameter, an attribute or an expression."""
-    def one(m: re.Match) -> str:
-        x = m.group(1)
+    number, a vector (vec3/vec4), a user parameter, an attribute or an expression. An
+    expression argument must parse on its own, so that in brackets it is one operand
+    (its tree, not text that could close them: `1.0) * 0.0 + (5.0`); the text after
+    substitution is measured before it is built, against the expression limit."""
+    from takifx.modules.api import INPUT_KINDS, MAX_EXPR_CHARS
+
+    said: dict[str, str | None] = {}
+
+    def one(x: str) -> str | None:
         if x not in values:
             if origin is not None:
                 ctx.problem(origin, ("expr",), f"{name} has no input {x!r}{did_you_mean(x, values)}")
-            return m.group(0)
-        v = values[x][0]
+            return None
+        v, vorigin = values[x]
         as_expr = _as_expression(v)
         if as_expr is None and origin is not None:
-            ctx.problem(values[x][1], (), f"input {x!r} is used in an expression of {name}: give "
+            ctx.problem(vorigin, (), f"input {x!r} is used in an expression of {name}: give "
                         "a number, a vector, {\"user\": …}, {\"attribute\": …} or {\"expr\": …}")
-            return m.group(0)
-        return as_expr or m.group(0)
-    return _INPUT_NAME.sub(one, text)
+        if as_expr is not None and isinstance(v, dict) and "expr" in v:
+            try:
+                INPUT_KINDS["expr"].parse(v, "float")
+            except ValueError as e:  # pydantic's error: its message is the reason
+                reason = getattr(e, "message", lambda: str(e))()
+                ctx.problem(vorigin, ("expr",), f"{reason} (input {x!r} of {name}: an "
+                            f"argument is one whole expression)")
+                return None
+        return as_expr
+
+    parts, size, at = [], 0, 0
+    for m in _INPUT_NAME.finditer(text):
+        x = m.group(1)
+        if x not in said:
+            said[x] = one(x)
+        new = said[x] if said[x] is not None else m.group(0)
+        size += m.start() - at + len(new)
+        if size > MAX_EXPR_CHARS:
+            if origin is not None:
+                ctx.problem(origin, ("expr",), f"{name}'s expression with its inputs put in "
+                            f"would pass {MAX_EXPR_CHARS:,} characters (the limit); pass the "
+                            f"inputs through attributes or user parameters")
+            return text
+        parts += [text[at:m.start()], new]
+        at = m.end()
+    return "".join(parts) + text[at:]
 
 
 def _as_expression(v: Any) -> str | None:

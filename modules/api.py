@@ -57,6 +57,7 @@ from ._base import (
     default_of,
     split_foreign,
 )
+from ._expr import MAX_CHARS as MAX_EXPR_CHARS
 from ._registry import PLUGIN_PROBLEMS, did_you_mean
 from ._rng import draw_id, np_uniform, stream_id, uniform
 from ._ti import constant, func, nonfinite, nonfinite_vec, ti
@@ -222,7 +223,8 @@ __all__ = [
     "EMITTER_UPDATE", "END_OF_FRAME", "ENGINE", "FLOAT", "FLOAT32_MAX", "FLOAT32_TINY",
     "FileModule", "Float",
     "HOST_TIMES", "Helper", "HostContext",
-    "INPUT_KINDS", "INT", "InputKind", "Int", "KINDS", "KIND_WORDS", "Lit", "Module",
+    "INPUT_KINDS", "INT", "MAX_EXPR_CHARS", "InputKind", "Int", "KINDS", "KIND_WORDS", "Lit",
+    "Module",
     "ModuleContext", "ModuleInputs", "PARTICLE_SPAWN", "PARTICLE_STAGES", "PARTICLE_UPDATE",
     "PLUGIN_PROBLEMS", "ParamBlock", "Piece", "REGISTRY", "RENDERERS", "Range", "ReadFunc",
     "RenderOut", "Renderer", "SIMULATION_STAGE", "Stat", "UserRef", "EventRef", "VEC3", "VEC4", "Vec3",

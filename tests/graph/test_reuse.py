@@ -378,3 +378,41 @@ def test_malformed_reuse_and_files_are_one_line_each_not_a_traceback(tmp_path):
     for (name, (_, want)), block in zip(cases.items(), blocks):
         lines = block.splitlines()[:-1]  # (the last: "1 problem; ")
         assert len(lines) == 1 and want in lines[0], f"{name}: {block}"
+
+
+SCALED = {"module_script": "scaled_mass", "inputs": {"m": {"type": "float", "default": 1.0}},
+          "modules": [{"module": "initialize_particle", "lifetime": 10.0,
+                       "mass": {"expr": "Input.m * 2.0"}}]}
+
+
+def test_an_expression_argument_is_one_operand_or_refused(tmp_path):
+    """Issue 41, class 8: an argument that would close the script's brackets
+    (`1.0) * 0.0 + (5.0`) is refused at its place; a whole expression stays one operand."""
+    _write(tmp_path / "scaled_mass.json", SCALED)
+    bad = _write(tmp_path / "bad.json", _graph([{"module": "scaled_mass",
+                                                 "m": {"expr": "1.0) * 0.0 + (5.0"}}]))
+    said, problems = _problems(bad)
+    assert len(said) == 1 and problems[0].path.endswith("particle_spawn[0].m.expr"), said
+    assert "syntax error at column 4" in said[0] and "(input 'm' of scaled_mass: an argument is one whole expression)" in said[0]
+    good = _write(tmp_path / "good.json", _graph([{"module": "scaled_mass",
+                                                   "m": {"expr": "1.0 + 2.0"}}]))
+    (call,) = [c for c in compile_file(good).emitters[0].spec.particle_spawn
+               if c["module"] == "initialize_particle"]
+    assert call["mass"] == {"expr": "(1.0 + 2.0) * 2.0"}
+
+
+def test_an_expression_is_measured_before_its_inputs_are_put_in(tmp_path):
+    """Issue 41, class 3: nested dynamic inputs doubling their argument passed 2 GB; the
+    text with its inputs put in is measured first and refused past the limit."""
+    for k in range(30):  # t_k doubles its argument and hands it to t_(k-1): 2^30 copies
+        inner = {"expr": "Input.x + Input.x"}
+        _write(tmp_path / f"t{k}.json", {
+            "dynamic_input": f"t{k}", "inputs": {"x": {"type": "float", "default": 1.0}},
+            "value": inner if k == 0 else {f"t{k - 1}": {"x": inner}}})
+    g = _write(tmp_path / "g.json", _graph([{"module": "initialize_particle", "lifetime": 10.0,
+                                             "mass": {"t29": {"x": {"expr": "Particles.Age"}}}}]))
+    t0 = time.perf_counter()
+    said, _ = _problems(g)
+    assert time.perf_counter() - t0 < 10
+    assert any("would pass 20,000 characters (the limit)" in s for s in said), said
+
