@@ -10,7 +10,7 @@ from pydantic import ValidationError
 
 from .check import check, check_emitters, memory_problems, user_kinds
 from .errors import GraphError
-from .load import Locator, decode, read_bytes, read_json, scan, validate
+from .load import MAX_FILE_BYTES, Locator, check_size, decode, read_bytes, read_json, scan, validate
 from .model import Emitter, SystemGraph
 from .plan import Plan, plan
 from .resolve import resolve
@@ -134,6 +134,14 @@ def compile_file(path: str | Path, allow_outside_paths: bool = False,
 def compile_bytes(raw: bytes, path: str | Path, allow_outside_paths: bool = False,
                   library: Iterable[str | Path] = ()) -> Plan:
     """A graph file's contents as read (by the preview's watcher, at the moment of a save);
-    `path` places its problems and resolves the files it references."""
+    `path` places its problems and resolves the files it references. Its size is
+    checked as `compile_file` checks it (a reader may pass at most MAX_FILE_BYTES + 1
+    bytes of a larger file: the file's own size is then said)."""
+    if len(raw) > MAX_FILE_BYTES:
+        try:
+            size = max(Path(path).stat().st_size, len(raw))
+        except OSError:
+            size = len(raw)
+        check_size(size, path)
     data, where = read_json(decode(raw, str(path)), str(path))
     return compile_data(data, where, allow_outside_paths, library)

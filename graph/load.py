@@ -147,14 +147,18 @@ def read_bytes(path: str | Path) -> bytes:
     """A graph file's bytes; refused before reading beyond MAX_FILE_BYTES."""
     p = Path(path)
     try:
-        size = p.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise GraphError([Problem("", f"the file is {_size(size)}; a graph may be at "
-                                      f"most {_size(MAX_FILE_BYTES)}", None, None, str(p))])
+        check_size(p.stat().st_size, p)
         return p.read_bytes()
     except (OSError, ValueError) as e:
         why = getattr(e, "strerror", None) or str(e)
         raise GraphError([Problem("", f"cannot read {p}: {why}", None, None, str(p))]) from None
+
+
+def check_size(size: int, path: str | Path) -> None:
+    """GraphError for a graph file of more than MAX_FILE_BYTES (read or about to be)."""
+    if size > MAX_FILE_BYTES:
+        raise GraphError([Problem("", f"the file is {_size(size)}; a graph may be at "
+                                  f"most {_size(MAX_FILE_BYTES)}", None, None, str(path))])
 
 
 def _size(n: int) -> str:

@@ -122,6 +122,8 @@ class _Ctx:
     keep: list = field(default_factory=list)  # containers whose ids are keys above
     roots: dict[int, Any] = field(default_factory=dict)  # id(locator) -> its file's JSON
     written: dict[tuple[int, Any], str] = field(default_factory=dict)  # rebased: as written
+    stack_limit: int = 128  # the graph's limits.modules: calls one stack may expand to
+    left: int = 0  # calls the stack being expanded may still take (_expand_stack)
 
     # ---- files ----------------------------------------------------------------------
     def read(self, path: Path) -> tuple[Any, Locator] | None:
@@ -332,6 +334,10 @@ def expand(data: Any, where: Locator, allow_outside: bool = False,
     if not uses_reuse(data):
         return data, where, [], []
     ctx = _Ctx(graph_folder(where.file), allow_outside, library_path(library))
+    limit = (data.get("limits") or {}).get("modules") if isinstance(data.get("limits"), dict) \
+        else None
+    if isinstance(limit, int) and not isinstance(limit, bool) and limit >= 1:
+        ctx.stack_limit = limit
     ctx._annotate(data, Origin(where, ()))
     ctx.roots[id(where)] = data
     flat = dict(data)
@@ -590,12 +596,26 @@ def _set(ctx: _Ctx, em: dict, values: Any, origin: Origin) -> None:
 
 # ---- module scripts ---------------------------------------------------------------------
 def _expand_stack(ctx: _Ctx, calls: list, chain: tuple) -> list:
+    """The calls of a stack with its script calls replaced by theirs; counted as they
+    are made, so scripts that would expand to more calls than a stack may hold
+    (limits.modules) stop there, with one problem, instead of building them all."""
     from takifx.modules.api import REGISTRY
 
+    if not chain:
+        ctx.left = ctx.stack_limit
     out: list = []
     for call in calls:
+        if ctx.left < 0:
+            break
         name = call.get("module") if isinstance(call, dict) else None
         if not isinstance(name, str) or name in REGISTRY:
+            ctx.left -= 1
+            if ctx.left < 0:
+                ctx.problem(ctx.origin(call if isinstance(call, dict) else calls), (),
+                            f"this stack, its module scripts expanded, holds more than "
+                            f"{ctx.stack_limit:,} module calls (limits.modules); the rest "
+                            "were not expanded")
+                break
             if isinstance(call, dict):
                 _dynamic_inputs(ctx, call, chain)
             out.append(call)

@@ -39,9 +39,52 @@ from .api import (
 MAX_VOXELS = 256 ** 3
 
 
+MAX_FIELD_BYTES = MAX_VOXELS * 3 * 8  # the largest field, as float64
+
+
+def _npy_size(fp, what: str) -> None:
+    """Refuse an .npy (or an .npz member) whose header asks for more than the largest
+    field, before numpy allocates it (an .npz of 2.6 MB may hold 2.6 GB)."""
+    from numpy.lib import format as npy
+
+    try:
+        version = npy.read_magic(fp)
+        read = npy.read_array_header_1_0 if version == (1, 0) else npy.read_array_header_2_0
+        shape, _, dtype = read(fp)
+    except Exception:  # noqa: BLE001 - not an .npy: np.load says what it is
+        return
+    size = int(np.prod(shape, dtype=object)) * dtype.itemsize
+    if size > MAX_FIELD_BYTES:
+        raise ValueError(f"{what} holds {size:,} bytes (shape {tuple(shape)}); a vector field "
+                         f"has at most {MAX_VOXELS:,} voxels ({MAX_FIELD_BYTES:,} bytes)")
+
+
+def _check_sizes(path: Path) -> None:
+    import zipfile
+
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as z:
+            for info in z.infolist():
+                if info.file_size > MAX_FIELD_BYTES + 4096:  # + the .npy header
+                    raise ValueError(f"its member {info.filename!r} decompresses to "
+                                     f"{info.file_size:,} bytes; a vector field has at most "
+                                     f"{MAX_FIELD_BYTES:,}")
+                with z.open(info) as fp:
+                    _npy_size(fp, f"its member {info.filename!r}")
+        return
+    with open(path, "rb") as fp:
+        _npy_size(fp, "it")
+
+
 def read_field(path: Path) -> np.ndarray:
     """The (nx, ny, nz, 3) float32 array of a .npy or .npz file; ValueError saying what
-    is wrong with it."""
+    is wrong with it. Sizes are read from the headers (zip and .npy) before any array."""
+    import zipfile
+
+    try:
+        _check_sizes(path)  # a ValueError says the size
+    except (OSError, EOFError, zipfile.BadZipFile, NotImplementedError) as e:
+        raise ValueError(f"cannot read it as .npy or .npz: {e}") from None
     try:
         data = np.load(path, allow_pickle=False)
     except Exception as e:  # noqa: BLE001 - numpy raises many kinds for a bad file

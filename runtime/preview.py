@@ -36,6 +36,7 @@ from typing import Callable
 
 from takifx.graph import GraphError, compile_bytes
 from takifx.graph.check import file_problems
+from takifx.graph.load import MAX_FILE_BYTES
 from takifx.runtime import watchdog
 
 Event = tuple[float, Path, "bytes | None"]  # (time seen, path, the graph's bytes then)
@@ -70,8 +71,11 @@ def watch(paths: "Callable[[], set[Path]]", events: "queue.Queue[Event]",
 
 
 def _read(path: Path) -> bytes | None:
+    """The file's bytes, at most one past the graph size limit (compile_bytes refuses
+    such a file as validate does, saying its size)."""
     try:
-        return path.read_bytes()
+        with open(path, "rb") as f:
+            return f.read(MAX_FILE_BYTES + 1)
     except OSError:
         return None  # gone between the event and the read: the next event has it
 

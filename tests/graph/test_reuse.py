@@ -416,3 +416,20 @@ def test_an_expression_is_measured_before_its_inputs_are_put_in(tmp_path):
     assert time.perf_counter() - t0 < 10
     assert any("would pass 20,000 characters (the limit)" in s for s in said), said
 
+
+def test_script_calls_are_counted_as_they_are_expanded(tmp_path):
+    """Issue 41, class 3: scripts of ten calls of the next, six deep, stand for 10^6
+    calls (over 20 s and gigabytes to build); expansion stops past limits.modules."""
+    _write(tmp_path / "s0.json", {"module_script": "s0", "modules": [
+        {"module": "add_velocity", "velocity": [0, 0, 1]}] * 10})
+    for k in range(1, 6):
+        _write(tmp_path / f"s{k}.json", {"module_script": f"s{k}",
+                                         "modules": [{"module": f"s{k - 1}"}] * 10})
+    g = _write(tmp_path / "g.json", _graph([{"module": "s5"}]))
+    t0 = time.perf_counter()
+    said, problems = _problems(g)
+    assert time.perf_counter() - t0 < 5
+    (p,) = problems
+    assert p.file.endswith("s0.json") and p.path == "modules[8]", p
+    assert p.message == ("this stack, its module scripts expanded, holds more than 128 module "
+                         "calls (limits.modules); the rest were not expanded"), p

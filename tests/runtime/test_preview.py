@@ -146,6 +146,7 @@ def _killing_saves(g: dict) -> list[tuple[str, bytes]]:
         ("arrays nested 100,000 deep", text.replace('"user": {', '"deep": ' + "[" * 100_000
                                                     + "]" * 100_000 + ', "user": {').encode()),
         ("2,000 unary minus", with_drag("-" * 2000 + "0.001")),
+        ("padded to 17 MiB", (text + " " * (17 << 20)).encode()),  # validate refuses it too
     ]
 
 
@@ -190,7 +191,8 @@ def test_no_save_kills_a_running_preview(tmp_path):
     rejected = [ln for ln in lines if ln.startswith("reload rejected:")]
     for needle in ("expression of more than 1,024 operations", "AttractionStrength: infinite",
                    "lone UTF-16 surrogate", "not UTF-8: byte 0xff", "JSON nested too deeply",
-                   "expression of more than 1,024 operations"):
+                   "expression of more than 1,024 operations",
+                   "; a graph may be at most 16.0 MiB (16,777,216 bytes)"):
         assert any(needle in ln for ln in rejected), (needle, text)
     frames = sorted(colors_by_frame(out, "/pbd_basic/Spheres/particles"))
     assert frames == list(range(1, frames[-1] + 1)) and frames[-1] > 60  # none lost, still stepping
