@@ -21,7 +21,14 @@ class Problem:
         if self.line is not None:
             where += f":{self.line}:{self.column}"
         chain = f" (via {'; '.join(self.via)})" if self.via else ""
-        return f"{where}: {self.path or '(top level)'}: {self.message}{chain}"
+        text = f"{where}: {self.path or '(top level)'}: {self.message}{chain}"
+        return text.translate(_ONE_LINE)  # a name holding U+2028 must not start a line
+
+
+# what str.splitlines (and terminals, editors) take for a line break, escaped: one
+# problem is one line whatever the names it quotes hold
+_ONE_LINE = str.maketrans({c: f"\\u{ord(c):04x}" for c in
+                           "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"})
 
 
 class GraphError(Exception):
@@ -33,7 +40,9 @@ class GraphError(Exception):
 
 
 def did_you_mean(name: str, known: Iterable[str]) -> str:
-    close = difflib.get_close_matches(str(name), list(known), n=1, cutoff=0.6)
+    """"; did you mean 'X'?" for the closest other name (never the name itself)."""
+    close = difflib.get_close_matches(str(name), [k for k in known if k != name], n=1,
+                                      cutoff=0.6)
     return f"; did you mean {close[0]!r}?" if close else ""
 
 

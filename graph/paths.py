@@ -25,14 +25,20 @@ def parse_path(text: str) -> list:
     """"emitters.Spheres.particle_update[3].x" -> ["emitters", "Spheres",
     "particle_update", 3, "x"]; `["a name"]` quotes a name with dots or brackets."""
     parts: list = []
-    pos = 0
+    pos, dot_at = 0, None  # dot_at: the column of a dot no name has followed yet
     for m in _PART.finditer(text):
         if m.start() != pos:
             break
         quoted, bracket, name, dot = m.groups()
+        if dot and (dot_at is not None or not parts):
+            raise PathError(f"a dot at column {pos + 1} follows no name")
         pos = m.end()
         if dot:
+            dot_at = pos
             continue
+        if name is None and dot_at is not None:
+            raise PathError(f"the dot at column {dot_at} is followed by a bracket, not a name")
+        dot_at = None
         if quoted is not None:
             parts.append(quoted)
         elif bracket is not None:
@@ -42,6 +48,8 @@ def parse_path(text: str) -> list:
             parts.append(name)
     if pos != len(text) or not parts:
         raise PathError(f"cannot read the path at column {pos + 1}")
+    if dot_at is not None:
+        raise PathError(f"the path ends in a dot (column {dot_at})")
     return parts
 
 

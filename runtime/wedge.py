@@ -95,6 +95,11 @@ def parse_values(text: str, where: str = "values") -> list:
         elif c == "," and depth == 0:
             items.append(text[start:i].strip())
             start = i + 1
+        if depth < 0:
+            break
+    if depth != 0:
+        raise WedgeError([f"{where}: the brackets in {text!r} do not match "
+                          f"({'a [ or { is not closed' if depth > 0 else 'a ] or } opens nothing'})"])
     out: list = []
     for item in items:
         if not item:
