@@ -32,6 +32,7 @@ from takifx.modules.emitter_motion import EmitterMotion
 from . import backend
 from .bind import (CompiledEmitter, CompiledGroup, SystemFields, attribute_set, param_block,
                    user_floats)
+from .emitters import Emitters
 
 log = logging.getLogger("takifx")
 
@@ -324,6 +325,14 @@ class Simulation:
     def emitter_names(self) -> list[str]:
         """The emitters, in graph order."""
         return list(self._emitters)
+
+    @property
+    def emitters(self) -> "Emitters":
+        """Emitter name -> a read-only view of it as bound now (runtime/emitters.py):
+        `capacity`, `stored` (places), `alive`, `next_unique_id`, `attributes`, `plan`,
+        `kernels` (label, iterations, compiled), `recompiled`, `interfaces` (their
+        runtime storage), `unique_id_order` and `store()` (particles in store order)."""
+        return Emitters(self)
 
     def set_user(self, name: str, value: Any) -> None:
         """Set user parameter `name` (without "User."); it takes effect from the next

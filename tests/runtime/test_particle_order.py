@@ -44,8 +44,7 @@ def with_kills(g: dict) -> dict:
 
 def store(sim, name="E") -> dict:
     """The raw store, in its own order (what the kernels see)."""
-    e = sim._emitters[name]
-    return {a.removeprefix("Particles."): f.to_numpy()[: e.n] for a, f in e.b.f.fields.items()}
+    return sim.emitters[name].store()
 
 
 def test_where_cell_order_is_on():
@@ -151,11 +150,11 @@ def test_after_a_reorder_the_cells_hold_consecutive_places():
     consistent: each listed particle's cell is its cell."""
     st = random_state(90, seed=6)
     sim = run(with_kills(ordered_pbd_graph()), 4, st)  # frame 3 removes and reorders
-    e = sim._emitters["E"]
-    g = e.b.f.interfaces["G"]
+    e = sim.emitters["E"]
+    g = e.interfaces["G"]
     n_in = int(g.start.to_numpy()[-1])
     listed = g.sorted.to_numpy()[:n_in]
-    assert np.array_equal(listed, np.arange(n_in)) and n_in == e.n == 90 - 13
+    assert np.array_equal(listed, np.arange(n_in)) and n_in == e.alive == 90 - 13
     cells = sim.grid_cells("E", "G")  # in UniqueID places, as particles()
     for c in np.flatnonzero(cells["count"]):
         seg = cells["sorted"][cells["start"][c]: cells["start"][c] + cells["count"][c]]

@@ -740,7 +740,7 @@ def test_gauss_seidel_by_columns_is_the_sweep_over_rows_bitwise(cap, monkeypatch
         if not columns:
             monkeypatch.setattr(plan, "column_grids", lambda em, calls: ())
         sim = takifx.Simulation.from_dict(g)
-        assert sim._emitters["E"].b.f.interfaces["G"].columns is columns
+        assert sim.emitters["E"].interfaces["G"].columns is columns
         sim.set_particles("E", st)
         sim.step(1)
         first = sim.stats("E")

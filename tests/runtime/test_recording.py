@@ -377,8 +377,8 @@ def test_the_read_back_kernel_packs_colours_as_pack_colors_does():
              [1e-30, 0.9999999, 0.04045, 0.2]]
     name = sim.emitter_names[0]
     sim.set_particles(name, {"Color": c})
-    e = sim._emitters[name]
-    assert e.b.plan.cell_order and sim._id_order(e) is not None  # the gather is exercised
+    e = sim.emitters[name]
+    assert e.plan.cell_order and e.unique_id_order is not None  # the gather is exercised
     p = sim.particles(name, ["Color", "UniqueID"], packed=["Color"])
     linear = sim.particles(name, ["Color"])["Color"]
     assert p["Color"].dtype == np.uint32 and p["Color"].shape == (n,)

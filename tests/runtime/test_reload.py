@@ -139,7 +139,7 @@ def test_a_solver_edit_relays_the_grid_and_runs_as_a_fresh_build():
     r = sim.reload(edited(g, seidel))
     assert r["kind"] == "structural" and r["restarted"] == ["Spheres"]
     assert "Spheres" not in r.get("recompiled", {})  # bound anew, not a stage in place
-    grid = next(iter(sim._emitters["Spheres"].b.f.interfaces.values()))
+    grid = next(iter(sim.emitters["Spheres"].interfaces.values()))
     assert grid.columns
     sim.step(30)
     fresh = takifx.Simulation(edited(g, seidel))
@@ -165,11 +165,11 @@ def test_an_in_place_recompile_reverts_and_its_kernels_are_reused_and_bounded(mo
     never.step(17)
     assert np.array_equal(sim.particles("Spheres")["Position"], never.particles("Spheres")["Position"])
     # an edit back and forth takes the kernels it compiled before: nothing new is compiled
-    b = sim._emitters["Spheres"].b
+    spheres = sim.emitters["Spheres"]
     for mu in (0.5, 0.0, 0.5, 0.0):
         assert sim.reload(edited(g, friction(mu)))["recompiled"] == {"Spheres": ["Particle Collisions"]}
         sim.step(1)
-    assert b.recompiled == 1
+    assert spheres.recompiled == 1
     # an edit that would compile past RECOMPILE_LIMIT kernels into the program rebuilds
     # in a fresh one instead (which frees them); one to kernels made before does not
     monkeypatch.setattr(simulation, "RECOMPILE_LIMIT", 1)
@@ -182,7 +182,7 @@ def test_an_in_place_recompile_reverts_and_its_kernels_are_reused_and_bounded(mo
     sim.step(1)
     assert sim.reload(edited(g, friction(0.5)))["recompiled"] == {"Spheres": ["Particle Collisions"]}
     sim.step(1)
-    assert sim._emitters["Spheres"].b.recompiled == 1
+    assert spheres.recompiled == 1
 
 
 def test_an_in_place_recompile_leaves_the_other_emitters_running():
@@ -195,7 +195,7 @@ def test_an_in_place_recompile_leaves_the_other_emitters_running():
     g["emitters"].append(b)
     sim = takifx.Simulation.from_dict(g)
     sim.step(10)
-    kernels = list(sim._emitters["Spheres"].b.kernels)
+    kernels = sim.emitters["Spheres"].kernels
 
     def b_friction(h):
         pbd = h["emitters"][1]["simulation_stages"][1]["modules"][0]
@@ -203,7 +203,7 @@ def test_an_in_place_recompile_leaves_the_other_emitters_running():
 
     r = sim.reload(edited(g, b_friction))
     assert r["restarted"] == ["B"] and r["recompiled"] == {"B": ["Particle Collisions"]}
-    assert sim._emitters["Spheres"].b.kernels == kernels and sim.alive("B") == 0
+    assert sim.emitters["Spheres"].kernels == kernels and sim.alive("B") == 0
     sim.step(10)
     never = takifx.Simulation.from_dict(g)
     never.step(20)
@@ -228,13 +228,13 @@ def test_a_module_adding_an_attribute_recompiles_in_place():
 
     sim = takifx.Simulation.from_dict(g)
     sim.step(12)
-    generation, b = backend.generation(), sim._emitters["Spheres"].b
-    collide = b.kernels[3]
+    generation, spheres = backend.generation(), sim.emitters["Spheres"]
+    collide = spheres.kernels[3].compiled
     r = sim.reload(edited(g, drag))
     assert r["kind"] == "structural" and r["restarted"] == ["Spheres"]
     assert r["recompiled"] == {"Spheres": ["particle_spawn", "particle_update", "end_of_frame"]}
-    assert backend.generation() == generation and sim._emitters["Spheres"].b is b
-    assert b.kernels[3] is collide and sim.alive("Spheres") == 0
+    assert backend.generation() == generation  # in place: the collision kernel is kept
+    assert spheres.kernels[3].compiled is collide and sim.alive("Spheres") == 0
     sim.step(30)
     fresh = takifx.Simulation(edited(g, drag))
     fresh.step(30)
@@ -248,10 +248,10 @@ def test_a_module_adding_an_attribute_recompiles_in_place():
     assert not np.array_equal(p["Velocity"], undragged.particles("Spheres")["Velocity"])
     dragged = p
     # back to the asset: the kernels made for it before, nothing compiled
-    made = b.recompiled
+    made = spheres.recompiled
     r = sim.reload(compile_data(g))
     assert r["recompiled"] == {"Spheres": ["particle_spawn", "particle_update", "end_of_frame"]}
-    assert b.recompiled == made and "PhysicsDrag" not in sim.particles("Spheres")
+    assert spheres.recompiled == made and "PhysicsDrag" not in sim.particles("Spheres")
     assert sim.revert() and sim.alive("Spheres") == len(dragged["UniqueID"])
     for a, v in sim.particles("Spheres").items():  # the drag graph's particles, again
         assert np.array_equal(v, dragged[a]), a
@@ -260,13 +260,13 @@ def test_a_module_adding_an_attribute_recompiles_in_place():
     for a, v in fresh.particles("Spheres").items():
         assert np.array_equal(sim.particles("Spheres")[a], v), a
     # drag off and on again, and again: the fields and kernels made for each set, kept
-    made = b.recompiled
+    made = spheres.recompiled
     for _ in range(3):
         assert sim.reload(compile_data(g))["recompiled"]
         sim.step(1)
         assert sim.reload(edited(g, drag))["recompiled"]
         sim.step(1)
-    assert b.recompiled == made and backend.generation() == generation
+    assert spheres.recompiled == made and backend.generation() == generation
 
 
 def test_an_attribute_edit_of_an_emitter_another_reads_rebuilds():
@@ -333,35 +333,35 @@ def test_capacity_edits_within_the_headroom_keep_every_field_and_kernel():
 
     sim = takifx.Simulation(compile_data(g), headroom=True)
     sim.step(12)
-    generation, b = backend.generation(), sim._emitters["Spheres"].b
-    kernels, made = list(b.kernels), b.recompiled
-    assert b.f.capacity == headroom_capacity(cap) == SERIAL_BODY
+    generation, spheres = backend.generation(), sim.emitters["Spheres"]
+    kernels, made = spheres.kernels, spheres.recompiled
+    assert spheres.stored == headroom_capacity(cap) == SERIAL_BODY
     small, end = burst - 3, SERIAL_BODY
     for n in (small, end):  # down past the burst, then up to the headroom's end
         r = sim.reload(capacity(n))
         assert r["kind"] == "structural" and r["restarted"] == ["Spheres"]
         assert r["recompiled"] == {"Spheres": []}
-        assert backend.generation() == generation and sim._emitters["Spheres"].b is b
-        assert b.kernels == kernels and b.recompiled == made and sim.alive("Spheres") == 0
+        assert backend.generation() == generation and spheres.stored == SERIAL_BODY
+        assert spheres.kernels == kernels and spheres.recompiled == made and sim.alive("Spheres") == 0
         sim.step(1)
         assert sim.stats("Spheres")["spawn_dropped"] == max(burst - n, 0)
         sim.step(19)
         same_as_fresh(sim, n, 20)
     last = sim.particles("Spheres")
     assert sim.reload(capacity(small))["recompiled"] == {"Spheres": []}
-    assert sim.revert() and b.plan.spec.capacity == end  # the particles before the edit
+    assert sim.revert() and spheres.capacity == end  # the particles before the edit
     for a, v in sim.particles("Spheres").items():
         assert np.array_equal(v, last[a]), a
     sim.step(3)
     same_as_fresh(sim, end, 23)
     r = sim.reload(capacity(end + 1))  # past the headroom (and the serial class): bound anew
     assert r["recompiled"] == {} and backend.generation() > generation
-    assert sim._emitters["Spheres"].b.f.capacity == headroom_capacity(end + 1) == SERIAL_PARTICLES
+    assert sim.emitters["Spheres"].stored == headroom_capacity(end + 1) == SERIAL_PARTICLES
     sim.step(10)
     same_as_fresh(sim, end + 1, 10)
     # without headroom the store is the capacity: down is in place, up rebuilds
     plain = takifx.Simulation(compile_data(g))
-    assert plain._emitters["Spheres"].b.f.capacity == cap
+    assert plain.emitters["Spheres"].stored == cap
     assert plain.reload(capacity(small))["recompiled"] == {"Spheres": []}
     assert plain.reload(capacity(cap + 1))["recompiled"] == {}
     # nor where the capacity decides how the kernels compile (bind.serial_class: as a
@@ -388,7 +388,7 @@ def test_a_previews_headroom_compiles_the_pbd_scan_its_run_does(monkeypatch):
     for n, headroom in ((600, True), (600, False), (pbd.UNROLL_MIN_PARTICLES, False)):
         g["emitters"][0]["capacity"] = n
         sim = takifx.Simulation(compile_data(g), headroom=headroom)
-        stored = sim._emitters["Spheres"].b.f.capacity
+        stored = sim.emitters["Spheres"].stored
         assert stored == (SERIAL_PARTICLES if headroom else n)
         del sim
     assert seen == [False, False, True]

@@ -521,3 +521,30 @@ def test_a_scalar_reads_and_writes_what_the_field_holds():
         assert si.get() == i[None] == v + 1
         assert np.float32(sf.get()).view(np.uint32) == np.float32(f[None]).view(np.uint32) \
             == (np.float32(w) * np.float32(3.0)).view(np.uint32)
+
+
+def test_the_emitters_view_reads_the_running_simulation():
+    """Simulation.emitters: each emitter's capacity, places, alive count, next UniqueID,
+    kernels and store as they are now (a view kept across steps follows them), read-only."""
+    g = system({"capacity": 100, "emitter_update": [{"module": "spawn_rate", "spawn_rate": 600}],
+                "particle_spawn": [{"module": "initialize_particle", "lifetime": 0.1}],
+                "particle_update": [{"module": "add_velocity", "velocity": [1, 0, 0]}]})
+    sim = takifx.Simulation.from_dict(g)
+    assert list(sim.emitters) == sim.emitter_names == ["E"] and len(sim.emitters) == 1
+    e = sim.emitters["E"]
+    assert (e.capacity, e.stored, e.alive, e.next_unique_id) == (100, 100, 0, 0)
+    sim.step(8)  # 10 a frame, each living 6 frames: some have died
+    ids = sim.particles("E")["UniqueID"]
+    assert e.alive == sim.alive("E") == len(ids) < 80 and e.next_unique_id == 80 > ids.max()
+    assert [k.label for k in e.kernels] == list(sim.stats("E")["ms"])
+    assert e.plan.name == "E" and e.attributes["Particles.Velocity"] == "vec3"
+    assert e.unique_id_order is None  # stored in UniqueID order: the store is particles()
+    store = e.store(["Velocity", "UniqueID"])
+    assert set(store) == {"Velocity", "UniqueID"} and np.array_equal(store["UniqueID"], ids)
+    assert set(e.store()) == set(sim.particles("E"))
+    with pytest.raises(TypeError):
+        e.attributes["Particles.Mass"] = "int"
+    with pytest.raises(AttributeError):
+        e.capacity = 3
+    with pytest.raises(KeyError, match="emitters: E"):
+        sim.emitters["F"]
