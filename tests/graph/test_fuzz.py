@@ -1,9 +1,11 @@
 """Fuzzing: malformed graphs from the shipped assets (tests/fuzzing.py). Validate raises
 nothing but GraphError, each problem with a place; what it accepts steps 2 frames
-without any other exception. benchmarks/fuzz.py runs many more, in worker processes
+without any other exception, its counts adding up within capacity and every particle
+left finite. benchmarks/fuzz.py runs many more, in worker processes
 that also catch hangs and crashes."""
 
 
+import numpy as np
 import pytest
 from fuzzing import mutant, prepare
 from hypothesis import HealthCheck, given, settings
@@ -51,9 +53,19 @@ def test_what_validate_accepts_steps(folder, seed):
     plan = _validate(folder, seed)
     if plan is not None:
         sim = takifx.Simulation(plan)
-        sim.step(2)
-        for name in sim.emitter_names:
-            assert sim.stats(name)["alive"] >= 0
+        sim.step(1)
+        before = {name: sim.alive(name) for name in sim.emitter_names}
+        sim.step(1)
+        for name, e in sim.emitters.items():
+            s, p = sim.stats(name), sim.particles(name)
+            # the store's count adds up, within capacity, one row per particle
+            assert s["alive"] == e.alive == before[name] + s["spawned"] - s["died"], (seed, name, s)
+            assert 0 <= e.alive <= e.capacity and s["spawned"] <= e.capacity, (seed, name, s)
+            ids = p["UniqueID"]
+            assert len(ids) == e.alive and np.all(np.diff(ids) > 0), (seed, name)
+            assert (ids.max() < e.next_unique_id) if len(ids) else True, (seed, name)
+            for attr, v in p.items():  # the finite guard removed any particle gone NaN/inf
+                assert v.dtype.kind != "f" or np.isfinite(v).all(), (seed, name, attr)
 
 
 def test_every_category_is_generated():

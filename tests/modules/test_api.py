@@ -290,9 +290,38 @@ def test_readme_module_table_matches_the_registry():
 
 
 def test_expr_inputs_in_json_schema_are_valid_json():
+    """Every value input of every module offers the expression form {"expr": string} in
+    the JSON Schema, which survives JSON as it is; the schema then accepts an expression
+    where the loader does and refuses one that is not a string, as the loader does."""
+    jsonschema = pytest.importorskip("jsonschema", reason="jsonschema not installed")
     from takifx.graph.schema import json_schema
+    from takifx.modules.api import REGISTRY, field_kind
 
-    json.dumps(json_schema())
+    s = json_schema()
+    assert json.loads(json.dumps(s)) == s
+    expr = {"type": "object", "properties": {"expr": {"type": "string"}}, "required": ["expr"],
+            "additionalProperties": False}
+    seen = 0
+    for name, cls in REGISTRY.items():
+        if cls.builtin:
+            continue
+        props = s["$defs"][f"module.{name}"]["properties"]
+        for field in cls.Inputs.model_fields:
+            if field_kind(cls.Inputs, field) is not None:
+                forms = props[field].get("anyOf", [props[field]])
+                assert any(f == expr or f.get("anyOf") and expr in f["anyOf"] for f in forms), \
+                    (name, field)
+                seen += 1
+    assert seen > 50
+    g = system({"emitter_update": [{"module": "spawn_burst_instantaneous", "count": 3}],
+                "particle_update": [{"module": "drag", "drag": {"expr": "2 + Engine.Time"}}]})
+    validator = jsonschema.validators.validator_for(s)(s)
+    validator.validate(g)
+    compile_data(g)
+    g["emitters"][0]["particle_update"][0]["drag"] = {"expr": 3}
+    assert not validator.is_valid(g)
+    with pytest.raises(GraphError):
+        compile_data(g)
 
 
 def test_builtins_are_modules_in_the_plan():
