@@ -43,7 +43,7 @@ from .api import (
     Range,
     ti,
 )
-from .pbd_particle_collision import AttributeName
+from .pbd import AttributeName
 
 MAX_SPAN = 8  # cells each way: a radius of more cells is refused as a likely mistake
 

@@ -159,7 +159,7 @@ def test_the_unrolled_fast_scan_is_the_looped_one_bitwise(inputs, monkeypatch):
     """Grids of UNROLL_MIN_PARTICLES or more get the fast scan's 9 rows unrolled: the same
     sums in the same order as the run-time loop small grids get, so bitwise; and with
     friction on some particles the run-time choice between the two scans still holds."""
-    from takifx.modules import pbd_particle_collision as pbd
+    from takifx.modules.pbd import neighbours as pbd
 
     st = random_state(seed=5)
     out = []
@@ -185,7 +185,7 @@ def test_the_branch_free_fast_contact_is_the_branchy_one_bitwise(inputs, monkeyp
     """The fast contact sums its test's outcome by selects instead of a branch
     (BRANCH_FREE): the same sums, so the frames, stats and lists' results are bitwise
     those of the branchy contact, over frames of fast overlapping spheres (30% unyielding)."""
-    from takifx.modules import pbd_particle_collision as pbd
+    from takifx.modules.pbd import jacobi as pbd
 
     st = random_state(seed=9)
     out = []
@@ -574,9 +574,9 @@ LISTED = [dict(), dict(relaxation_amount=1.5, sor_omega=1.3, unyielding_mass_per
 
 def frames_of(graph, st, frames, **module_constants):
     """The first emitter's particles after `frames` frames from state st (None: as the
-    graph spawns), pbd_particle_collision's module constants set as given (the test
-    restores them)."""
-    from takifx.modules import pbd_particle_collision as pbd
+    graph spawns), pbd_particle_collision's neighbour constants (modules/pbd/neighbours.py)
+    set as given (the test restores them)."""
+    from takifx.modules.pbd import neighbours as pbd
 
     saved = {k: getattr(pbd, k) for k in module_constants}
     name = graph["emitters"][0]["name"]

@@ -378,7 +378,7 @@ def test_a_previews_headroom_compiles_the_pbd_scan_its_run_does(monkeypatch):
     """A preview stores an emitter of 600 in 16,384 places (headroom): its PBD scan is
     still the run-time loop a run of 600 compiles, not the unrolled one of 8,192 and more
     (1.5 s more to compile; the same bits: test_pbd)."""
-    from takifx.modules import pbd_particle_collision as pbd
+    from takifx.modules.pbd import neighbours as pbd
     from takifx.runtime.bind import SERIAL_PARTICLES
 
     seen = []
