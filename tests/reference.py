@@ -300,7 +300,7 @@ def collision_at_sdf(x0, v0, r, sdf, inside, e, mus, muk):
 
 
 def gauss_seidel_order(x, cells, dims):
-    """The contacts' order of pbd_particle_collision's Gauss-Seidel solve (its docstring):
+    """The contacts' order of pbd_particle_collision's Gauss-Seidel solve (modules/pbd/gauss_seidel.py):
     pairs (i, j) of particles in the grid, colours x mod 2, in a colour its slabs of cells
     at one x (any order: they share no particle), each column by column (y), each bottom
     to top, a cell's particles by index, each with the later ones of its cell, then those

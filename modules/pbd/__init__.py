@@ -184,7 +184,7 @@ class PbdParticleCollision(TurningSpheres):
 
     def grid_layouts(self) -> dict[str, str]:
         """The Gauss-Seidel sweep's half shell is 5 runs of places in a grid stored by
-        columns (14 cells otherwise: the module docstring); the Jacobi scan reads rows in x."""
+        columns (14 cells otherwise: gauss_seidel.py); the Jacobi scan reads rows in x."""
         return {self.inputs.grid: "columns"} if self.inputs.solver == "gauss_seidel" else {}
 
     def restitution_pass(self) -> bool:
