@@ -76,8 +76,6 @@ from ..api import (
     Stat,
 )
 from ..collision import TurningSpheres
-from . import gauss_seidel, jacobi
-from .snapshot import Setup
 
 Combine = Literal["average", "min", "multiply", "max"]
 def _attribute_name(v: str) -> str:
@@ -221,5 +219,8 @@ class PbdParticleCollision(TurningSpheres):
                 ("restitution_combine", self.inputs.restitution_combine))
 
     def build(self, ctx) -> Piece:
+        from . import gauss_seidel, jacobi  # the kernels' code: not for authoring (no taichi)
+        from .snapshot import Setup
+
         s = Setup(self, ctx)
         return gauss_seidel.piece(s) if s.seidel else jacobi.piece(s)
