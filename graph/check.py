@@ -8,6 +8,7 @@ populated, an emitter-script input that is not a literal or user parameter.
 
 from __future__ import annotations
 
+import heapq
 import os
 from pathlib import Path
 from typing import Any
@@ -246,12 +247,25 @@ def frame_order(graph: SystemGraph, emitter_calls: list[dict[str, Any]]) -> list
     for src, dst in event_edges(graph) + grid_edges(graph, emitter_calls):
         if group_of[src] != group_of[dst]:
             after[group_of[dst]].add(group_of[src])
+    # Kahn's sort, the smallest ready group first: the same order as taking, each time,
+    # the first group whose predecessors have all run (linear, not cubic: 2,000 emitters)
+    waiting = {g: len(before) for g, before in after.items()}
+    then: dict[int, list[int]] = {g: [] for g in after}
+    for g, before in after.items():
+        for b in before:
+            then[b].append(g)
+    ready = [g for g, n in waiting.items() if n == 0]
+    heapq.heapify(ready)
     order: list[int] = []
-    while len(order) < len(groups):
-        ready = [g for g in range(len(groups)) if g not in order and after[g] <= set(order)]
-        if not ready:
-            return None
-        order.append(ready[0])
+    while ready:
+        g = heapq.heappop(ready)
+        order.append(g)
+        for h in then[g]:
+            waiting[h] -= 1
+            if waiting[h] == 0:
+                heapq.heappush(ready, h)
+    if len(order) < len(groups):
+        return None  # a cycle
     return [groups[g] for g in order]
 
 

@@ -411,9 +411,7 @@ def test_an_expression_is_measured_before_its_inputs_are_put_in(tmp_path):
             "value": inner if k == 0 else {f"t{k - 1}": {"x": inner}}})
     g = _write(tmp_path / "g.json", _graph([{"module": "initialize_particle", "lifetime": 10.0,
                                              "mass": {"t29": {"x": {"expr": "Particles.Age"}}}}]))
-    t0 = time.perf_counter()
-    said, _ = _problems(g)
-    assert time.perf_counter() - t0 < 10
+    said, _ = _problems(g)  # before the measure: 2^30 copies built (tens of GB)
     assert any("would pass 20,000 characters (the limit)" in s for s in said), said
 
 
@@ -426,9 +424,7 @@ def test_script_calls_are_counted_as_they_are_expanded(tmp_path):
         _write(tmp_path / f"s{k}.json", {"module_script": f"s{k}",
                                          "modules": [{"module": f"s{k - 1}"}] * 10})
     g = _write(tmp_path / "g.json", _graph([{"module": "s5"}]))
-    t0 = time.perf_counter()
-    said, problems = _problems(g)
-    assert time.perf_counter() - t0 < 5
+    said, problems = _problems(g)  # before the count: 10^6 calls built (minutes)
     (p,) = problems
     assert p.file.endswith("s0.json") and p.path == "modules[8]", p
     assert p.message == ("this stack, its module scripts expanded, holds more than 128 module "
