@@ -57,12 +57,12 @@ while True:
         for b in data:  # a signal's number (the wakeup byte), else lines of text
             if b in names and deadline is None:
                 got, deadline = names[b], time.monotonic() + grace
-        buf += bytes(b for b in data if b not in names)
+        buf += bytes(b for b in data if b >= 32 or b == 10)  # other signals' bytes out
         *lines, buf = buf.split(b"\n")
         for line in lines:
             if line == b"x":  # leaving: its handler ran and the run is cleaning up
                 sys.exit(0)
-            if line.startswith(b"f "):
+            if line.startswith(b"f ") and line[2:].isdigit():
                 frame, started, said = int(line[2:]), time.monotonic(), 0
             elif line == b"e":
                 frame = started = None
