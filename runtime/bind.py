@@ -967,17 +967,24 @@ def make_parallel_compaction(em: ParticleFields):
                 if dead[i] == 0:
                     src[k], moved[i] = i, k
                     k += 1
-        for f, t in ti.static(pairs):  # through the buffer of its kind
-            for k in range(out[None]):
-                t[k] = f[src[k]]
-            for k in range(out[None]):
-                f[k] = t[k]
-        for i in range(n):
-            dead[i] = 0
+        permute(pairs, src, out, dead, n)
         for g in ti.static(grids):
             renumber_grid(g, moved, n)
 
     return backend.Launcher(compact)
+
+
+@ti.func
+def permute(pairs: ti.template(), src: ti.template(), count: ti.template(), dead: ti.template(), n):
+    """Every attribute f of `pairs` (f, the buffer of its kind) takes f[src[k]] at k, for
+    k < count[None], through its buffer; the n places' removal marks are cleared."""
+    for f, t in ti.static(pairs):
+        for k in range(count[None]):
+            t[k] = f[src[k]]
+        for k in range(count[None]):
+            f[k] = t[k]
+    for i in range(n):
+        dead[i] = 0
 
 
 @ti.func
@@ -1038,13 +1045,7 @@ def make_reorder(em: ParticleFields):
                     src[m], moved[i] = i, m
                     m += 1
             out[None] = m
-        for f, t in ti.static(pairs):  # through the buffer of its kind
-            for k in range(out[None]):
-                t[k] = f[src[k]]
-            for k in range(out[None]):
-                f[k] = t[k]
-        for i in range(n):
-            dead[i] = 0
+        permute(pairs, src, out, dead, n)
         for gr in ti.static(grids):
             renumber_grid(gr, moved, n)
             for k in range(n):
