@@ -454,8 +454,7 @@ def probe(arch: str, timeout: float = 30.0) -> dict:
             (r.stderr.strip().splitlines() or [f"exit {r.returncode}"])[-1]
         return {"runs": "", "device": "", "software": False, "problem": last[:200]}
     got = json.loads(lines[-1])
-    wanted_gpu = arch not in ("cpu", "x64", "arm64")
-    if wanted_gpu and got["runs"] in ("x64", "arm64"):
+    if asks_for_gpu(arch) and got["runs"] in CPU_ARCHES:
         return {**got, "runs": "", "problem": "not available (falls back to the CPU)"}
     return {**got, "problem": ""}
 
@@ -501,6 +500,14 @@ def threads() -> int:
 # the test suite's kernels alone are ~90 MB (granular contacts are large), so every run
 # would compile some again
 OFFLINE_CACHE_BYTES = 1 << 30
+
+
+CPU_ARCHES = ("cpu", "x64", "arm64")  # the --arch values of Taichi's CPU backends
+
+
+def asks_for_gpu(arch: str) -> bool:
+    """Does the --arch value `arch` ask for a GPU backend (gpu, cuda, vulkan, ...)?"""
+    return arch not in CPU_ARCHES
 
 
 def on_cpu() -> bool:
@@ -607,7 +614,7 @@ def _init(arch: str, cpu_threads: int | None) -> str:
     # (fd 2): takifx says what happened in one line instead.
     # (where a GPU backend is asked for, Taichi's trace log during ti.init names the
     # device it picked: read from the captured text, then its level back to warn)
-    gpu = arch not in ("cpu", "x64", "arm64")
+    gpu = asks_for_gpu(arch)
     if gpu:
         kw["log_level"] = ti.TRACE
     with contextlib.redirect_stdout(io.StringIO()), _captured_fd2(gpu) as log_text:
@@ -619,8 +626,9 @@ def _init(arch: str, cpu_threads: int | None) -> str:
             if gpu:
                 ti.set_logging_level(os.environ.get("TI_LOG_LEVEL", "warn"))
     actual = ti.lang.impl.current_cfg().arch.name
-    _state["device"] = _device_from_log("".join(log_text)) if actual not in ("x64", "arm64") else ""
-    if arch not in ("cpu", "x64", "arm64") and actual in ("x64", "arm64"):
+    on_gpu = actual not in CPU_ARCHES
+    _state["device"] = _device_from_log("".join(log_text)) if on_gpu else ""
+    if gpu and not on_gpu:
         what = "no GPU backend (CUDA, Vulkan, Metal) is" if arch == "gpu" else f"{arch} is not"
         log.warning("takifx: %s available on this machine; running on the CPU (%s)", what,
                     actual)

@@ -934,15 +934,25 @@ def make_compaction(em: ParticleFields):
 COMPACT_RUN = 1 << 12
 
 
+def kind_buffers(em: ParticleFields, also: tuple = ()) -> tuple[dict, list]:
+    """A capacity-long buffer for each attribute kind (bools share the ints') and for
+    the kinds in `also`, and each attribute paired with its kind's: (buffers by kind,
+    [(field, buffer)]). Made in a fixed order: the fields' SNode ids are in a kernel's
+    offline-cache key (a set's order changes with the process's hash seed: the kernel
+    compiled every run)."""
+    canon = {BOOL: INT}
+    kinds = sorted({canon.get(k, k) for k in em.kinds.values()} | set(also))
+    temps = {k: new_field(k, em.capacity) for k in kinds}
+    return temps, [(f, temps[canon.get(em.kinds[a], em.kinds[a])]) for a, f in em.fields.items()]
+
+
 def make_parallel_compaction(em: ParticleFields):
     """compact(n) for a GPU backend, the same result as the CPU's walk: each run of
     COMPACT_RUN places counts its survivors (in parallel), one thread turns the counts
     into the runs' first new places, each run then numbers its survivors in place order
     (in parallel), and every attribute is permuted through a buffer of its kind."""
     dead, out, cap = em.dead, em.alive_after, em.capacity
-    canon = {BOOL: INT}
-    temps = {k: new_field(k, cap) for k in sorted({canon.get(k, k) for k in em.kinds.values()})}
-    pairs = [(f, temps[canon.get(em.kinds[a], em.kinds[a])]) for a, f in em.fields.items()]
+    _, pairs = kind_buffers(em)
     grids = [em.interfaces[name] for name, _ in em.plan.read_by]
     runs = (cap + COMPACT_RUN - 1) // COMPACT_RUN
     first, src, moved = ti.field(ti.i32, runs + 1), ti.field(ti.i32, cap), ti.field(ti.i32, cap)
@@ -1019,11 +1029,7 @@ def make_reorder(em: ParticleFields):
     dead, out, cap = em.dead, em.alive_after, em.capacity
     g = em.interfaces[em.plan.cell_order]
     grids = list({id(v): v for v in em.interfaces.values()}.values())
-    canon = {BOOL: INT}
-    # in a fixed order: the fields' SNode ids are in the kernel's offline-cache key (a
-    # set's order changes with the process's hash seed: the kernel compiled every run)
-    temps = {k: new_field(k, cap) for k in sorted({canon.get(k, k) for k in em.kinds.values()} | {INT})}
-    pairs = [(f, temps[canon.get(em.kinds[a], em.kinds[a])]) for a, f in em.fields.items()]
+    temps, pairs = kind_buffers(em, also=(INT,))
     cells = temps[INT]
     src, moved = ti.field(ti.i32, cap), ti.field(ti.i32, cap)
     base = g.base
